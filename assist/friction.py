@@ -33,7 +33,8 @@ def saturate(
     """
     ax = as_float(ax_mps2)
     ay = as_float(ay_mps2)
-    limit = as_float(mu) * G_MPS2
+    # A hair inside the circle, so that utilisation() of the result is <= 1 exactly.
+    limit = as_float(mu) * G_MPS2 * (1.0 - 4.0 * np.finfo(np.float64).eps)
     if lateral_priority:
         ay_s = np.clip(ay, -limit, limit)
         ax_room = np.sqrt(np.maximum(limit * limit - ay_s * ay_s, 0.0))
@@ -41,7 +42,6 @@ def saturate(
             ay_s, dtype=np.float64
         )
     norm = np.hypot(ax, ay)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        # A hair inside the circle, so that utilisation() of the result is <= 1 exactly.
-        scale = np.where(norm > limit, (limit / norm) * (1.0 - 4.0 * np.finfo(float).eps), 1.0)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        scale = np.where(norm > limit, (limit / norm) * (1.0 - 4.0 * np.finfo(np.float64).eps), 1.0)
     return np.asarray(ax * scale, dtype=np.float64), np.asarray(ay * scale, dtype=np.float64)

@@ -27,9 +27,12 @@ def advance(v_mps: ArrayLike, a_mps2: ArrayLike, t_s: ArrayLike) -> tuple[FloatA
     """Displacement [m] and speed [m/s] after t_s under constant acceleration, never reversing."""
     v = np.maximum(as_float(v_mps), 0.0)
     a = as_float(a_mps2)
-    t = np.minimum(as_float(t_s), stop_time(v, a))
+    t_stop = stop_time(v, a)
+    t_req = as_float(t_s)
+    t = np.minimum(t_req, t_stop)
     dx = v * t + 0.5 * a * t * t
-    v_t = np.maximum(v + a * t, 0.0)
+    # Past the stop event the speed is exactly zero (no rounding residue of v + a t).
+    v_t = np.where(t_req >= t_stop, 0.0, np.maximum(v + a * t, 0.0))
     return np.asarray(dx, dtype=np.float64), np.asarray(v_t, dtype=np.float64)
 
 
@@ -79,8 +82,13 @@ def contact_time(
         dxf, vf0 = advance(vf, af, t0_finite)
         dxp, vp0 = advance(vp, ap, t0_finite)
         d0 = gap - dxf + dxp
-        af0 = np.where(t0 < tsf, af, 0.0)
-        ap0 = np.where(t0 < tsp, ap, 0.0)
+        # A vehicle past its stop event is at rest exactly (no rounding residue of v + a t).
+        stopped_f = t0_finite >= tsf
+        stopped_p = t0_finite >= tsp
+        vf0 = np.where(stopped_f, 0.0, vf0)
+        vp0 = np.where(stopped_p, 0.0, vp0)
+        af0 = np.where(stopped_f, 0.0, af)
+        ap0 = np.where(stopped_p, 0.0, ap)
         length = np.where(reached, t1 - t0_finite, -1.0)
         s = _segment_root(d0, vf0 - vp0, af0 - ap0)
         hit = np.isinf(result) & reached & (s <= length)

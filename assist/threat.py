@@ -83,7 +83,8 @@ def dca(
     vr_t = vf_t - vp_t
     dec_p = -ap  # leader deceleration, > 0 when braking
     with np.errstate(divide="ignore", invalid="ignore"):
-        free = np.maximum(vr_t, 0.0) ** 2 / (2.0 * gap_t) - ap
+        vr_pos = np.maximum(vr_t, 0.0)
+        free = vr_pos * vr_pos / (2.0 * gap_t) - ap
         equalise = (vr_t > 0.0) & (2.0 * gap_t * dec_p <= vr_t * vp_t)
         to_equal = vr_t * vr_t / (2.0 * gap_t) + dec_p
         s_p = vp_t * vp_t / (2.0 * dec_p)

@@ -92,7 +92,8 @@ class VehicleParams:
 
 def wheel_gain(speed_mps: ArrayLike, vehicle: VehicleParams) -> FloatArray:
     """Steady-state gain from front wheel angle to lateral acceleration [m/s^2 per rad]."""
-    v2 = as_float(speed_mps) ** 2
+    v = as_float(speed_mps)
+    v2 = v * v
     a = vehicle.stability_factor_s2pm2
     return np.asarray(v2 / ((1.0 + a * v2) * vehicle.wheelbase_m), dtype=np.float64)
 
@@ -250,8 +251,8 @@ def bicycle_step(
     for _ in range(n_sub):
         ax = np.where((vx <= 0.0) & (ax_cmd <= 0.0), 0.0, ax_cmd)
         fx_f, fx_r = m * ax * lr / wb, m * ax * lf / wb
-        fy_max_f = np.sqrt(np.maximum((mu_a * fz_f) ** 2 - fx_f**2, 0.0))
-        fy_max_r = np.sqrt(np.maximum((mu_a * fz_r) ** 2 - fx_r**2, 0.0))
+        fy_max_f = np.sqrt(np.maximum((mu_a * fz_f) * (mu_a * fz_f) - fx_f * fx_f, 0.0))
+        fy_max_r = np.sqrt(np.maximum((mu_a * fz_r) * (mu_a * fz_r) - fx_r * fx_r, 0.0))
         dynamic = vx >= KINEMATIC_BELOW_MPS
         v_safe = np.maximum(vx, KINEMATIC_BELOW_MPS)
         fyf = np.clip(cf * (delta - (vy + lf * r) / v_safe), -fy_max_f, fy_max_f)

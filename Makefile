@@ -1,0 +1,41 @@
+# The commands the README shows. `make demo` and `make test` create .venv on first use.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed-stamp
+
+.PHONY: demo test lint typecheck unit bench-threat nets clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+## demo: create .venv, install fleetsafe and run its main job (the report's numerical study)
+demo: $(STAMP)
+	$(VENV)/bin/fleetsafe paper numerical --out out/numerical
+
+## test: lint, type-check and run the whole test suite
+test: $(STAMP) lint typecheck unit
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+typecheck: $(STAMP)
+	$(VENV)/bin/mypy
+
+unit: $(STAMP)
+	$(PY) -m pytest
+
+## bench-threat: rows per second of `fleetsafe threat` on 10^6 random pairs
+bench-threat: $(STAMP)
+	$(PY) -m service.bench_threat --rows 1000000
+
+## nets: rebuild the SUMO networks from their plain-XML sources
+nets: $(STAMP)
+	$(PY) -m sumo_nets.build
+
+clean:
+	rm -rf out .pytest_cache .mypy_cache .ruff_cache .hypothesis

@@ -1,0 +1,1 @@
+"""fleetsafe.api: the REST API (FastAPI), thin routers over service/."""

@@ -1,0 +1,1 @@
+"""fleetsafe.service: everything with I/O around the assist (studies, runs, CLI, store)."""

@@ -1,0 +1,205 @@
+"""The `fleetsafe` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from assist.constants import DEFAULT_CAP_MPS2, DEFAULT_DELAY_S
+
+EXIT_OK = 0
+EXIT_BAD_INPUT = 2
+
+
+def _positive_float(name: str, low: float, high: float, *, low_open: bool = False):  # type: ignore[no-untyped-def]
+    """An argparse type accepting floats in [low, high] (or (low, high]) with a clear error."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        ok = (value > low if low_open else value >= low) and value <= high
+        if not ok:
+            bracket = "(" if low_open else "["
+            raise argparse.ArgumentTypeError(
+                f"{name} must be in {bracket}{low:g}, {high:g}], got {value:g}"
+            )
+        return value
+
+    return parse
+
+
+def _cmd_threat(args: argparse.Namespace) -> int:
+    from assist.threat import ThreatParams
+    from service.threat_io import InputError, run_threat
+
+    params = ThreatParams(
+        delay_brake_s=args.delay_brake, delay_steer_s=args.delay_steer, cap_mps2=args.cap
+    )
+    start = time.perf_counter()
+    try:
+        n = run_threat(args.input, args.output, params=params, default_mu=args.mu)
+    except InputError as exc:
+        print(f"fleetsafe threat: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    elapsed = time.perf_counter() - start
+    print(
+        f"wrote {n} rows to {args.output} in {elapsed:.2f} s "
+        f"({n / max(elapsed, 1e-9):,.0f} rows/s)",
+        file=sys.stderr,
+    )
+    return EXIT_OK
+
+
+def _cmd_paper_numerical(args: argparse.Namespace) -> int:
+    from assist.avoidance import ActivationIndex, AvoidanceParams
+    from service.plots import numerical_study_figure
+    from service.studies.numerical import NumericalStudy, VehicleModel, run_numerical_study
+
+    factor = args.activation_factor
+    if factor is None:
+        factor = 1.0 if args.activation == "dca" else 0.95
+    study = NumericalStudy(
+        dt_s=args.dt,
+        vehicle_model=VehicleModel(args.vehicle_model),
+        avoidance=AvoidanceParams(
+            activation_index=ActivationIndex(args.activation), activation_factor=factor
+        ),
+    )
+    result = run_numerical_study(study)
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    result.timeseries.to_csv(out / "timeseries.csv", index=False, float_format="%.6g")
+    numerical_study_figure(result.timeseries, result.summary, out / "figure.png")
+    (out / "summary.json").write_text(json.dumps(result.summary, indent=2) + "\n")
+    if args.json:
+        print(json.dumps(result.summary, indent=2))
+    else:
+        _print_summary(result.summary, out)
+    return EXIT_OK
+
+
+def _print_summary(summary: dict[str, object], out: Path) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="Numerical study (two vehicles, automatic avoidance)")
+    table.add_column("quantity")
+    table.add_column("value", justify="right")
+    for key, value in summary.items():
+        shown = f"{value:.4g}" if isinstance(value, float) else str(value)
+        table.add_row(key, shown)
+    console = Console()
+    console.print(table)
+    console.print(f"wrote {out / 'timeseries.csv'}, {out / 'figure.png'}, {out / 'summary.json'}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the `fleetsafe` command."""
+    parser = argparse.ArgumentParser(
+        prog="fleetsafe",
+        description=(
+            "Traffic-level safety evaluation of a collision-avoidance assist: threat indices "
+            "(DCA/ODCA/PDCA, LACA), automatic brake-and-steer avoidance and haptic guidance. "
+            "Units are SI; lateral is left positive (see README)."
+        ),
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    threat = sub.add_parser(
+        "threat",
+        help="batch threat indices on recorded (ego, leader) pairs from a CSV file",
+        description=(
+            "Read one row per (ego, leader) state with columns xr, yr, vf, vp, af, ap, vry, ary, "
+            "apy, wf, wp (SI units; xr = x_ego_front - x_leader_rear < 0 while following; "
+            "relative quantities are ego minus leader; left positive) and optional mu, and write "
+            "the same rows with dca, odca, pdca, laca_right, laca_left, ttc, thw, "
+            "brake_insufficient and steer_feasible added. Infinite values are written as inf. "
+            "Bad input exits with code 2, naming the row and column, and writes nothing."
+        ),
+    )
+    threat.add_argument("--input", required=True, type=Path, help="input CSV of pairs")
+    threat.add_argument("--output", required=True, type=Path, help="output CSV")
+    threat.add_argument(
+        "--delay-brake",
+        type=_positive_float("--delay-brake", 0.0, 5.0),
+        default=DEFAULT_DELAY_S,
+        help="braking delay T_D,a used by DCA/ODCA/PDCA [s] (default %(default)s)",
+    )
+    threat.add_argument(
+        "--delay-steer",
+        type=_positive_float("--delay-steer", 0.0, 5.0),
+        default=DEFAULT_DELAY_S,
+        help="steering delay T_L,a used by LACA [s] (default %(default)s)",
+    )
+    threat.add_argument(
+        "--cap",
+        type=_positive_float("--cap", 0.0, 100.0, low_open=True),
+        default=DEFAULT_CAP_MPS2,
+        help="cap on reported DCA and |LACA| [m/s^2] (default %(default)s)",
+    )
+    threat.add_argument(
+        "--mu",
+        type=_positive_float("--mu", 0.0, 1.2, low_open=True),
+        default=0.8,
+        help="road friction for rows without a mu column, in (0, 1.2] (default %(default)s)",
+    )
+    threat.set_defaults(func=_cmd_threat)
+
+    paper = sub.add_parser("paper", help="reproduce the report's studies")
+    paper_sub = paper.add_subparsers(dest="study", required=True, metavar="STUDY")
+    num = paper_sub.add_parser(
+        "numerical",
+        help="the report's two-vehicle numerical study (no SUMO)",
+        description=(
+            "Two vehicles, no traffic: the leader brakes at 0.2 G then 0.6 G, the ego's driver "
+            "brakes at 0.5 G too late; the automatic avoidance steers around. Writes "
+            "DIR/timeseries.csv, DIR/figure.png and DIR/summary.json and prints the summary."
+        ),
+    )
+    num.add_argument("--out", type=Path, default=Path("out/numerical"), help="output folder")
+    num.add_argument(
+        "--vehicle-model",
+        choices=["bicycle", "point-mass"],
+        default="bicycle",
+        help="ego vehicle model (default %(default)s)",
+    )
+    num.add_argument(
+        "--activation",
+        choices=["dca", "odca"],
+        default="dca",
+        help="activation index: dca (> mu g, the numerical study) or odca (> 0.95 mu g, "
+        "the experiments); default %(default)s",
+    )
+    num.add_argument(
+        "--activation-factor",
+        type=_positive_float("--activation-factor", 0.1, 2.0),
+        default=None,
+        help="activation level as a fraction of mu g (default: 1.0 for dca, 0.95 for odca)",
+    )
+    num.add_argument(
+        "--dt",
+        type=_positive_float("--dt", 0.0005, 0.1),
+        default=0.01,
+        help="control step [s], in [0.0005, 0.1] (default %(default)s)",
+    )
+    num.add_argument("--json", action="store_true", help="print the summary as JSON")
+    num.set_defaults(func=_cmd_paper_numerical)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the `fleetsafe` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    code: int = args.func(args)
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

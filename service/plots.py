@@ -1,0 +1,77 @@
+"""Figures (matplotlib, Agg backend; imported lazily by the commands that plot)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+
+def numerical_study_figure(ts: pd.DataFrame, summary: dict[str, Any], path: Path) -> Path:
+    """The report's figure: positions, DCA, LACA and accelerations over time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    mu_g = summary["mu"] * 9.8
+    t = ts["time_s"]
+    fig, axes = plt.subplots(4, 1, figsize=(8, 10), sharex=True, constrained_layout=True)
+    ax = axes[0]
+    ax.plot(t, ts["xf_m"], label="ego x_f (front)")
+    ax.plot(t, ts["xp_m"], label="leader x_p (rear)")
+    ax.set_ylabel("x [m]")
+    ax2 = ax.twinx()
+    ax2.plot(t, ts["yf_m"], "--", color="tab:green", label="ego y_f")
+    ax2.plot(t, ts["yp_m"], "--", color="tab:red", label="leader y_p")
+    ax2.set_ylabel("y [m] (left +)")
+    lines = ax.get_legend_handles_labels()
+    lines2 = ax2.get_legend_handles_labels()
+    ax.legend(lines[0] + lines2[0], lines[1] + lines2[1], loc="upper left", fontsize=8)
+    ax.set_title(
+        f"Numerical study ({summary['vehicle_model']}, mu = {summary['mu']:g}, "
+        f"activation {summary['activation_rule']})"
+    )
+
+    ax = axes[1]
+    ax.plot(t, ts["dca_mps2"], label="DCA (= ODCA)")
+    ax.plot(t, ts["pdca_mps2"], label="PDCA")
+    ax.axhline(mu_g, color="k", lw=0.8, ls=":", label="mu g")
+    ax.set_ylabel("deceleration [m/s²]")
+    ax.legend(loc="upper left", fontsize=8)
+
+    ax = axes[2]
+    ax.plot(t, ts["laca_right_mps2"], label="LACA right")
+    ax.plot(t, ts["laca_left_mps2"], label="LACA left")
+    for sign in (1, -1):
+        ax.axhline(sign * mu_g, color="k", lw=0.8, ls=":")
+    ax.set_ylabel("lateral accel. [m/s²]")
+    ax.legend(loc="upper left", fontsize=8)
+
+    ax = axes[3]
+    ax.plot(t, ts["ax_mps2"], label="a_x ego")
+    ax.plot(t, ts["ay_mps2"], label="a_y ego")
+    ax.plot(t, ts["utilisation"], label="utilisation η [-]", color="tab:gray")
+    ax.set_ylabel("accel. [m/s²]")
+    ax.set_xlabel("time [s]")
+    ax.legend(loc="lower left", fontsize=8)
+
+    for a in axes:
+        if summary.get("activation_time_s") is not None:
+            a.axvline(summary["activation_time_s"], color="tab:red", lw=1.0, alpha=0.7)
+        if summary.get("pass_time_s") is not None:
+            a.axvline(summary["pass_time_s"], color="tab:purple", lw=1.0, ls="--", alpha=0.7)
+        a.grid(alpha=0.3)
+    axes[0].text(
+        0.99,
+        0.02,
+        "red: automatic activation, purple dashed: ego front passes leader rear",
+        transform=axes[0].transAxes,
+        ha="right",
+        fontsize=7,
+    )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

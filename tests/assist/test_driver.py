@@ -1,0 +1,113 @@
+"""Human driver model: seeded traits, reaction, braking, haptic cue, evasion."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from assist.constants import G_MPS2
+from assist.driver import (
+    DriverPopulation,
+    driver_state_init,
+    driver_step,
+    sample_drivers,
+)
+
+POP = DriverPopulation()
+
+
+def test_sampling_is_deterministic_per_seed():
+    a = sample_drivers(100, rng=np.random.default_rng(5))
+    b = sample_drivers(100, rng=np.random.default_rng(5))
+    c = sample_drivers(100, rng=np.random.default_rng(6))
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(a.reaction_time_s, c.reaction_time_s)
+
+
+def test_population_statistics_match_the_parameters():
+    t = sample_drivers(20_000, rng=np.random.default_rng(1))
+    np.testing.assert_allclose(np.median(t.reaction_time_s), POP.reaction_time_median_s, rtol=0.03)
+    assert t.reaction_time_s.min() >= POP.reaction_time_min_s
+    np.testing.assert_allclose(t.evades.mean(), POP.evasion_probability, atol=0.01)
+    np.testing.assert_allclose(t.compliant.mean(), POP.compliance_probability, atol=0.01)
+    np.testing.assert_allclose(t.haptic_reaction_s, t.reaction_time_s * POP.haptic_reaction_factor)
+
+
+def simulate(traits, *, torque=0.0, mu=0.8, seconds=4.0, dt=0.01, leader_brakes_at=0.5):
+    n = len(traits.reaction_time_s)
+    state = driver_state_init(n)
+    log = []
+    y = np.zeros(n)
+    vy = np.zeros(n)
+    for k in range(round(seconds / dt)):
+        t = k * dt
+        ap = -6.0 if t >= leader_brakes_at else 0.0
+        state, cmd = driver_step(
+            state,
+            traits,
+            t_s=t,
+            dt_s=dt,
+            leader_accel_mps2=np.full(n, ap),
+            ttc_s=np.full(n, np.inf),
+            guidance_torque_nm=np.full(n, torque if t >= leader_brakes_at else 0.0),
+            ax_nominal_mps2=np.zeros(n),
+            lateral_offset_m=y,
+            lateral_velocity_mps=vy,
+            mu=mu,
+        )
+        vy = vy + cmd.ay_intent_mps2 * dt
+        y = y + vy * dt
+        log.append((t, cmd.ax_mps2.copy(), cmd.responding.copy(), y.copy()))
+    return log
+
+
+def test_no_braking_before_the_reaction_time_then_braking_up_to_the_level():
+    traits = sample_drivers(50, rng=np.random.default_rng(2))
+    log = simulate(traits)
+    onset = 0.5
+    for t, ax, responding, _ in log:
+        before = t < onset + traits.reaction_time_s - 1e-9
+        assert np.all(ax[before] == 0.0)
+        assert not np.any(responding[before])
+    final = log[-1][1]
+    responded = onset + traits.reaction_time_s < log[-1][0] - 1.0
+    target = np.minimum(traits.brake_level_mps2, 0.8 * G_MPS2)
+    np.testing.assert_allclose(final[responded], -target[responded])
+
+
+def test_braking_never_exceeds_the_road_friction():
+    traits = sample_drivers(200, rng=np.random.default_rng(3))
+    log = simulate(traits, mu=0.3)
+    assert min(ax.min() for _, ax, _, _ in log) >= -0.3 * G_MPS2 - 1e-12
+
+
+def test_a_haptic_cue_makes_drivers_respond_earlier():
+    traits = sample_drivers(200, rng=np.random.default_rng(4))
+
+    def first_response(log):
+        times = np.full(len(traits.reaction_time_s), np.inf)
+        for t, _, responding, _ in reversed(log):
+            times[responding] = t
+        return times
+
+    plain = first_response(simulate(traits))
+    cued = first_response(simulate(traits, torque=3.0))
+    assert np.all(cued <= plain)
+    assert np.mean(cued < plain) > 0.9
+
+
+def test_evading_drivers_move_about_one_lane_and_others_stay():
+    traits = sample_drivers(100, rng=np.random.default_rng(8))
+    log = simulate(traits, seconds=12.0)
+    y = log[-1][3]
+    ev = traits.evades
+    assert ev.any() and (~ev).any()
+    np.testing.assert_allclose(np.abs(y[ev]), POP.lane_width_m, atol=0.5)
+    np.testing.assert_array_equal(np.sign(y[ev]), traits.evasion_side[ev])
+    assert np.all(y[~ev] == 0.0)
+
+
+def test_bad_population_is_refused():
+    with pytest.raises(ValueError, match="evasion_probability"):
+        DriverPopulation(evasion_probability=1.5)

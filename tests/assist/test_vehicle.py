@@ -1,0 +1,94 @@
+"""Vehicle models: steady-state gain, friction circle, no reversing, front-end geometry."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from assist.constants import G_MPS2
+from assist.vehicle import (
+    PointMassState,
+    VehicleParams,
+    bicycle_from_front,
+    bicycle_step,
+    front_lateral_velocity,
+    front_position,
+    point_mass_step,
+    steer_for_lateral_accel,
+    steering_wheel_gain,
+    wheel_gain,
+)
+
+VEH = VehicleParams()
+
+
+def run_constant_steer(speed, delta, mu=1.2, seconds=8.0, dt=0.01):
+    st = bicycle_from_front(np.zeros(len(speed)), 0.0, speed, VEH)
+    for _ in range(round(seconds / dt)):
+        st = bicycle_step(st, 0.0, delta, mu, dt, VEH)
+    return st
+
+
+def test_simulated_steady_state_matches_the_analytic_gain():
+    speeds = np.array([10.0, 20.0, 30.0])
+    delta = np.full(3, 0.01)  # small front wheel angle [rad]: linear range
+    st = run_constant_steer(speeds, delta)
+    # Speed is held (ax = 0), so the steady state is the linear one.
+    np.testing.assert_allclose(st.ay_mps2, wheel_gain(speeds, VEH) * delta, rtol=2e-3)
+    np.testing.assert_allclose(st.vx_mps * st.r_radps, st.ay_mps2, rtol=2e-3)
+
+
+def test_steering_wheel_gain_formula():
+    v = 20.0
+    a = VEH.stability_factor_s2pm2
+    assert a > 0.0  # the default car understeers
+    expected = v**2 / ((1.0 + a * v**2) * VEH.wheelbase_m * VEH.steering_ratio)
+    np.testing.assert_allclose(steering_wheel_gain(v, VEH), expected)
+
+
+def test_tyre_forces_respect_the_friction_circle():
+    # A violent steering input at speed on a slippery road: the lateral acceleration the tyres
+    # can deliver is bounded by mu g, with or without braking.
+    mu = 0.3
+    st = bicycle_from_front(np.zeros(2), 0.0, np.array([25.0, 25.0]), VEH)
+    worst = 0.0
+    for _ in range(150):
+        st = bicycle_step(st, np.array([0.0, -0.25 * G_MPS2]), 0.3, mu, 0.01, VEH)
+        worst = max(worst, float(np.max(np.hypot(st.ay_mps2, st.ax_mps2))))
+    assert worst <= mu * G_MPS2 * (1 + 1e-9)
+
+
+def test_tracking_a_lateral_acceleration_through_the_steering():
+    st = bicycle_from_front(np.zeros(1), 0.0, np.array([20.0]), VEH)
+    for _ in range(200):
+        delta = steer_for_lateral_accel(st, -2.0, VEH)
+        st = bicycle_step(st, 0.0, delta, 0.8, 0.01, VEH)
+    np.testing.assert_allclose(st.ay_mps2, -2.0, atol=0.02)
+
+
+def test_braking_vehicles_stop_and_stay_stopped():
+    st = bicycle_from_front(np.zeros(1), 0.0, np.array([5.0]), VEH)
+    for _ in range(300):
+        st = bicycle_step(st, -6.0, 0.0, 0.8, 0.01, VEH)
+    assert st.vx_mps[0] == 0.0
+    x_stop = front_position(st, VEH)[0][0]
+    np.testing.assert_allclose(x_stop, 25.0 / (2 * 6.0), atol=0.05)
+    pm = PointMassState(*(np.zeros(1) for _ in range(6)))._replace(vx_mps=np.array([5.0]))
+    for _ in range(300):
+        pm = point_mass_step(pm, -6.0, 0.0, 0.8, 0.01)
+    assert pm.vx_mps[0] == 0.0
+    np.testing.assert_allclose(pm.x_m[0], 25.0 / 12.0, rtol=1e-12)
+
+
+def test_front_end_geometry():
+    st = bicycle_from_front(np.array([10.0]), np.array([1.0]), np.array([15.0]), VEH, psi_rad=0.1)
+    x, y = front_position(st, VEH)
+    np.testing.assert_allclose([x[0], y[0]], [10.0, 1.0])
+    # A yawed car moving straight along its heading: the front moves laterally at v sin(psi).
+    np.testing.assert_allclose(front_lateral_velocity(st, VEH), 15.0 * np.sin(0.1))
+
+
+def test_low_speed_is_finite():
+    st = bicycle_from_front(np.zeros(1), 0.0, np.array([0.5]), VEH)
+    for _ in range(100):
+        st = bicycle_step(st, -1.0, 0.4, 0.8, 0.01, VEH)
+    assert np.all(np.isfinite(np.concatenate(st)))

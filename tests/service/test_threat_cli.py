@@ -1,0 +1,98 @@
+"""`fleetsafe threat`: CSV in, indices out, bad input refused without partial output."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from assist.threat import ThreatParams, compute_threat
+from service.bench_threat import random_pairs
+from service.threat_io import REQUIRED_COLUMNS
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "service.cli", "threat", *args], capture_output=True, text=True
+    )
+
+
+def test_round_trip_adds_the_indices(tmp_path: Path):
+    pairs = random_pairs(2000, seed=11)
+    pairs["mu"] = np.where(np.arange(len(pairs)) % 2 == 0, 0.3, 1.0)
+    src, dst = tmp_path / "pairs.csv", tmp_path / "metrics.csv"
+    pairs.to_csv(src, index=False)
+    proc = run_cli("--input", str(src), "--output", str(dst), "--delay-brake", "0.2")
+    assert proc.returncode == 0, proc.stderr
+    out = pd.read_csv(dst)
+    assert list(out.columns[: len(pairs.columns)]) == list(pairs.columns)
+    expected = compute_threat(
+        *(pairs[c].to_numpy() for c in REQUIRED_COLUMNS), ThreatParams(delay_brake_s=0.2)
+    )
+    for name in ("dca", "odca", "pdca", "laca_right", "laca_left", "ttc", "thw"):
+        np.testing.assert_allclose(out[name], getattr(expected, name), rtol=1e-12)
+    # mu enters only the flags: the same ODCA is insufficient on ice and fine on dry asphalt.
+    lim = pairs["mu"] * 9.8
+    np.testing.assert_array_equal(out["brake_insufficient"], expected.odca > lim)
+
+
+def test_infinite_values_are_written_as_inf(tmp_path: Path):
+    row = dict(xr=-20, yr=0, vf=10, vp=15, af=0, ap=0, vry=0, ary=0, apy=0, wf=1.8, wp=1.8)
+    src, dst = tmp_path / "p.csv", tmp_path / "m.csv"
+    pd.DataFrame([row]).to_csv(src, index=False)
+    assert run_cli("--input", str(src), "--output", str(dst)).returncode == 0
+    text = dst.read_text()
+    header, values = text.strip().splitlines()
+    cells = dict(zip(header.split(","), values.split(","), strict=True))
+    assert cells["ttc"] == "inf"  # the leader is faster: no collision course
+
+
+@pytest.mark.parametrize(
+    ("mutate", "expected"),
+    [
+        (lambda df: df.drop(columns=["vry"]), "missing column(s) vry"),
+        (lambda df: df.assign(vf=df["vf"].astype(object).where(df.index != 3, "fast")), "row 4"),
+        (lambda df: df.assign(wp=df["wp"].where(df.index != 7, -1.8)), "row 8"),
+        (lambda df: df.assign(vp=df["vp"].where(df.index != 0, -3.0)), "column 'vp'"),
+        (lambda df: df.assign(mu=np.where(df.index == 2, 3.0, 0.8)), "mu must be in (0, 1.2]"),
+        (lambda df: df.assign(ap=df["ap"].where(df.index != 5, np.nan)), "empty value"),
+    ],
+)
+def test_bad_input_exits_2_names_row_and_column_and_writes_nothing(tmp_path, mutate, expected):
+    src, dst = tmp_path / "pairs.csv", tmp_path / "metrics.csv"
+    mutate(random_pairs(10, seed=1)).to_csv(src, index=False)
+    proc = run_cli("--input", str(src), "--output", str(dst))
+    assert proc.returncode == 2
+    assert expected in proc.stderr
+    assert not dst.exists()
+    assert list(tmp_path.iterdir()) == [src]  # no temporary file left behind either
+
+
+def test_non_numeric_cell_names_its_column(tmp_path):
+    src, dst = tmp_path / "pairs.csv", tmp_path / "metrics.csv"
+    df = random_pairs(5, seed=2).astype(object)
+    df.loc[2, "vf"] = "fast"
+    df.to_csv(src, index=False)
+    proc = run_cli("--input", str(src), "--output", str(dst))
+    assert proc.returncode == 2
+    assert "row 3 (line 4), column 'vf': 'fast' is not a finite number" in proc.stderr
+
+
+def test_existing_output_is_untouched_on_bad_input(tmp_path):
+    src, dst = tmp_path / "pairs.csv", tmp_path / "metrics.csv"
+    dst.write_text("precious\n")
+    random_pairs(5).drop(columns=["wf"]).to_csv(src, index=False)
+    assert run_cli("--input", str(src), "--output", str(dst)).returncode == 2
+    assert dst.read_text() == "precious\n"
+
+
+def test_bad_option_values_are_refused_with_the_range(tmp_path):
+    proc = run_cli("--input", "x.csv", "--output", "y.csv", "--mu", "3")
+    assert proc.returncode == 2
+    assert "--mu must be in (0, 1.2]" in proc.stderr
+    proc = run_cli("--input", str(tmp_path / "none.csv"), "--output", str(tmp_path / "o.csv"))
+    assert proc.returncode == 2 and "no such input file" in proc.stderr
