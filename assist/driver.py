@@ -51,23 +51,26 @@ from assist.constants import G_MPS2
 class DriverPopulation:
     """Distribution of human driver traits (defaults: the calibrated population)."""
 
-    reaction_time_median_s: float = 1.0
-    """Median visual brake reaction time [s]."""
-    reaction_time_log_sd: float = 0.35
+    reaction_time_median_s: float = 1.63
+    """Median visual brake reaction time to a surprise braking leader [s]."""
+    reaction_time_log_sd: float = 0.175
     """Standard deviation of log reaction time [-]."""
     reaction_time_min_s: float = 0.4
     """Shortest reaction time drawn [s]."""
     haptic_reaction_factor: float = 0.7
     """Reaction to a haptic cue relative to the visual reaction [-]."""
-    brake_level_mean_mps2: float = 6.5
+    practice_factor_per_trial: float = 0.925
+    """Reaction time multiplier per earlier trial of the same driver in a study [-]
+    (expectancy: a driver who has met a braking leader before responds faster)."""
+    brake_level_mean_mps2: float = 7.5
     """Mean chosen brake deceleration [m/s^2] (the road limits it to mu g)."""
-    brake_level_sd_mps2: float = 1.5
+    brake_level_sd_mps2: float = 1.0
     """Standard deviation of the chosen brake deceleration [m/s^2]."""
     brake_level_min_mps2: float = 2.0
     """Weakest chosen brake deceleration [m/s^2]."""
     brake_jerk_mps3: float = 20.0
     """Rate at which the brake builds up [m/s^3]."""
-    evasion_probability: float = 0.25
+    evasion_probability: float = 0.1
     """Share of drivers who also steer away [-]."""
     evasion_lat_accel_mean_mps2: float = 3.0
     """Mean largest lateral acceleration of an evasion [m/s^2]."""
@@ -96,6 +99,7 @@ class DriverPopulation:
             "reaction_time_log_sd": 0.0 <= self.reaction_time_log_sd <= 2.0,
             "reaction_time_min_s": 0.0 <= self.reaction_time_min_s <= 5.0,
             "haptic_reaction_factor": 0.0 < self.haptic_reaction_factor <= 2.0,
+            "practice_factor_per_trial": 0.1 <= self.practice_factor_per_trial <= 1.5,
             "brake_level_mean_mps2": 0.0 < self.brake_level_mean_mps2 <= 15.0,
             "brake_level_sd_mps2": self.brake_level_sd_mps2 >= 0.0,
             "brake_jerk_mps3": self.brake_jerk_mps3 > 0.0,
@@ -128,13 +132,19 @@ def sample_drivers(
     population: DriverPopulation = DriverPopulation(),
     *,
     rng: np.random.Generator,
+    trial: int = 0,
 ) -> DriverTraits:
-    """Draw n drivers from the population (deterministic for a seeded generator)."""
+    """Draw n drivers from the population (deterministic for a seeded generator).
+
+    ``trial`` is how many braking events of the same study each driver has met before; it
+    shortens the reaction time by ``practice_factor_per_trial`` per earlier trial.
+    """
     p = population
     rt = np.maximum(
         p.reaction_time_median_s * np.exp(p.reaction_time_log_sd * rng.standard_normal(n)),
         p.reaction_time_min_s,
     )
+    rt = rt * p.practice_factor_per_trial**trial
     brake = np.maximum(
         rng.normal(p.brake_level_mean_mps2, p.brake_level_sd_mps2, n), p.brake_level_min_mps2
     )

@@ -260,8 +260,11 @@ def bicycle_step(
         ay_dyn = (fyf + fyr) / m
         vy_dot = ay_dyn - v_safe * r
         r_dot = (lf * fyf - lr * fyr) / iz
-        # Kinematic single track at low speed: yaw rate follows the steering directly.
+        # Kinematic single track at low speed: yaw rate follows the steering directly, with
+        # the lateral acceleration vx r kept inside what the friction circle leaves.
+        ay_room = np.sqrt(np.maximum(limit * limit - ax * ax, 0.0))
         r_kin = vx * np.tan(delta) / wb
+        r_kin = np.clip(r_kin, -ay_room / np.maximum(vx, 1e-3), ay_room / np.maximum(vx, 1e-3))
         vy_new = np.where(dynamic, vy + h * vy_dot, r_kin * lr)
         r_new = np.where(dynamic, r + h * r_dot, r_kin)
         ay = np.where(dynamic, ay_dyn, vx * r_kin)

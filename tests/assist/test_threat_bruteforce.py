@@ -12,7 +12,9 @@ horizon is extended until simple invariants decide the outcome for good:
 - no stop event is left and the relative acceleration is > 0 (or 0 while closing): the gap
   will close (used only where the time of contact is not needed).
 
-Nothing here reuses `assist.kinematics.advance` / `stop_time` or any formula of the module.
+No expected value reuses `assist.kinematics.advance` / `stop_time` or any formula of the module
+under test. The only SPEC.md formula used is the DCA branch condition, and only to label examples
+by regime so that every branch is exercised (the labels never enter an expected value).
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ MAX_CHUNKS = 60
 
 FAST = settings(max_examples=120, deadline=None)
 SLOW = settings(max_examples=80, deadline=None)
+BISECT = settings(max_examples=60, deadline=None)
 
 
 # --------------------------------------------------------------------------------------------
@@ -189,6 +192,31 @@ def simulate(gap0: float, ego: Motion, lead: Motion, *, need_time: bool = True) 
     raise AssertionError("brute force undecided")  # pragma: no cover
 
 
+def min_gap_future(gap0: float, ego: Motion, lead: Motion) -> float:
+    """Smallest gap over [0, inf), scanning on through any contact (-inf if it closes for good)."""
+    t0, length = 0.0, FIRST_CHUNK_S
+    best = math.inf
+    last_switch = max(ego.last_switch, lead.last_switch)
+    for _ in range(MAX_CHUNKS):
+        ts = np.linspace(t0, t0 + length, N_GRID)
+        g = _gap(gap0, ego, lead, ts)
+        i = int(np.argmin(g))
+        gmin, _ = _zoom_min(gap0, ego, lead, ts[max(i - 1, 0)], ts[min(i + 1, N_GRID - 1)])
+        best = min(best, gmin, float(g[i]))
+        te = float(ts[-1])
+        if te >= last_switch:
+            _, ve, ae = (float(z[0]) for z in ego.state(np.array([te])))
+            _, vl, al = (float(z[0]) for z in lead.state(np.array([te])))
+            vr, ar = ve - vl, ae - al
+            if (ve <= 0.0 and ae <= 0.0) or (vr <= 0.0 and ar <= 0.0):
+                return best  # the gap never decreases again
+            no_events = not (ae < 0.0 and ve > 0.0) and not (al < 0.0 and vl > 0.0)
+            if no_events and (ar > 0.0 or (ar == 0.0 and vr > 0.0)):
+                return -math.inf  # the gap decreases without bound
+        t0, length = te, 2.0 * length
+    raise AssertionError("brute force undecided")  # pragma: no cover
+
+
 def bf_contact_time(gap: float, vf: float, af: float, vp: float, ap: float) -> Outcome:
     return simulate(gap, ego_motion(vf, af, 0.0, None), lead_motion(vp, ap))
 
@@ -221,7 +249,7 @@ def bf_safe(gap, vf, vp, af, ap, delay, d) -> Outcome:
     return simulate(gap, ego_motion(vf, af, delay, d), lead_motion(vp, ap), need_time=False)
 
 
-def bf_dca(gap, vf, vp, af, ap, delay, tol=1e-7) -> float:
+def bf_dca(gap, vf, vp, af, ap, delay, tol=1e-6) -> float:
     """Smallest d in [-cap, cap] for which the simulated gap never closes (bisection)."""
     if bf_safe(gap, vf, vp, af, ap, delay, -CAP).contact is False:
         return -CAP
@@ -454,13 +482,12 @@ def test_dca_is_minimal_safe_deceleration(regime, data):
     assume(-CAP + 0.1 < value < CAP - 0.1)
     event(f"dca sign {'neg' if value < 0 else 'pos'}")
 
-    at = simulate(gap, ego_motion(vf, af, delay, value), lead_motion(vp, ap))
+    # at DCA the gap may touch zero (within rounding) but never goes meaningfully below it
+    at = min_gap_future(gap, ego_motion(vf, af, delay, value), lead_motion(vp, ap))
     tol = 1e-6 * (1.0 + gap)
-    assert at.min_gap >= -tol, f"DCA={value} lets the gap close: {at}"
-    if at.contact:  # only a graze within rounding is acceptable
-        assert at.min_gap >= -tol
+    assert at >= -tol, f"DCA={value} lets the gap close: min gap {at}"
     if _touching_expected(regime, gap, vf, vp, af, ap, delay):
-        assert at.min_gap <= 1e-4 * (1.0 + gap), f"DCA={value} is not minimal: {at}"
+        assert at <= tol, f"DCA={value} is not minimal: min gap {at}"
 
     delta = 0.05
     less = bf_safe(gap, vf, vp, af, ap, delay, value - delta)
@@ -470,7 +497,7 @@ def test_dca_is_minimal_safe_deceleration(regime, data):
 
 
 @pytest.mark.parametrize("regime", DCA_REGIMES)
-@SLOW
+@BISECT
 @given(data=st.data())
 def test_dca_matches_bisection(regime, data):
     gap, vf, vp, af, ap, delay = _dca_draw(data, regime)

@@ -1,0 +1,1045 @@
+"""Traffic runs: SUMO traffic in which equipped vehicles run the assist every step.
+
+One run = one libsumo simulation of a scenario at a penetration rate, road friction mu, assist
+variant and seed. SUMO drives every vehicle except those in a *hazard event*:
+
+- the **hazard vehicle** brakes hard (scripted level and duration, optional sideways motion);
+- its **responders**, the follower chain behind it in its lane (up to ``hazard.responders``
+  within ``hazard.max_follower_gap_m``), are driven by the human driver model of
+  `assist.driver`, with SUMO's safety checks lifted (speed mode 0) so they can collide as real
+  drivers do. An equipped responder's driver feels the guidance torque (variant ``guided``) and
+  the automatic avoidance overrides them when it activates (``auto`` and ``guided``).
+
+Controlled vehicles are integrated by fleetsafe with the bicycle model in a road frame fixed at
+the event's start (origin at the hazard vehicle, u along its heading, n to its left) and placed
+in SUMO with moveToXY every step; lane assignment follows their lateral position. When the event
+ends they are handed back to SUMO.
+
+Every equipped vehicle computes its threat indices every step against its lane leader
+(vectorised over all equipped vehicles); SUMO-driven vehicles are collision-free by construction,
+so only event participants can be endangered or saved, and only they are actuated.
+
+Collisions are overlaps of the oriented-rectangle footprints of a controlled vehicle and any
+other vehicle (partial lateral overlap included), classified rear-end (first contact mostly
+front to rear) or side-swipe, and secondary when not between the hazard vehicle and its first
+responder. Collided vehicles are recorded and removed; the run goes on.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from assist.avoidance import AvoidanceParams, Side, avoidance_step
+from assist.constants import G_MPS2
+from assist.driver import (
+    DriverPopulation,
+    DriverState,
+    DriverTraits,
+    driver_state_init,
+    driver_step,
+    sample_drivers,
+    steering_interaction,
+)
+from assist.friction import utilisation, workload
+from assist.geometry import footprints_overlap
+from assist.guidance import (
+    CooperationState,
+    GuidanceParams,
+    conflict_gain,
+    cooperation_state,
+    guidance_active,
+    guidance_torque,
+)
+from assist.threat import ThreatParams, compute_threat
+from assist.vehicle import (
+    BicycleState,
+    VehicleParams,
+    bicycle_step,
+    front_lateral_velocity,
+    front_position,
+    steer_for_lateral_accel,
+    steering_wheel_gain,
+)
+from service.scenario import PairPattern, Scenario, write_route_file
+from service.sumo_adapter import SumoSim, VehicleArrays
+
+ROLE_HAZARD = 0
+ROLE_RESPONDER = 1
+LATERAL_PATH_MARGIN_M = 0.3
+"""Extra lateral clearance within which a vehicle ahead counts as being in the ego's path [m]."""
+ADJACENT_BEHIND_M = 10.0
+"""How far behind the ego's rear a vehicle in the target lane still blocks that side [m]."""
+STOPPED_MPS = 0.1
+"""Speed below which a vehicle counts as stopped [m/s]."""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything that defines one run (deterministic: same config, same result)."""
+
+    scenario: Scenario
+    penetration_rate: float
+    mu: float
+    variant: str
+    seed: int
+    pattern: PairPattern | None = None
+    """For pair studies: the leader braking pattern of this run."""
+    gui: bool = False
+    threat: ThreatParams = field(default_factory=ThreatParams)
+    avoidance: AvoidanceParams = field(default_factory=AvoidanceParams.experiments)
+    guidance: GuidanceParams = field(default_factory=GuidanceParams)
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.penetration_rate <= 1.0:
+            raise ValueError(f"penetration_rate must be in [0, 1], got {self.penetration_rate}")
+        if not 0.0 < self.mu <= 1.2:
+            raise ValueError(f"mu must be in (0, 1.2], got {self.mu}")
+        if self.variant not in ("off", "auto", "guided"):
+            raise ValueError(f"variant must be one of off, auto, guided; got {self.variant!r}")
+        if not 0 <= self.seed <= 2**31 - 1:
+            raise ValueError(f"seed must be in [0, 2147483647], got {self.seed}")
+        if self.scenario.pair_study is not None and self.pattern is None:
+            raise ValueError("a pair-study scenario needs a pattern")
+
+
+@dataclass
+class RunResult:
+    """Summary, per-responder event rows, collision rows and SUMO's own collision reports."""
+
+    summary: dict[str, Any]
+    events: pd.DataFrame
+    collisions: pd.DataFrame
+    sumo_collisions: pd.DataFrame
+
+
+class _Table:
+    """Struct-of-arrays of the controlled vehicles (few: event participants only)."""
+
+    def __init__(self) -> None:
+        self.cols: dict[str, np.ndarray] = {}
+        self.vid: list[str] = []
+
+    def __len__(self) -> int:
+        return len(self.vid)
+
+    def append(self, vids: list[str], cols: dict[str, np.ndarray]) -> None:
+        if not self.cols:
+            self.cols = {k: np.asarray(v).copy() for k, v in cols.items()}
+        else:
+            for k in self.cols:
+                self.cols[k] = np.concatenate([self.cols[k], np.asarray(cols[k])])
+        self.vid.extend(vids)
+
+    def keep(self, mask: np.ndarray) -> None:
+        self.cols = {k: v[mask] for k, v in self.cols.items()}
+        self.vid = [v for v, m in zip(self.vid, mask, strict=True) if m]
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        return self.cols[key]
+
+    def __setitem__(self, key: str, value: np.ndarray) -> None:
+        self.cols[key] = np.asarray(value)
+
+    def bicycle(self) -> BicycleState:
+        return BicycleState(*(self.cols["b_" + f] for f in BicycleState._fields))
+
+    def set_bicycle(self, st: BicycleState) -> None:
+        for f, v in zip(BicycleState._fields, st, strict=True):
+            self.cols["b_" + f] = v
+
+    def traits(self) -> DriverTraits:
+        return DriverTraits(*(self.cols["t_" + f] for f in DriverTraits._fields))
+
+    def driver_state(self) -> DriverState:
+        return DriverState(*(self.cols["d_" + f] for f in DriverState._fields))
+
+    def set_driver_state(self, st: DriverState) -> None:
+        for f, v in zip(DriverState._fields, st, strict=True):
+            self.cols["d_" + f] = v
+
+
+@dataclass
+class _Event:
+    event_id: int
+    t_start_s: float
+    hazard_vid: str
+    responders: list[str]
+    pattern: str
+    collisions: int = 0
+
+
+class TrafficRun:
+    """One run; call `run()` once."""
+
+    def __init__(self, cfg: RunConfig) -> None:
+        self.cfg = cfg
+        s = cfg.scenario
+        self.dt = s.step_length_s
+        self.pop: DriverPopulation = s.driver_population()
+        ss = np.random.SeedSequence(cfg.seed)
+        streams = ss.spawn(4)
+        self.rng_equip = np.random.default_rng(streams[0])
+        self.rng_hazard = np.random.default_rng(streams[1])
+        self.rng_driver = np.random.default_rng(streams[2])
+        self.rng_pattern = np.random.default_rng(streams[3])
+        self.equipped: dict[str, bool] = {}
+        self.ctl = _Table()
+        self.events: list[_Event] = []
+        self.rows: list[dict[str, Any]] = []
+        self.collisions: list[dict[str, Any]] = []
+        self.removed: set[str] = set()
+        self.ctl_head = 0
+        self.window_steps = max(1, round(cfg.guidance.window_s / self.dt))
+        self.stats = {
+            "vehicle_km": 0.0,
+            "odca_max_mps2": 0.0,
+            "laca_max_mps2": 0.0,
+            "monitored_steps": 0,
+        }
+        self.ttc_hist = np.zeros(201, dtype=np.int64)  # 0.05 s bins over [0, 10) s, + overflow
+        self.step_count = 0
+        self.wall_s = 0.0
+        self.sumo_collisions: list[dict[str, Any]] = []
+        ps = s.pair_study
+        # Position of this run's pattern in its study's trial order (expectancy).
+        self.trial = ps.patterns.index(cfg.pattern) if ps is not None and cfg.pattern else 0
+
+    # ------------------------------------------------------------------ run
+    def run(self) -> RunResult:
+        cfg, s = self.cfg, self.cfg.scenario
+
+        t0 = time.perf_counter()
+        ps = s.pair_study
+        if ps is None:
+            batches = [(0, 0)]
+        else:
+            per = max(1, int((self._road_length_m() - 300.0) // ps.pair_spacing_m))
+            batches = [(b, min(per, ps.drivers - b)) for b in range(0, ps.drivers, per)]
+        with tempfile.TemporaryDirectory(prefix="fleetsafe-run-") as tmp:
+            routes = write_route_file(s, Path(tmp) / "routes.rou.xml", mu=cfg.mu)
+            for first, count in batches:
+                self._simulate(routes, first, count)
+        self.wall_s = time.perf_counter() - t0
+        return self._result()
+
+    def _road_length_m(self) -> float:
+        import sumolib
+
+        from sumo_nets import network_path
+
+        net = sumolib.net.readNet(str(network_path(self.cfg.scenario.network)))
+        return float(net.getEdge("main").getLength())
+
+    def _simulate(self, routes: Path, first_pair: int, n_pairs: int) -> None:
+        """One SUMO simulation: the whole run, or one batch of a pair study."""
+        from sumo_nets import network_path
+
+        s = self.cfg.scenario
+        sim = SumoSim(
+            net_file=network_path(s.network),
+            route_file=routes,
+            step_length_s=self.dt,
+            seed=self.cfg.seed,
+            end_s=s.duration_s,
+            gui=self.cfg.gui,
+        )
+        try:
+            self.sim = sim
+            if s.pair_study is not None:
+                self._insert_pairs(first_pair, n_pairs)
+            n_steps = round(s.duration_s / self.dt)
+            for _ in range(n_steps):
+                sim.step()
+                self._step(sim.read())
+                self.step_count += 1
+                if s.pair_study is not None and not self.events_active():
+                    break
+            self._end_all_events()
+            # Consume pending moveToXY commands: libsumo keeps them across simulations.
+            sim.step()
+        finally:
+            sim.close()
+        self.sumo_collisions.extend(sim.sumo_collisions)
+
+    def events_active(self) -> bool:
+        return len(self.ctl) > 0
+
+    # ------------------------------------------------------------------ one step
+    def _step(self, arr: VehicleArrays) -> None:
+        t = self.sim.time_s
+        self._assign_equipment(arr)
+        self.stats["vehicle_km"] += float(arr.speed_mps.sum()) * self.dt / 1000.0
+        order, leader = self._lane_leaders(arr)
+        self._monitor(arr, leader)
+        if len(self.ctl):
+            index = {vid: i for i, vid in enumerate(arr.ids)}
+            self._drop_missing(index)
+            if len(self.ctl):
+                self._collisions(arr, index, t)
+                index = {vid: i for i, vid in enumerate(arr.ids)}
+            self._end_events(t)
+        self._start_random_hazards(arr, order, leader, t)
+        if len(self.ctl):
+            index = {vid: i for i, vid in enumerate(arr.ids)}
+            self._control(arr, index, t)
+
+    def _assign_equipment(self, arr: VehicleArrays) -> None:
+        p = self.cfg.penetration_rate
+        for vid in arr.ids:
+            if vid not in self.equipped:
+                self.equipped[vid] = bool(self.rng_equip.random() < p)
+
+    @staticmethod
+    def _lane_leaders(arr: VehicleArrays) -> tuple[np.ndarray, np.ndarray]:
+        """Sorted order by (lane, position) and each vehicle's same-lane leader index (-1)."""
+        n = arr.n
+        if n == 0:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        _, code = np.unique(np.asarray(arr.lane_id, dtype=object), return_inverse=True)
+        order = np.lexsort((arr.lane_pos_m, code))
+        leader = np.full(n, -1, dtype=np.int64)
+        same = code[order[1:]] == code[order[:-1]]
+        leader[order[:-1][same]] = order[1:][same]
+        return order, leader
+
+    def _monitor(self, arr: VehicleArrays, leader: np.ndarray) -> None:
+        """Threat indices of every equipped vehicle against its lane leader (statistics)."""
+        if arr.n == 0 or self.cfg.penetration_rate == 0.0:
+            return
+        eq = np.fromiter((self.equipped[v] for v in arr.ids), dtype=np.bool_, count=arr.n)
+        sel = np.flatnonzero(eq & (leader >= 0))
+        if sel.size == 0:
+            return
+        ld = leader[sel]
+        gap = arr.lane_pos_m[ld] - arr.length_m[ld] - arr.lane_pos_m[sel]
+        idx = compute_threat(
+            -gap,
+            arr.lat_lane_m[sel] - arr.lat_lane_m[ld],
+            arr.speed_mps[sel],
+            arr.speed_mps[ld],
+            arr.accel_mps2[sel],
+            arr.accel_mps2[ld],
+            0.0,
+            0.0,
+            0.0,
+            arr.width_m[sel],
+            arr.width_m[ld],
+            self.cfg.threat,
+        )
+        ok = gap > 0.0
+        if ok.any():
+            self.stats["odca_max_mps2"] = max(
+                self.stats["odca_max_mps2"], float(idx.odca[ok].max())
+            )
+            ttc = idx.ttc[ok]
+            bins = np.minimum((np.minimum(ttc, 1e3) / 0.05).astype(np.int64), 200)
+            self.ttc_hist += np.bincount(bins, minlength=201)
+            self.stats["monitored_steps"] += int(ok.sum())
+
+    # ------------------------------------------------------------------ hazards
+    def _start_random_hazards(
+        self, arr: VehicleArrays, order: np.ndarray, leader: np.ndarray, t: float
+    ) -> None:
+        hz = self.cfg.scenario.hazard
+        if arr.n == 0 or t < self.cfg.scenario.warmup_s:
+            times = []
+        else:
+            times = []
+        due = [ts for ts in hz.times_s if t - self.dt < ts <= t + 1e-9]
+        n_random = 0
+        if hz.rate_per_veh_h > 0.0 and t >= self.cfg.scenario.warmup_s and arr.n:
+            n_random = int(self.rng_hazard.poisson(hz.rate_per_veh_h * arr.n * self.dt / 3600.0))
+        for _ in range(len(due) + n_random + len(times)):
+            self._start_event(arr, order, leader, t)
+
+    def _start_event(
+        self, arr: VehicleArrays, order: np.ndarray, leader: np.ndarray, t: float
+    ) -> None:
+        hz = self.cfg.scenario.hazard
+        n = arr.n
+        follower = np.full(n, -1, dtype=np.int64)
+        has = leader >= 0
+        follower[leader[has]] = np.flatnonzero(has)
+        controlled = np.fromiter((v in self._ctl_set() for v in arr.ids), np.bool_, count=n)
+        internal = np.fromiter((e.startswith(":") for e in arr.edge_id), np.bool_, count=n)
+        f_ok = follower >= 0
+        gap = np.full(n, np.inf)
+        fi = follower[f_ok]
+        gap[f_ok] = arr.lane_pos_m[f_ok] - arr.length_m[f_ok] - arr.lane_pos_m[fi]
+        eligible = (
+            (arr.speed_mps >= hz.onset_speed_min_mps)
+            & ~controlled
+            & ~internal
+            & (gap <= hz.max_follower_gap_m)
+        )
+        if len(self.ctl):
+            hx = self.ctl["o_x"]
+            hy = self.ctl["o_y"]
+            d = np.hypot(arr.x_m[:, None] - hx[None, :], arr.y_m[:, None] - hy[None, :])
+            eligible &= d.min(axis=1) > hz.min_separation_m
+        cand = np.flatnonzero(eligible)
+        if cand.size == 0:
+            return
+        h = int(self.rng_hazard.choice(cand))
+        chain: list[int] = []
+        j = h
+        while len(chain) < hz.responders:
+            f = int(follower[j])
+            if f < 0 or controlled[f]:
+                break
+            g = arr.lane_pos_m[j] - arr.length_m[j] - arr.lane_pos_m[f]
+            if g > hz.max_follower_gap_m:
+                break
+            chain.append(f)
+            j = f
+        decel = max(0.5, float(self.rng_hazard.normal(hz.decel_mps2, hz.decel_sd_mps2)))
+        self._open_event(
+            arr,
+            h,
+            chain,
+            t_start=t,
+            brake_at=t,
+            decel=decel,
+            duration=hz.duration_s,
+            lat_amp=hz.lateral_amplitude_m,
+            lat_period=hz.lateral_period_s,
+            pattern="random",
+            timeout=hz.timeout_s,
+        )
+
+    def _ctl_set(self) -> set[str]:
+        return set(self.ctl.vid)
+
+    def _open_event(
+        self,
+        arr: VehicleArrays,
+        h: int,
+        chain: list[int],
+        *,
+        t_start: float,
+        brake_at: float,
+        decel: float,
+        duration: float,
+        lat_amp: float,
+        lat_period: float,
+        pattern: str,
+        timeout: float,
+        lat_phase_sign: float = 1.0,
+        speed_mps: float | None = None,
+    ) -> None:
+        """Take control of a hazard vehicle and its responders, in a shared road frame."""
+        cfg = self.cfg
+        members = [h, *chain]
+        k = len(members)
+        hx, hy = arr.heading()
+        ux, uy = float(hx[h]), float(hy[h])
+        ox, oy = float(arr.x_m[h]), float(arr.y_m[h])
+        idx = np.asarray(members)
+        rel_x, rel_y = arr.x_m[idx] - ox, arr.y_m[idx] - oy
+        s_front = rel_x * ux + rel_y * uy
+        d_front = -rel_x * uy + rel_y * ux
+        psi = np.arctan2(-hx[idx] * uy + hy[idx] * ux, hx[idx] * ux + hy[idx] * uy)
+        veh = cfg.vehicle
+        dcg = veh.cg_to_front_m
+        z = np.zeros(k)
+        ev = _Event(
+            event_id=len(self.events),
+            t_start_s=t_start,
+            hazard_vid=arr.ids[h],
+            responders=[arr.ids[i] for i in chain],
+            pattern=pattern,
+        )
+        self.events.append(ev)
+        traits = sample_drivers(k, self.pop, rng=self.rng_driver, trial=self.trial)
+        dstate = driver_state_init(k)
+        eq = np.array([self.equipped.get(arr.ids[i], False) for i in members])
+        eq[0] = False  # the hazard vehicle's own assist is not what is evaluated
+        cols: dict[str, np.ndarray] = {
+            "event": np.full(k, ev.event_id),
+            "role": np.array([ROLE_HAZARD] + [ROLE_RESPONDER] * (k - 1)),
+            "rank": np.arange(k),
+            "equipped": eq,
+            "o_x": np.full(k, ox),
+            "o_y": np.full(k, oy),
+            "u_x": np.full(k, ux),
+            "u_y": np.full(k, uy),
+            "length": arr.length_m[idx],
+            "width": arr.width_m[idx],
+            "d_start": d_front.copy(),
+            "t_start": np.full(k, t_start),
+            "timeout": np.full(k, timeout),
+            "brake_at": np.full(k, brake_at),
+            "decel": np.full(k, decel),
+            "duration": np.full(k, duration),
+            "lat_amp": np.full(k, lat_amp * lat_phase_sign),
+            "lat_period": np.full(k, lat_period),
+            "lane_w": np.array([self.sim.lane_width(arr.lane_id[i]) for i in members]),
+            "b_x_cg_m": s_front - dcg * np.cos(psi),
+            "b_y_cg_m": d_front - dcg * np.sin(psi),
+            "b_psi_rad": psi,
+            "b_vx_mps": arr.speed_mps[idx].copy() if speed_mps is None else np.full(k, speed_mps),
+            "b_vy_mps": z.copy(),
+            "b_r_radps": z.copy(),
+            "b_ax_mps2": z.copy(),
+            "b_ay_mps2": z.copy(),
+            "av_active": np.zeros(k, np.bool_),
+            "av_side": np.zeros(k, np.int8),
+            "gain": np.ones(k),
+            "pw_c": np.zeros((k, self.window_steps)),
+            "pw_das": np.zeros((k, self.window_steps)),
+            "guid_prev": np.zeros(k, np.bool_),
+            "vy_prev": z.copy(),
+            # measures
+            "m_min_gap": np.full(k, np.inf),
+            "m_min_ttc": np.full(k, np.inf),
+            "m_odca": np.zeros(k),
+            "m_pdca": np.zeros(k),
+            "m_laca": np.zeros(k),
+            "m_util_max": z.copy(),
+            "m_util_sum": z.copy(),
+            "m_work_max": z.copy(),
+            "m_work_sum": z.copy(),
+            "m_n": z.copy(),
+            "m_decel": z.copy(),
+            "m_lat": z.copy(),
+            "m_auto": z.copy(),
+            "m_guid": z.copy(),
+            "m_conflict": z.copy(),
+            "m_response_t": np.full(k, np.nan),
+            "m_collision": np.zeros(k, np.bool_),
+            "m_ctype": np.full(k, "", dtype=object),
+        }
+        for f in DriverTraits._fields:
+            cols["t_" + f] = getattr(traits, f)
+        for f in DriverState._fields:
+            cols["d_" + f] = getattr(dstate, f)
+        for vid in (arr.ids[i] for i in members):
+            self.sim.take_control(vid)
+        self.ctl.append([arr.ids[i] for i in members], cols)
+
+    def _insert_pairs(self, first: int, n: int) -> None:
+        """Pair studies: independent (leader, ego) pairs, controlled from the start."""
+        ps = self.cfg.scenario.pair_study
+        pat = self.cfg.pattern
+        assert ps is not None and pat is not None
+        vt = self.cfg.scenario.vehicle_types[0]
+        ids: list[tuple[str, str]] = []
+        for k in range(first, first + n):
+            ego_pos = 50.0 + (k - first) * ps.pair_spacing_m
+            lead_front = ego_pos + ps.time_headway_s * pat.speed_mps + vt.length_m
+            ego, lead = f"ego{k:03d}", f"lead{k:03d}"
+            for vid, pos in ((lead, lead_front), (ego, ego_pos)):
+                self.sim.add_vehicle(
+                    vid,
+                    route_edges=["main"],
+                    type_id=vt.id,
+                    lane=ps.lane_index,
+                    pos_m=pos,
+                    speed_mps=0.0,  # always insertable; fleetsafe sets the speed at once
+                )
+            ids.append((lead, ego))
+        self.sim.step()
+        arr = self.sim.read()
+        self._assign_equipment(arr)
+        index = {vid: i for i, vid in enumerate(arr.ids)}
+        n_lat = ps.random_lateral_patterns
+        for lead, ego in ids:
+            amp, period, sign = pat.lateral_amplitude_m, pat.lateral_period_s, 1.0
+            name = pat.name
+            if n_lat > 0:
+                which = int(self.rng_pattern.integers(n_lat))
+                rng = np.random.default_rng([self.cfg.seed, which])
+                amp = pat.lateral_amplitude_m * float(rng.uniform(0.5, 1.0))
+                period = pat.lateral_period_s * float(rng.uniform(0.7, 1.3))
+                sign = float(rng.choice([-1.0, 1.0]))
+                name = f"{pat.name}/steer{which + 1}"
+            self._open_event(
+                arr,
+                index[lead],
+                [index[ego]],
+                t_start=self.sim.time_s,
+                brake_at=ps.hazard_at_s,
+                decel=pat.decel_mps2,
+                duration=1e9,
+                lat_amp=amp,
+                lat_period=period,
+                lat_phase_sign=sign,
+                pattern=name,
+                timeout=self.cfg.scenario.duration_s,
+                speed_mps=pat.speed_mps,
+            )
+        self._control(arr, index, self.sim.time_s)
+
+    # ------------------------------------------------------------------ control
+    def _frame(self, arr: VehicleArrays) -> dict[str, np.ndarray]:
+        """All vehicles in every controlled vehicle's frame: arrays of shape (K, N)."""
+        c = self.ctl
+        hx, hy = arr.heading()
+        ux, uy = c["u_x"][:, None], c["u_y"][:, None]
+        rx = arr.x_m[None, :] - arr.length_m[None, :] * hx[None, :] - c["o_x"][:, None]
+        ry = arr.y_m[None, :] - arr.length_m[None, :] * hy[None, :] - c["o_y"][:, None]
+        fx = arr.x_m[None, :] - c["o_x"][:, None]
+        fy = arr.y_m[None, :] - c["o_y"][:, None]
+        return {
+            "s_rear": rx * ux + ry * uy,
+            "d_rear": -rx * uy + ry * ux,
+            "s_front": fx * ux + fy * uy,
+            "v_long": arr.speed_mps[None, :] * (hx[None, :] * ux + hy[None, :] * uy),
+            "v_lat": arr.speed_mps[None, :] * (-hx[None, :] * uy + hy[None, :] * ux),
+        }
+
+    def _control(self, arr: VehicleArrays, index: dict[str, int], t: float) -> None:
+        cfg, c, veh, dt = self.cfg, self.ctl, self.cfg.vehicle, self.dt
+        k = len(c)
+        me = np.array([index[v] for v in c.vid])
+        st = c.bicycle()
+        xf, yf = front_position(st, veh)
+        vlat = front_lateral_velocity(st, veh)
+        fr = self._frame(arr)
+        # Obstacle ahead in each controlled vehicle's path.
+        width_sum = c["width"][:, None] + arr.width_m[None, :]
+        dx = fr["s_rear"] - xf[:, None]
+        dy = yf[:, None] - fr["d_rear"]
+        in_path = (np.abs(dy) < 0.5 * width_sum + LATERAL_PATH_MARGIN_M) & (dx > -0.5)
+        in_path[np.arange(k), me] = False
+        dxm = np.where(in_path, dx, np.inf)
+        li = np.argmin(dxm, axis=1)
+        has_leader = np.isfinite(dxm[np.arange(k), li])
+        gap = np.where(has_leader, dxm[np.arange(k), li], np.inf)
+        # Leader quantities (controlled leaders report their model values).
+        ctl_pos = {v: i for i, v in enumerate(c.vid)}
+        lead_ids = [arr.ids[j] for j in li]
+        lead_ctl = np.array([ctl_pos.get(v, -1) for v in lead_ids])
+        lc = np.maximum(lead_ctl, 0)
+        vf_model = st.vx_mps * np.cos(st.psi_rad)
+        vp = np.where(lead_ctl >= 0, vf_model[lc], fr["v_long"][np.arange(k), li])
+        vpy = np.where(lead_ctl >= 0, vlat[np.maximum(lead_ctl, 0)], fr["v_lat"][np.arange(k), li])
+        ap = np.where(lead_ctl >= 0, st.ax_mps2[np.maximum(lead_ctl, 0)], arr.accel_mps2[li])
+        ay_front = (vlat - c["vy_prev"]) / dt
+        apy = np.where(lead_ctl >= 0, ay_front[np.maximum(lead_ctl, 0)], 0.0)
+        vf = st.vx_mps * np.cos(st.psi_rad)
+        idx = compute_threat(
+            np.where(has_leader, -gap, -1e3),
+            np.where(has_leader, yf - fr["d_rear"][np.arange(k), li], 0.0),
+            vf,
+            np.where(has_leader, vp, vf),
+            st.ax_mps2,
+            np.where(has_leader, ap, 0.0),
+            np.where(has_leader, vlat - vpy, 0.0),
+            np.where(has_leader, ay_front - apy, 0.0),
+            apy,
+            c["width"],
+            np.where(has_leader, arr.width_m[li], 1.8),
+            cfg.threat,
+        )
+        resp = c["role"] == ROLE_RESPONDER
+        mu = cfg.mu
+        lim = mu * G_MPS2
+        # Free space beside the ego: the side's lane exists and no other vehicle is there.
+        free_left, free_right = self._free_sides(arr, c, fr, me, li, has_leader, xf, yf, gap)
+        # Automatic avoidance.
+        acting = resp & c["equipped"] & (cfg.variant in ("auto", "guided"))
+        index_v = idx.odca if cfg.avoidance.activation_index.value == "odca" else idx.dca
+        cmd = avoidance_step(
+            active=c["av_active"] & acting,
+            side=c["av_side"],
+            index_mps2=np.where(acting, index_v, -np.inf),
+            laca_right_mps2=idx.laca_right,
+            laca_left_mps2=idx.laca_left,
+            xr_m=np.where(has_leader, -gap, 1.0),
+            mu=mu,
+            has_leader=has_leader,
+            free_right=free_right,
+            free_left=free_left,
+            params=cfg.avoidance,
+        )
+        auto = cmd.active & acting
+        # Haptic guidance (toward the feasible side with the smaller |LACA|).
+        guiding = resp & c["equipped"] & (cfg.variant == "guided") & has_leader & ~auto
+        g_on = guiding & guidance_active(idx.laca_right, idx.laca_left, idx.pdca, mu, cfg.guidance)
+        r_ok = free_right & (np.abs(idx.laca_right) <= np.abs(idx.laca_left))
+        target = np.where(r_ok | ~free_left, idx.laca_right, idx.laca_left)
+        g_on &= free_left | free_right
+        tau = guidance_torque(target, st.vx_mps, g_on, c["gain"], veh, cfg.guidance)
+        # Human drivers.
+        ttc = idx.ttc
+        dstate, dcmd = driver_step(
+            c.driver_state(),
+            c.traits(),
+            t_s=t,
+            dt_s=dt,
+            leader_accel_mps2=np.where(has_leader, ap, 0.0),
+            ttc_s=np.where(has_leader, ttc, np.inf),
+            guidance_torque_nm=tau,
+            ax_nominal_mps2=0.0,
+            lateral_offset_m=yf - c["d_start"],
+            lateral_velocity_mps=vlat,
+            mu=mu,
+            population=self.pop,
+        )
+        g_sw = steering_wheel_gain(np.maximum(st.vx_mps, 1.0), veh)
+        di = dcmd.ay_intent_mps2 / g_sw
+        delta_sw, tau_c = steering_interaction(
+            di, tau, c["t_arm_stiffness_nm_per_rad"], self.pop.steering_stiffness_nm_per_rad
+        )
+        delta_driver = delta_sw / veh.steering_ratio
+        # Scripted hazard vehicles.
+        braking = (t >= c["brake_at"]) & (t < c["brake_at"] + c["duration"])
+        ax_h = np.where(braking, -np.minimum(c["decel"], lim), 0.0)
+        phase = 2.0 * math.pi * np.maximum(t - c["brake_at"], 0.0) / c["lat_period"]
+        w = 2.0 * math.pi / c["lat_period"]
+        on = braking & (st.vx_mps > STOPPED_MPS)
+        d_ref = c["d_start"] + np.where(on, c["lat_amp"] * np.sin(phase), 0.0)
+        vd_ref = np.where(on, c["lat_amp"] * w * np.cos(phase), 0.0)
+        ay_ref = np.where(on, -c["lat_amp"] * w * w * np.sin(phase), 0.0)
+        ay_h = ay_ref + 4.0 * (d_ref - yf) + 4.0 * (vd_ref - vlat)
+        delta_h = steer_for_lateral_accel(st, ay_h, veh)
+        # Commands.
+        ax = np.where(resp, np.where(auto, cmd.ax_cmd_mps2, dcmd.ax_mps2), ax_h)
+        ax = np.maximum(ax, -lim)
+        delta = np.where(
+            resp,
+            np.where(auto, steer_for_lateral_accel(st, cmd.ay_cmd_mps2, veh), delta_driver),
+            delta_h,
+        )
+        new = bicycle_step(st, ax, delta, mu, dt, veh)
+        # Pseudo-work and conflict gain.
+        p_c = c["pw_c"].copy()
+        p_das = c["pw_das"].copy()
+        slot = self.ctl_head % self.window_steps
+        p_c[:, slot] = tau_c * vlat
+        p_das[:, slot] = tau * vlat
+        self.ctl_head += 1
+        w_c = p_c.sum(axis=1) * dt
+        w_das = p_das.sum(axis=1) * dt
+        coop = cooperation_state(w_c, w_das, cfg.guidance)
+        c["pw_c"], c["pw_das"] = p_c, p_das
+        c["gain"] = np.where(g_on, conflict_gain(w_c, w_das, cfg.guidance), 1.0)
+        # Measures (responders).
+        u = utilisation(st.ax_mps2, st.ay_mps2, mu)
+        wl = workload(st.ax_mps2, st.ay_mps2)
+        ahead = has_leader & (gap > 0.0)
+        c["m_min_gap"] = np.where(ahead, np.minimum(c["m_min_gap"], gap), c["m_min_gap"])
+        c["m_min_ttc"] = np.where(ahead, np.minimum(c["m_min_ttc"], ttc), c["m_min_ttc"])
+        c["m_odca"] = np.where(ahead, np.maximum(c["m_odca"], idx.odca), c["m_odca"])
+        c["m_pdca"] = np.where(ahead, np.maximum(c["m_pdca"], idx.pdca), c["m_pdca"])
+        chosen = np.minimum(np.abs(idx.laca_right), np.abs(idx.laca_left))
+        c["m_laca"] = np.where(ahead, np.maximum(c["m_laca"], chosen), c["m_laca"])
+        c["m_util_max"] = np.maximum(c["m_util_max"], u)
+        c["m_util_sum"] = c["m_util_sum"] + u
+        c["m_work_max"] = np.maximum(c["m_work_max"], wl)
+        c["m_work_sum"] = c["m_work_sum"] + wl
+        c["m_n"] = c["m_n"] + 1.0
+        c["m_decel"] = np.maximum(c["m_decel"], -st.ax_mps2)
+        c["m_lat"] = np.maximum(c["m_lat"], np.abs(st.ay_mps2))
+        c["m_auto"] = c["m_auto"] + (cmd.started & acting)
+        c["m_guid"] = c["m_guid"] + (g_on & ~c["guid_prev"])
+        c["m_conflict"] = c["m_conflict"] + (g_on & (coop == CooperationState.CONFLICT))
+        first = np.isnan(c["m_response_t"]) & dcmd.responding
+        c["m_response_t"] = np.where(first, t, c["m_response_t"])
+        self.stats["laca_max_mps2"] = max(
+            self.stats["laca_max_mps2"], float(np.max(np.where(ahead & resp, chosen, 0.0)))
+        )
+        c["guid_prev"] = g_on
+        c["vy_prev"] = vlat
+        c["av_active"] = cmd.active & acting
+        c["av_side"] = np.where(acting, cmd.side, Side.NONE).astype(np.int8)
+        c.set_driver_state(dstate)
+        c.set_bicycle(new)
+        self._place(arr, me, new)
+
+    def _free_sides(
+        self,
+        arr: VehicleArrays,
+        c: _Table,
+        fr: dict[str, np.ndarray],
+        me: np.ndarray,
+        li: np.ndarray,
+        has_leader: np.ndarray,
+        xf: np.ndarray,
+        yf: np.ndarray,
+        gap: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Whether each side has a lane and no vehicle in conflict in the space to move into.
+
+        A vehicle blocks a side when its rear-centre lateral offset from the ego lies between
+        0.3 m and one lane width plus the two half widths on that side, and its longitudinal
+        extent overlaps the stretch from ADJACENT_BEHIND_M behind the ego's rear to 5 m past the
+        obstacle's rear.
+        """
+        k = len(c)
+        lane_idx = arr.lane_index[me]
+        n_lanes = np.array([self.sim.lane_count(arr.edge_id[j]) for j in me])
+        ahead = np.where(has_leader, np.minimum(gap, 200.0), 50.0)
+        lo = xf - c["length"] - ADJACENT_BEHIND_M
+        hi = xf + ahead + 5.0
+        s_front = fr["s_front"]
+        s_rear = fr["s_rear"]
+        overlap_long = (s_front > lo[:, None]) & (s_rear < hi[:, None])
+        lat = fr["d_rear"] - yf[:, None]
+        band = c["lane_w"][:, None] + 0.5 * (c["width"][:, None] + arr.width_m[None, :])
+        mask_self = np.ones_like(overlap_long)
+        mask_self[np.arange(k), me] = False
+        mask_self[np.arange(k), li] &= ~has_leader
+        left_block = (overlap_long & mask_self & (lat > 0.3) & (lat < band)).any(axis=1)
+        right_block = (overlap_long & mask_self & (lat < -0.3) & (lat > -band)).any(axis=1)
+        return (lane_idx < n_lanes - 1) & ~left_block, (lane_idx > 0) & ~right_block
+
+    def _place(self, arr: VehicleArrays, me: np.ndarray, st: BicycleState) -> None:
+        """Put every controlled vehicle where the model says, on the lane its position is in."""
+        c, veh = self.ctl, self.cfg.vehicle
+        xf, yf = front_position(st, veh)
+        ux, uy = c["u_x"], c["u_y"]
+        x = c["o_x"] + xf * ux - yf * uy
+        y = c["o_y"] + xf * uy + yf * ux
+        hx = np.cos(st.psi_rad) * ux - np.sin(st.psi_rad) * uy
+        hy = np.cos(st.psi_rad) * uy + np.sin(st.psi_rad) * ux
+        angle = np.degrees(np.arctan2(hx, hy)) % 360.0
+        # Lateral position relative to the current lane centre after this step.
+        d_now = -(arr.x_m[me] - c["o_x"]) * uy + (arr.y_m[me] - c["o_y"]) * ux
+        lat_next = arr.lat_lane_m[me] + (yf - d_now)
+        shift = np.rint(lat_next / c["lane_w"]).astype(np.int64)
+        failed: list[int] = []
+        for i, vid in enumerate(c.vid):
+            j = me[i]
+            edge = arr.edge_id[j]
+            n = self.sim.lane_count(edge)
+            lane = int(np.clip(arr.lane_index[j] + shift[i], 0, n - 1))
+            ok = self.sim.place(
+                vid,
+                edge_id=edge,
+                lane_index=lane,
+                x_m=float(x[i]),
+                y_m=float(y[i]),
+                angle_deg=float(angle[i]),
+                speed_mps=float(st.vx_mps[i]),
+            )
+            if not ok:
+                failed.append(i)
+        if failed:
+            keep = np.ones(len(c), dtype=np.bool_)
+            keep[failed] = False
+            for i in failed:
+                self._finish_row(i, outcome_if_none="released")
+                self.sim.release(c.vid[i])
+            c.keep(keep)
+
+    # ------------------------------------------------------------------ collisions
+    def _collisions(self, arr: VehicleArrays, index: dict[str, int], t: float) -> None:
+        c = self.ctl
+        me = np.array([index[v] for v in c.vid])
+        hx, hy = arr.heading()
+        cx = arr.x_m - 0.5 * arr.length_m * hx
+        cy = arr.y_m - 0.5 * arr.length_m * hy
+        psi = np.arctan2(hy, hx)
+        near = (
+            np.hypot(cx[me][:, None] - cx[None, :], cy[me][:, None] - cy[None, :])
+            < 0.5 * (c["length"][:, None] + arr.length_m[None, :]) + 2.0
+        )
+        near[np.arange(len(c)), me] = False
+        ki, nj = np.nonzero(near)
+        if ki.size == 0:
+            return
+        a = me[ki]
+        hit = footprints_overlap(
+            cx[a], cy[a], psi[a], arr.length_m[a], arr.width_m[a],
+            cx[nj], cy[nj], psi[nj], arr.length_m[nj], arr.width_m[nj],
+        )  # fmt: skip
+        if not hit.any():
+            return
+        ctl_pos = {v: i for i, v in enumerate(c.vid)}
+        seen: set[frozenset[str]] = set()
+        gone: set[str] = set()
+        for i, j in zip(ki[hit], nj[hit], strict=True):
+            va, vb = c.vid[int(i)], arr.ids[int(j)]
+            pair = frozenset((va, vb))
+            if pair in seen or va in gone or vb in gone:
+                continue
+            seen.add(pair)
+            # Who is behind: the one whose front is farther back along the frame's axis.
+            ia, ib = index[va], index[vb]
+            ux, uy = c["u_x"][i], c["u_y"][i]
+            sa = arr.x_m[ia] * ux + arr.y_m[ia] * uy
+            sb = arr.x_m[ib] * ux + arr.y_m[ib] * uy
+            back, front = (ia, ib) if sa < sb else (ib, ia)
+            long_pen = (arr.x_m[back] * ux + arr.y_m[back] * uy) - (
+                (arr.x_m[front] - arr.length_m[front] * hx[front]) * ux
+                + (arr.y_m[front] - arr.length_m[front] * hy[front]) * uy
+            )
+            lat_a = -arr.x_m[back] * uy + arr.y_m[back] * ux
+            lat_b = -arr.x_m[front] * uy + arr.y_m[front] * ux
+            lat_pen = 0.5 * (arr.width_m[back] + arr.width_m[front]) - abs(lat_a - lat_b)
+            ctype = "rear_end" if long_pen <= lat_pen else "side_swipe"
+            ev = self.events[int(c["event"][i])]
+            primary = {ev.hazard_vid, ev.responders[0] if ev.responders else ""}
+            secondary = not ({va, vb} <= primary)
+            ev.collisions += 1
+            self.collisions.append(
+                {
+                    "time_s": t,
+                    "event_id": ev.event_id,
+                    "vehicle_a": arr.ids[back],
+                    "vehicle_b": arr.ids[front],
+                    "type": ctype,
+                    "secondary": secondary,
+                    "speed_a_mps": float(arr.speed_mps[back]),
+                    "speed_b_mps": float(arr.speed_mps[front]),
+                    "relative_speed_mps": float(arr.speed_mps[back] - arr.speed_mps[front]),
+                    "equipped_a": self.equipped.get(arr.ids[back], False),
+                }
+            )
+            for v in (va, vb):
+                p = ctl_pos.get(v)
+                if p is not None:
+                    c["m_collision"][p] = True
+                    c["m_ctype"][p] = ctype
+                gone.add(v)
+        keep = np.ones(len(c), dtype=np.bool_)
+        for v in gone:
+            p = ctl_pos.get(v)
+            if p is not None:
+                self._finish_row(p, outcome_if_none="collision")
+                keep[p] = False
+            self.sim.remove(v)
+            self.removed.add(v)
+        c.keep(keep)
+
+    # ------------------------------------------------------------------ event ends
+    def _drop_missing(self, index: dict[str, int]) -> None:
+        c = self.ctl
+        present = np.array([v in index for v in c.vid])
+        if not present.all():
+            for i in np.flatnonzero(~present):
+                self._finish_row(int(i), outcome_if_none="left")
+            c.keep(present)
+
+    def _end_events(self, t: float) -> None:
+        c = self.ctl
+        if not len(c):
+            return
+        stopped = c["b_vx_mps"] < STOPPED_MPS
+        done = np.zeros(len(c), dtype=np.bool_)
+        for ev in {int(e) for e in c["event"]}:
+            m = c["event"] == ev
+            age = t - c["t_start"][m][0]
+            hazard_over = t >= c["brake_at"][m][0]
+            still = bool(stopped[m].all()) and hazard_over
+            if age >= c["timeout"][m][0] or still:
+                done |= m
+        if done.any():
+            for i in np.flatnonzero(done):
+                self._finish_row(int(i), outcome_if_none="avoided")
+                self.sim.release(c.vid[int(i)])
+            c.keep(~done)
+
+    def _end_all_events(self) -> None:
+        c = self.ctl
+        for i in range(len(c)):
+            self._finish_row(i, outcome_if_none="avoided")
+        c.keep(np.zeros(len(c), dtype=np.bool_))
+
+    def _finish_row(self, i: int, *, outcome_if_none: str) -> None:
+        c = self.ctl
+        if c["role"][i] != ROLE_RESPONDER:
+            return
+        ev = self.events[int(c["event"][i])]
+        n = max(float(c["m_n"][i]), 1.0)
+        outcome = f"collision_{c['m_ctype'][i]}" if c["m_collision"][i] else outcome_if_none
+        if outcome == "collision":
+            outcome = "collision_unknown"
+        self.rows.append(
+            {
+                "event_id": ev.event_id,
+                "t_start_s": ev.t_start_s,
+                "pattern": ev.pattern,
+                "hazard_vehicle": ev.hazard_vid,
+                "responder": c.vid[i],
+                "rank": int(c["rank"][i]),
+                "equipped": bool(c["equipped"][i]),
+                "outcome": outcome,
+                "collision": bool(c["m_collision"][i]),
+                "min_gap_m": float(c["m_min_gap"][i]),
+                "min_ttc_s": float(c["m_min_ttc"][i]),
+                "odca_max_mps2": float(c["m_odca"][i]),
+                "pdca_max_mps2": float(c["m_pdca"][i]),
+                "laca_max_mps2": float(c["m_laca"][i]),
+                "utilisation_max": float(c["m_util_max"][i]),
+                "utilisation_mean": float(c["m_util_sum"][i]) / n,
+                "workload_max": float(c["m_work_max"][i]),
+                "workload_mean": float(c["m_work_sum"][i]) / n,
+                "decel_max_mps2": float(c["m_decel"][i]),
+                "lat_accel_max_mps2": float(c["m_lat"][i]),
+                "auto_activations": int(c["m_auto"][i]),
+                "guidance_activations": int(c["m_guid"][i]),
+                "conflict_share": float(c["m_conflict"][i]) / n,
+                "reaction_time_s": float(c["t_reaction_time_s"][i]),
+                "response_time_s": float(c["m_response_t"][i] - c["brake_at"][i]),
+                "samples": int(c["m_n"][i]),
+                "util_sum": float(c["m_util_sum"][i]),
+            }
+        )
+
+    # ------------------------------------------------------------------ result
+    def _result(self) -> RunResult:
+        cfg = self.cfg
+        ev = pd.DataFrame(self.rows)
+        col = pd.DataFrame(
+            self.collisions,
+            columns=[
+                "time_s", "event_id", "vehicle_a", "vehicle_b", "type", "secondary",
+                "speed_a_mps", "speed_b_mps", "relative_speed_mps", "equipped_a",
+            ],
+        )  # fmt: skip
+        by_type = col["type"].value_counts().to_dict() if len(col) else {}
+        n_samples = float(ev["samples"].sum()) if len(ev) else 0.0
+        cum = np.cumsum(self.ttc_hist)
+        ttc_p5 = float(np.searchsorted(cum, 0.05 * cum[-1]) * 0.05) if cum[-1] > 0 else float("inf")
+        summary: dict[str, Any] = {
+            "scenario": cfg.scenario.name,
+            "variant": cfg.variant,
+            "penetration_rate": cfg.penetration_rate,
+            "mu": cfg.mu,
+            "seed": cfg.seed,
+            "pattern": cfg.pattern.name if cfg.pattern else None,
+            "duration_s": round(self.step_count * self.dt, 6),
+            "hazards": len(self.events),
+            "responders": len(ev),
+            "collisions": len(col),
+            "collisions_rear_end": int(by_type.get("rear_end", 0)),
+            "collisions_side_swipe": int(by_type.get("side_swipe", 0)),
+            "collisions_secondary": int(col["secondary"].sum()) if len(col) else 0,
+            "auto_activations": int(ev["auto_activations"].sum()) if len(ev) else 0,
+            "guidance_activations": int(ev["guidance_activations"].sum()) if len(ev) else 0,
+            "utilisation_max": float(ev["utilisation_max"].max()) if len(ev) else 0.0,
+            "utilisation_mean": float(ev["util_sum"].sum()) / n_samples if n_samples else 0.0,
+            "workload_max": float(ev["workload_max"].max()) if len(ev) else 0.0,
+            "odca_max": max(
+                self.stats["odca_max_mps2"], float(ev["odca_max_mps2"].max()) if len(ev) else 0.0
+            ),
+            "laca_max": self.stats["laca_max_mps2"],
+            "ttc_p5_s": ttc_p5,
+            "conflict_share": float((ev["conflict_share"] * ev["samples"]).sum()) / n_samples
+            if n_samples
+            else 0.0,
+            "vehicle_km": self.stats["vehicle_km"],
+            "sumo_collisions": len(self.sumo_collisions),
+            "wall_time_s": self.wall_s,
+            "steps": self.step_count,
+        }
+        if len(ev):
+            ev = ev.drop(columns=["util_sum"])
+        return RunResult(summary, ev, col, pd.DataFrame(self.sumo_collisions))
+
+
+def run(cfg: RunConfig) -> RunResult:
+    """Run one simulation and return its result."""
+    return TrafficRun(cfg).run()
