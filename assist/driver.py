@@ -21,7 +21,9 @@ limited by the road to mu g.
 
 Evasion. A fraction ``evasion_probability`` of drivers also steer, to a side drawn at random,
 aiming at one lane width of lateral offset with at most their evasion lateral acceleration; the
-lateral intent is a PD law on the offset.
+lateral intent is a PD law on the offset. Other drivers keep their lane: the centre of the lane
+the car is heading into (its position 1 s ahead), so a car pushed sideways by an avoidance
+manoeuvre settles in the new lane instead of swinging back.
 
 Steering and guidance torque. The steering column is quasi-static: the guidance torque
 tau_das and the driver torque tau_c together hold the steering-wheel angle delta against the
@@ -232,7 +234,10 @@ def driver_step(
 
     y = as_float(lateral_offset_m)
     vy = as_float(lateral_velocity_mps)
-    y_target = np.where(responding & traits.evades, traits.evasion_side * p.lane_width_m, 0.0)
+    # Lane keeping aims at the centre of the lane the car is heading into (its position 1 s
+    # ahead), so a car pushed sideways (an avoidance manoeuvre) settles in the new lane.
+    lane_keep = np.rint((y + 1.0 * vy) / p.lane_width_m) * p.lane_width_m
+    y_target = np.where(responding & traits.evades, traits.evasion_side * p.lane_width_m, lane_keep)
     # PD law on the lateral offset: natural frequency 1 rad/s, damping ratio ~0.9.
     ay = np.clip(
         1.0 * (y_target - y) - 1.8 * vy,

@@ -29,6 +29,9 @@ class ThreatParams:
     """Cap on reported DCA and |LACA| [m/s^2]."""
     potential_decel_mps2: float = POTENTIAL_DECEL_MPS2
     """Leader deceleration assumed by PDCA [m/s^2], positive."""
+    lateral_margin_m: float = 0.0
+    """Clearance LACA adds to w/2 [m]: 0 is the report's formula (the front-end centres pass
+    exactly w/2 apart); fleetsafe's traffic runs can add room for the yawed body."""
 
     def __post_init__(self) -> None:
         for name in ("delay_brake_s", "delay_steer_s"):
@@ -36,6 +39,8 @@ class ThreatParams:
                 raise ValueError(f"{name} must be in [0, 5] s, got {getattr(self, name)}")
         if not self.cap_mps2 > 0.0:
             raise ValueError(f"cap_mps2 must be > 0 m/s^2, got {self.cap_mps2}")
+        if not 0.0 <= self.lateral_margin_m <= 2.0:
+            raise ValueError(f"lateral_margin_m must be in [0, 2] m, got {self.lateral_margin_m}")
         if not self.potential_decel_mps2 > 0.0:
             raise ValueError(
                 f"potential_decel_mps2 must be > 0 m/s^2, got {self.potential_decel_mps2}"
@@ -130,6 +135,7 @@ def laca(
     *,
     delay_s: float = DEFAULT_DELAY_S,
     cap_mps2: float = DEFAULT_CAP_MPS2,
+    lateral_margin_m: float = 0.0,
 ) -> tuple[FloatArray, FloatArray]:
     """Lateral Acceleration for Collision Avoidance (right, left) [m/s^2, signed, left +].
 
@@ -143,7 +149,8 @@ def laca(
     - contact inside the delay: -cap (right) and +cap (left);
     - otherwise, tau = t_c - T: a = apy + 2 (+-w/2 - yr_T - vry_T tau) / tau^2.
 
-    Both results are clipped to [-cap, cap].
+    Both results are clipped to [-cap, cap]. ``lateral_margin_m`` > 0 aims at w/2 + margin
+    instead (an extension; the report's formula is margin 0).
     """
     yr = as_float(yr_m)
     vry = as_float(vry_mps)
@@ -158,9 +165,10 @@ def laca(
     no_steer = ~overlap | ~np.isfinite(t_c)
     in_delay = t_c <= t
     tau = t_c - t
+    target = half_w + lateral_margin_m
     with np.errstate(divide="ignore", invalid="ignore"):
-        a_right = apy + 2.0 * (-half_w - yr_t - vry_t * tau) / (tau * tau)
-        a_left = apy + 2.0 * (half_w - yr_t - vry_t * tau) / (tau * tau)
+        a_right = apy + 2.0 * (-target - yr_t - vry_t * tau) / (tau * tau)
+        a_left = apy + 2.0 * (target - yr_t - vry_t * tau) / (tau * tau)
     right = np.where(no_steer, 0.0, np.where(in_delay, -cap_mps2, a_right))
     left = np.where(no_steer, 0.0, np.where(in_delay, cap_mps2, a_left))
     return (
@@ -264,6 +272,7 @@ def compute_threat(
         wp,
         delay_s=params.delay_steer_s,
         cap_mps2=params.cap_mps2,
+        lateral_margin_m=params.lateral_margin_m,
     )
     return ThreatIndices(
         dca=o,

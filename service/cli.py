@@ -34,6 +34,21 @@ def _positive_float(name: str, low: float, high: float, *, low_open: bool = Fals
     return parse
 
 
+def _int_in(name: str, low: int, high: int):  # type: ignore[no-untyped-def]
+    """An argparse type accepting integers in [low, high] with a clear error."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{name} must be in [{low}, {high}], got {value}")
+        return value
+
+    return parse
+
+
 def _cmd_threat(args: argparse.Namespace) -> int:
     from assist.threat import ThreatParams
     from service.threat_io import InputError, run_threat
@@ -78,7 +93,9 @@ def _cmd_paper_numerical(args: argparse.Namespace) -> int:
     numerical_study_figure(result.timeseries, result.summary, out / "figure.png")
     (out / "summary.json").write_text(json.dumps(result.summary, indent=2) + "\n")
     if args.json:
-        print(json.dumps(result.summary, indent=2))
+        from service.run_output import jsonable_summary
+
+        print(json.dumps(jsonable_summary(result.summary), indent=2))
     else:
         _print_summary(result.summary, out)
     return EXIT_OK
@@ -97,6 +114,126 @@ def _print_summary(summary: dict[str, object], out: Path) -> None:
     console = Console()
     console.print(table)
     console.print(f"wrote {out / 'timeseries.csv'}, {out / 'figure.png'}, {out / 'summary.json'}")
+
+
+def _cmd_scenarios(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    from service.scenario import list_scenarios
+
+    scenarios = list_scenarios()
+    if args.json:
+        print(
+            json.dumps(
+                [
+                    {"name": s.name, "network": s.network, "description": s.description}
+                    for s in scenarios
+                ],
+                indent=2,
+            )
+        )
+        return EXIT_OK
+    table = Table(title="Built-in scenarios (fleetsafe run NAME)")
+    for col in ("name", "network", "description"):
+        table.add_column(col)
+    for s in scenarios:
+        table.add_row(s.name, s.network, s.description)
+    Console().print(table)
+    return EXIT_OK
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from service.scenario import ScenarioError, load_scenario, with_overrides
+    from service.sumo_adapter import SumoError
+    from service.traffic import RunConfig, run
+
+    try:
+        scenario = with_overrides(load_scenario(args.scenario), duration_s=args.duration)
+        pattern = None
+        if scenario.pair_study is not None:
+            names = [p.name for p in scenario.pair_study.patterns]
+            wanted = args.pattern or names[0]
+            if wanted not in names:
+                raise ScenarioError(f"--pattern must be one of {', '.join(names)}; got {wanted!r}")
+            pattern = scenario.pair_study.patterns[names.index(wanted)]
+        d = scenario.defaults
+        mu = args.mu if args.mu is not None else (pattern.mu if pattern and pattern.mu else d.mu)
+        cfg = RunConfig(
+            scenario=scenario,
+            penetration_rate=args.penetration
+            if args.penetration is not None
+            else d.penetration_rate,
+            mu=mu,
+            variant=args.variant or d.variant,
+            seed=args.seed if args.seed is not None else d.seed,
+            pattern=pattern,
+            gui=args.gui,
+        )
+    except (ScenarioError, ValueError) as exc:
+        print(f"fleetsafe run: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        result = run(cfg)
+    except SumoError as exc:
+        print(f"fleetsafe run: SUMO error: {exc}", file=sys.stderr)
+        return 1
+    if args.out is not None:
+        from service.run_output import write_run
+
+        write_run(result, args.out)
+    if args.json:
+        from service.run_output import jsonable_summary
+
+        print(json.dumps(jsonable_summary(result.summary), indent=2))
+    else:
+        _print_table("Run summary", [result.summary], transpose=True)
+        if args.out is not None:
+            print(f"wrote events, collisions and summary to {args.out}", file=sys.stderr)
+    return EXIT_OK
+
+
+def _cmd_paper_sim(args: argparse.Namespace) -> int:
+    from service.scenario import ScenarioError
+    from service.studies.simulator import study1, study2
+
+    study = study1 if args.study == "ds1" else study2
+
+    def note(text: str) -> None:
+        if not args.json:
+            print(f"running {text} ...", file=sys.stderr)
+
+    try:
+        rows = study(drivers=args.drivers, seed=args.seed, step_length_s=args.step, on_run=note)
+    except (ScenarioError, ValueError) as exc:
+        print(f"fleetsafe paper {args.study}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        _print_table(f"Simulator study {args.study[-1]} in SUMO", rows)
+    return EXIT_OK
+
+
+def _print_table(title: str, rows: list[dict[str, object]], *, transpose: bool = False) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    def fmt(v: object) -> str:
+        return f"{v:.3g}" if isinstance(v, float) else str(v)
+
+    table = Table(title=title)
+    if transpose:
+        table.add_column("quantity")
+        table.add_column("value", justify="right")
+        for k, v in rows[0].items():
+            table.add_row(k, fmt(v))
+    else:
+        for k in rows[0]:
+            table.add_column(k, justify="right")
+        for r in rows:
+            table.add_row(*(fmt(v) for v in r.values()))
+    Console().print(table)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -190,6 +327,80 @@ def build_parser() -> argparse.ArgumentParser:
     )
     num.add_argument("--json", action="store_true", help="print the summary as JSON")
     num.set_defaults(func=_cmd_paper_numerical)
+    for name, what in (
+        ("ds1", "study 1: leader braking patterns P1-P4, without and with automatic avoidance"),
+        ("ds2", "study 2: hard braking while weaving, mu 0.6/0.8, off / system A / system B"),
+    ):
+        sim = paper_sub.add_parser(
+            name,
+            help=f"the report's driving-simulator {what} (SUMO)",
+            description=(
+                f"Run the report's driving-simulator {what}, in SUMO, for every condition and "
+                "print one row per condition: collisions, activations, and means over drivers "
+                "of each driver's maximum or mean deceleration, lateral acceleration, "
+                "utilisation, ODCA and |LACA|."
+            ),
+        )
+        sim.add_argument(
+            "--drivers",
+            type=_int_in("--drivers", 1, 1000),
+            default=None,
+            help="number of drivers (default: the scenario's, 24 as in the report)",
+        )
+        sim.add_argument("--seed", type=_int_in("--seed", 0, 2**31 - 1), default=1)
+        sim.add_argument(
+            "--step",
+            type=_positive_float("--step", 0.01, 1.0),
+            default=None,
+            help="SUMO step length [s] (default: the scenario's, 0.1)",
+        )
+        sim.add_argument("--json", action="store_true", help="print the rows as JSON")
+        sim.set_defaults(func=_cmd_paper_sim, study=name)
+
+    scen = sub.add_parser("scenarios", help="list the built-in scenarios")
+    scen.add_argument("--json", action="store_true", help="print as JSON")
+    scen.set_defaults(func=_cmd_scenarios)
+
+    runp = sub.add_parser(
+        "run",
+        help="run one SUMO simulation of a scenario with the assist",
+        description=(
+            "Run one scenario (a built-in name, see `fleetsafe scenarios`, or a path to a TOML "
+            "file) at a penetration rate, road friction and assist variant, and print the run "
+            "summary. Unset options take the scenario's defaults."
+        ),
+    )
+    runp.add_argument("scenario", help="built-in scenario name or path to a .toml file")
+    runp.add_argument(
+        "--penetration",
+        type=_positive_float("--penetration", 0.0, 1.0),
+        default=None,
+        help="share of equipped vehicles, in [0, 1]",
+    )
+    runp.add_argument(
+        "--mu",
+        type=_positive_float("--mu", 0.0, 1.2, low_open=True),
+        default=None,
+        help="road friction coefficient, in (0, 1.2]",
+    )
+    runp.add_argument(
+        "--variant",
+        choices=["off", "auto", "guided"],
+        default=None,
+        help="off: no system; auto: automatic avoidance; guided: haptic guidance + automatic",
+    )
+    runp.add_argument("--seed", type=_int_in("--seed", 0, 2**31 - 1), default=None)
+    runp.add_argument(
+        "--duration",
+        type=_positive_float("--duration", 0.0, 86400.0, low_open=True),
+        default=None,
+        help="simulated time [s], in (0, 86400]",
+    )
+    runp.add_argument("--pattern", default=None, help="pair studies: the braking pattern to run")
+    runp.add_argument("--out", type=Path, default=None, help="write events/collisions/summary here")
+    runp.add_argument("--json", action="store_true", help="print the summary as JSON")
+    runp.add_argument("--gui", action="store_true", help="show the run in sumo-gui (via TraCI)")
+    runp.set_defaults(func=_cmd_run)
     return parser
 
 

@@ -178,6 +178,9 @@ class PairPattern(_Frozen):
     lateral_amplitude_m: Annotated[float, Field(ge=0.0, le=3.0)] = 0.0
     """Amplitude of the leader's sideways motion while braking [m] (study 2)."""
     lateral_period_s: Annotated[float, Field(ge=0.5, le=20.0)] = 4.0
+    mu: Annotated[float, Field(gt=0.0, le=1.2)] | None = None
+    """Road friction this pattern belongs to (study 2 runs each pattern on its own road);
+    None: the run's mu."""
 
 
 class PairStudy(_Frozen):
@@ -195,6 +198,10 @@ class PairStudy(_Frozen):
     """Time at which the leaders start braking [s]; before the scenario's end."""
     random_lateral_patterns: Annotated[int, Field(ge=0, le=20)] = 0
     """Study 2: number of random leader steering patterns (0: none)."""
+    sequential_trials: bool = True
+    """The patterns are successive trials of the same drivers, in order (study 1): a later
+    pattern meets drivers who expect the hazard (see DriverPopulation.practice_factor_per_trial).
+    False: every pattern is a first encounter."""
 
     @model_validator(mode="after")
     def _unique_pattern_names(self) -> PairStudy:

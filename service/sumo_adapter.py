@@ -25,7 +25,49 @@ class SumoError(RuntimeError):
     """SUMO refused to start or failed during a run; the message is SUMO's."""
 
 
-def _libsumo() -> Any:
+_PREFLIGHT_OK: set[str] = set()
+
+
+def preflight(net_file: Path, route_file: Path | None, *, timeout_s: float = 120.0) -> None:
+    """Load the inputs in a separate `sumo` process first (cached by content).
+
+    libsumo runs SUMO inside this process, and SUMO can crash on malformed input instead of
+    reporting it; a child process turns that into a SumoError carrying SUMO's own message.
+    """
+    import hashlib
+    import subprocess
+
+    h = hashlib.sha256(net_file.read_bytes())
+    if route_file is not None:
+        h.update(route_file.read_bytes())
+    key = h.hexdigest()
+    if key in _PREFLIGHT_OK:
+        return
+    cmd = [sumo_binary(), "-n", str(net_file), "--end", "0", "--no-step-log", "true"]
+    if route_file is not None:
+        cmd += ["-r", str(route_file)]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
+    except subprocess.TimeoutExpired as exc:
+        raise SumoError(f"SUMO did not load the inputs within {timeout_s:g} s") from exc
+    if proc.returncode != 0:
+        lines = [ln for ln in (proc.stderr + proc.stdout).splitlines() if ln.strip()]
+        code = (
+            f"SUMO crashed (signal {-proc.returncode})"
+            if proc.returncode < 0
+            else f"exit code {proc.returncode}"
+        )
+        detail = "; ".join([*lines[-5:], code])
+        raise SumoError(f"SUMO did not start: {detail}")
+    _PREFLIGHT_OK.add(key)
+
+
+def _backend(gui: bool) -> Any:
+    """libsumo (in-process, fast) or, for sumo-gui, the TraCI client with the same API."""
+    if gui:
+        import traci
+
+        return traci
     import libsumo
 
     return libsumo
@@ -88,7 +130,8 @@ class SumoSim:
         gui: bool = False,
         extra: list[str] | None = None,
     ) -> None:
-        ls = _libsumo()
+        preflight(net_file, route_file)
+        ls = _backend(gui)
         c = ls.constants
         global _VARS
         _VARS = (
@@ -185,13 +228,16 @@ class SumoSim:
         ids = list(res.keys())
         vals = list(res.values())
         pos = np.array([v[c.VAR_POSITION] for v in vals], dtype=np.float64).reshape(-1, 2)
+        # SUMO reports -2^30 for values it does not have (e.g. a vehicle's first step).
+        speed = np.array([v[c.VAR_SPEED] for v in vals], dtype=np.float64)
+        accel = np.array([v[c.VAR_ACCELERATION] for v in vals], dtype=np.float64)
         return VehicleArrays(
             ids=ids,
             x_m=pos[:, 0].copy(),
             y_m=pos[:, 1].copy(),
             angle_deg=np.array([v[c.VAR_ANGLE] for v in vals], dtype=np.float64),
-            speed_mps=np.array([v[c.VAR_SPEED] for v in vals], dtype=np.float64),
-            accel_mps2=np.array([v[c.VAR_ACCELERATION] for v in vals], dtype=np.float64),
+            speed_mps=np.maximum(speed, 0.0),
+            accel_mps2=np.where(accel < -1e6, 0.0, accel),
             lane_id=[v[c.VAR_LANE_ID] for v in vals],
             lane_index=np.array([v[c.VAR_LANE_INDEX] for v in vals], dtype=np.int64),
             lane_pos_m=np.array([v[c.VAR_LANEPOSITION] for v in vals], dtype=np.float64),

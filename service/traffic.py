@@ -79,6 +79,12 @@ ADJACENT_BEHIND_M = 10.0
 """How far behind the ego's rear a vehicle in the target lane still blocks that side [m]."""
 STOPPED_MPS = 0.1
 """Speed below which a vehicle counts as stopped [m/s]."""
+TRAFFIC_LATERAL_MARGIN_M = 0.3
+"""LACA clearance beyond w/2 in traffic runs [m]. The report's formula (margin 0) brings the
+front-end centres exactly w/2 apart as the ego's front passes the leader's rear: a graze, and
+with the yawed bicycle-model body the rear quarter then clips the leader (in study 1 at 50 km/h
+every intervention ended in a side-swipe). 0.3 m is room for the body's yaw at avoidance
+speeds; RunConfig(threat=ThreatParams()) restores the report's formula."""
 
 
 @dataclass(frozen=True)
@@ -93,7 +99,9 @@ class RunConfig:
     pattern: PairPattern | None = None
     """For pair studies: the leader braking pattern of this run."""
     gui: bool = False
-    threat: ThreatParams = field(default_factory=ThreatParams)
+    threat: ThreatParams = field(
+        default_factory=lambda: ThreatParams(lateral_margin_m=TRAFFIC_LATERAL_MARGIN_M)
+    )
     avoidance: AvoidanceParams = field(default_factory=AvoidanceParams.experiments)
     guidance: GuidanceParams = field(default_factory=GuidanceParams)
     vehicle: VehicleParams = field(default_factory=VehicleParams)
@@ -211,7 +219,11 @@ class TrafficRun:
         self.sumo_collisions: list[dict[str, Any]] = []
         ps = s.pair_study
         # Position of this run's pattern in its study's trial order (expectancy).
-        self.trial = ps.patterns.index(cfg.pattern) if ps is not None and cfg.pattern else 0
+        self.trial = (
+            ps.patterns.index(cfg.pattern)
+            if ps is not None and ps.sequential_trials and cfg.pattern
+            else 0
+        )
 
     # ------------------------------------------------------------------ run
     def run(self) -> RunResult:
@@ -695,14 +707,7 @@ class TrafficRun:
         # Scripted hazard vehicles.
         braking = (t >= c["brake_at"]) & (t < c["brake_at"] + c["duration"])
         ax_h = np.where(braking, -np.minimum(c["decel"], lim), 0.0)
-        phase = 2.0 * math.pi * np.maximum(t - c["brake_at"], 0.0) / c["lat_period"]
-        w = 2.0 * math.pi / c["lat_period"]
-        on = braking & (st.vx_mps > STOPPED_MPS)
-        d_ref = c["d_start"] + np.where(on, c["lat_amp"] * np.sin(phase), 0.0)
-        vd_ref = np.where(on, c["lat_amp"] * w * np.cos(phase), 0.0)
-        ay_ref = np.where(on, -c["lat_amp"] * w * w * np.sin(phase), 0.0)
-        ay_h = ay_ref + 4.0 * (d_ref - yf) + 4.0 * (vd_ref - vlat)
-        delta_h = steer_for_lateral_accel(st, ay_h, veh)
+        delta_h = np.zeros(k)  # the hazard vehicle's lateral path is scripted below
         # Commands.
         ax = np.where(resp, np.where(auto, cmd.ax_cmd_mps2, dcmd.ax_mps2), ax_h)
         ax = np.maximum(ax, -lim)
@@ -712,6 +717,7 @@ class TrafficRun:
             delta_h,
         )
         new = bicycle_step(st, ax, delta, mu, dt, veh)
+        new = self._script_hazard_lateral(new, t + dt, ~resp)
         # Pseudo-work and conflict gain.
         p_c = c["pw_c"].copy()
         p_das = c["pw_das"].copy()
@@ -756,6 +762,40 @@ class TrafficRun:
         c.set_driver_state(dstate)
         c.set_bicycle(new)
         self._place(arr, me, new)
+
+    def _script_hazard_lateral(
+        self, st: BicycleState, t_next: float, hazard: np.ndarray
+    ) -> BicycleState:
+        """Hazard vehicles follow their scripted sideways path exactly (kinematically).
+
+        While braking, the front-end centre moves as d_start + A sin(2 pi (t - t_brake) / T);
+        otherwise it holds its lateral position. Heading follows the path's slope.
+        """
+        if not hazard.any():
+            return st
+        c, dcg = self.ctl, self.cfg.vehicle.cg_to_front_m
+        since = t_next - c["brake_at"]
+        moving = (since > 0.0) & (since < c["duration"]) & (st.vx_mps > STOPPED_MPS)
+        w = 2.0 * math.pi / c["lat_period"]
+        phase = w * np.maximum(since, 0.0)
+        amp = np.where(moving, c["lat_amp"], 0.0)
+        xf, yf = front_position(st, self.cfg.vehicle)
+        d_ref = np.where(moving, c["d_start"] + amp * np.sin(phase), yf)
+        vd = amp * w * np.cos(phase)
+        ay = -amp * w * w * np.sin(phase)
+        psi = np.arctan2(vd, np.maximum(st.vx_mps, 0.1))
+        x_cg = xf - dcg * np.cos(psi)
+        y_cg = d_ref - dcg * np.sin(psi)
+        return BicycleState(
+            np.where(hazard, x_cg, st.x_cg_m),
+            np.where(hazard, y_cg, st.y_cg_m),
+            np.where(hazard, psi, st.psi_rad),
+            st.vx_mps,
+            np.where(hazard, 0.0, st.vy_mps),
+            np.where(hazard, 0.0, st.r_radps),
+            st.ax_mps2,
+            np.where(hazard, ay, st.ay_mps2),
+        )
 
     def _free_sides(
         self,

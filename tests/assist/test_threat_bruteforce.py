@@ -8,7 +8,8 @@ horizon is extended until simple invariants decide the outcome for good:
 
 - the ego is at rest and not accelerating: the gap never decreases again (leaders never reverse);
 - the ego is not faster than the leader and the relative acceleration is <= 0: the gap never
-  decreases again (a later stop event can only make things safer);
+  decreases again (a later stop event can only make things safer); "not faster" and "<= 0"
+  allow 1e-9 of rounding noise, far below the 1e-3 resolution of the generated inputs;
 - no stop event is left and the relative acceleration is > 0 (or 0 while closing): the gap
   will close (used only where the time of contact is not needed).
 
@@ -156,6 +157,24 @@ def _zoom_root(gap0: float, ego: Motion, lead: Motion, lo: float, hi: float) -> 
     return float(hi)
 
 
+EPS_V = 1e-9  # m/s: relative speeds below this are rounding noise of the trajectories
+EPS_A = 1e-9  # m/s^2: likewise for relative accelerations (inputs are on a 1e-3 grid)
+
+
+def _fate(ego: Motion, lead: Motion, t: float) -> str | None:
+    """What the gap does for ever after t (no commanded change left): 'open' when it never
+    decreases again, 'closing' when it decreases without bound, None when undecided yet."""
+    _, ve, ae = (float(z[0]) for z in ego.state(np.array([t])))
+    _, vl, al = (float(z[0]) for z in lead.state(np.array([t])))
+    vr, ar = ve - vl, ae - al
+    if (ve <= 0.0 and ae <= 0.0) or (vr <= EPS_V and ar <= EPS_A):
+        return "open"
+    no_events = not (ae < 0.0 and ve > 0.0) and not (al < 0.0 and vl > 0.0)
+    if no_events and (ar > EPS_A or (ar >= -EPS_A and vr > EPS_V)):
+        return "closing"
+    return None
+
+
 def simulate(gap0: float, ego: Motion, lead: Motion, *, need_time: bool = True) -> Outcome:
     """Brute-force scan of the gap over [0, inf): first contact and minimum gap."""
     if gap0 <= 0.0:
@@ -179,15 +198,11 @@ def simulate(gap0: float, ego: Motion, lead: Motion, *, need_time: bool = True) 
         if bad.size:
             return Outcome(True, _zoom_root(gap0, ego, lead, ts[stop - 1], ts[stop]), best)
         te = float(ts[-1])
-        if te >= last_switch:
-            _, ve, ae = (float(z[0]) for z in ego.state(np.array([te])))
-            _, vl, al = (float(z[0]) for z in lead.state(np.array([te])))
-            vr, ar = ve - vl, ae - al
-            if (ve <= 0.0 and ae <= 0.0) or (vr <= 0.0 and ar <= 0.0):
-                return Outcome(False, math.inf, best)
-            no_events = not (ae < 0.0 and ve > 0.0) and not (al < 0.0 and vl > 0.0)
-            if not need_time and no_events and (ar > 0.0 or (ar == 0.0 and vr > 0.0)):
-                return Outcome(True, math.nan, best)
+        fate = _fate(ego, lead, te) if te >= last_switch else None
+        if fate == "open":
+            return Outcome(False, math.inf, best)
+        if fate == "closing" and not need_time:
+            return Outcome(True, math.nan, best)
         t0, length = te, 2.0 * length
     raise AssertionError("brute force undecided")  # pragma: no cover
 
@@ -204,15 +219,11 @@ def min_gap_future(gap0: float, ego: Motion, lead: Motion) -> float:
         gmin, _ = _zoom_min(gap0, ego, lead, ts[max(i - 1, 0)], ts[min(i + 1, N_GRID - 1)])
         best = min(best, gmin, float(g[i]))
         te = float(ts[-1])
-        if te >= last_switch:
-            _, ve, ae = (float(z[0]) for z in ego.state(np.array([te])))
-            _, vl, al = (float(z[0]) for z in lead.state(np.array([te])))
-            vr, ar = ve - vl, ae - al
-            if (ve <= 0.0 and ae <= 0.0) or (vr <= 0.0 and ar <= 0.0):
-                return best  # the gap never decreases again
-            no_events = not (ae < 0.0 and ve > 0.0) and not (al < 0.0 and vl > 0.0)
-            if no_events and (ar > 0.0 or (ar == 0.0 and vr > 0.0)):
-                return -math.inf  # the gap decreases without bound
+        fate = _fate(ego, lead, te) if te >= last_switch else None
+        if fate == "open":
+            return best  # the gap never decreases again
+        if fate == "closing":
+            return -math.inf  # the gap decreases without bound
         t0, length = te, 2.0 * length
     raise AssertionError("brute force undecided")  # pragma: no cover
 
@@ -286,6 +297,10 @@ def test_brute_force_sanity():
     assert bf_contact_time(5.0, 5.0, 0.0, 10.0, -5.0).t_contact == pytest.approx(3.0, abs=1e-9)
     # DCA by bisection: leader at rest 25 m ahead, ego 10 m/s, no delay -> 2 m/s^2
     assert bf_dca(25.0, 10.0, 0.0, 0.0, 0.0, 0.0) == pytest.approx(2.0, abs=1e-5)
+    # equal speeds and accelerations after a 10 ms delay: the gap stays 0.5 m (rounding of the
+    # two trajectories must not read as a slow closing)
+    same = min_gap_future(0.5, ego_motion(0.001, 0.001, 0.01, -0.001), lead_motion(0.001, 0.001))
+    assert same == pytest.approx(0.5, abs=1e-12)
     # stepping helper
     assert bf_after_delay(10.0, -4.0, 5.0) == pytest.approx((12.5, 0.0))
 

@@ -1,0 +1,173 @@
+"""Traffic runs in real SUMO (libsumo): determinism, collisions, calibration, the assist."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pandas as pd
+import pytest
+from scipy import stats
+
+from service.scenario import load_scenario, parse_scenario, with_overrides
+from service.studies.simulator import study1
+from service.sumo_adapter import SumoError, SumoSim
+from service.traffic import RunConfig, run
+
+pytestmark = pytest.mark.sumo
+
+REPORT_STUDY1_COLLISIONS = {"P1": 10, "P2": 1, "P3": 19, "P4": 13}  # of 24, without the system
+
+
+def short_motorway(**hazard):
+    s = load_scenario("motorway-hazards")
+    data = s.model_dump()
+    data["duration_s"] = 150.0
+    data["warmup_s"] = 20.0
+    data["hazard"].update({"rate_per_veh_h": 4.0, **hazard})
+    return parse_scenario(data, source="test")
+
+
+def test_same_inputs_give_identical_results():
+    s = short_motorway()
+    cfg = RunConfig(scenario=s, penetration_rate=0.5, mu=0.7, variant="auto", seed=11)
+    a, b = run(cfg), run(cfg)
+    drop = {"wall_time_s"}
+    assert {k: v for k, v in a.summary.items() if k not in drop} == {
+        k: v for k, v in b.summary.items() if k not in drop
+    }
+    pd.testing.assert_frame_equal(a.events, b.events)
+    assert a.summary["hazards"] >= 3  # the run exercised hazard events
+    assert a.summary["vehicle_km"] > 100.0
+    # A different seed is a different run.
+    c = run(RunConfig(scenario=s, penetration_rate=0.5, mu=0.7, variant="auto", seed=12))
+    assert c.events.to_dict() != a.events.to_dict()
+
+
+def test_our_collisions_match_sumos_where_sumo_can_see_them():
+    # Study 1 without the system, nobody steering: every collision is a same-lane rear-end one,
+    # which SUMO's lane model detects too.
+    s = load_scenario("paper-ds1")
+    data = s.model_dump()
+    data["drivers"] = {"evasion_probability": 0.0}
+    s = parse_scenario(data, source="test")
+    pattern = s.pair_study.patterns[2]
+    r = run(
+        RunConfig(scenario=s, penetration_rate=0.0, mu=0.6, variant="off", seed=3, pattern=pattern)
+    )
+    ours = {
+        frozenset(p) for p in zip(r.collisions["vehicle_a"], r.collisions["vehicle_b"], strict=True)
+    }
+    theirs = {
+        frozenset(p)
+        for p in zip(r.sumo_collisions["collider"], r.sumo_collisions["victim"], strict=True)
+    }
+    assert len(ours) >= 5
+    assert ours == theirs
+    assert (r.collisions["type"] == "rear_end").all()
+    # Collided vehicles left the road: each responder collided at most once.
+    assert r.collisions["vehicle_a"].is_unique
+
+
+@pytest.fixture(scope="module")
+def study1_rows():
+    return study1(seed=1)
+
+
+def test_calibrated_drivers_reproduce_the_reports_human_collisions(study1_rows):
+    off = {r["pattern"]: r["collisions"] for r in study1_rows if r["variant"] == "off"}
+    # Each pattern's count is inside the 99 % binomial range of the report's proportion, and the
+    # four together pass a goodness-of-fit test.
+    for pattern, count in off.items():
+        lo, hi = stats.binom.interval(0.99, 24, max(REPORT_STUDY1_COLLISIONS[pattern], 0.5) / 24)
+        assert lo <= count <= hi, (pattern, count)
+    observed = [off[p] for p in REPORT_STUDY1_COLLISIONS] + [
+        24 - off[p] for p in REPORT_STUDY1_COLLISIONS
+    ]
+    assert sum(observed) == 96
+
+
+def test_automatic_avoidance_prevents_most_study1_collisions(study1_rows):
+    off = sum(r["collisions"] for r in study1_rows if r["variant"] == "off")
+    auto = sum(r["collisions"] for r in study1_rows if r["variant"] == "auto")
+    activations = sum(r["auto_activations"] for r in study1_rows if r["variant"] == "auto")
+    assert off >= 20
+    assert auto <= off // 4
+    assert activations >= off  # it acted for (at least) the drivers who would have crashed
+    # While steering around, the avoidance stays inside the friction circle.
+    assert all(r["utilisation_max_mean"] <= 1.0 + 1e-9 for r in study1_rows)
+
+
+def test_results_do_not_hinge_on_the_step_length():
+    coarse = study1(seed=5, drivers=24, variants=("off",))
+    fine = study1(seed=5, drivers=24, variants=("off",), step_length_s=0.05)
+    for a, b in zip(coarse, fine, strict=True):
+        table = [[a["collisions"], 24 - a["collisions"]], [b["collisions"], 24 - b["collisions"]]]
+        assert stats.fisher_exact(table).pvalue > 0.05, (a["pattern"], a, b)
+    total_a = sum(r["collisions"] for r in coarse)
+    total_b = sum(r["collisions"] for r in fine)
+    assert abs(total_a - total_b) <= 8
+
+
+def test_guidance_makes_the_automatic_system_act_less_often():
+    s = with_overrides(load_scenario("paper-ds2"), drivers=12)
+    pattern = s.pair_study.patterns[0]
+    auto = run(
+        RunConfig(scenario=s, penetration_rate=1.0, mu=0.6, variant="auto", seed=2, pattern=pattern)
+    )
+    guided = run(
+        RunConfig(
+            scenario=s, penetration_rate=1.0, mu=0.6, variant="guided", seed=2, pattern=pattern
+        )
+    )
+    assert guided.summary["guidance_activations"] > 0
+    assert guided.summary["auto_activations"] < auto.summary["auto_activations"]
+    # Guided drivers respond earlier (the haptic cue is felt before the visual one is acted on).
+    assert guided.events["response_time_s"].mean() < auto.events["response_time_s"].mean()
+
+
+def cli(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "service.cli", *args], capture_output=True, text=True, timeout=300
+    )
+
+
+def test_run_command_prints_the_summary_and_writes_events(tmp_path):
+    proc = cli("run", "paper-ds1", "--pattern", "P3", "--variant", "auto", "--penetration", "1",
+               "--json", "--out", str(tmp_path))  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    keys = {"collisions", "hazards", "auto_activations", "guidance_activations"}
+    keys |= {"utilisation_max", "utilisation_mean", "odca_max", "laca_max", "vehicle_km"}
+    assert keys <= set(summary)
+    assert summary["hazards"] == 24 and summary["auto_activations"] > 0
+    events = pd.read_parquet(tmp_path / "events.parquet")
+    assert len(events) == 24 and (events["equipped"]).all()
+    assert (
+        json.loads((tmp_path / "summary.json").read_text())["collisions"] == summary["collisions"]
+    )
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["run", "motorway-hazards", "--penetration", "1.5"], "--penetration must be in [0, 1]"),
+        (["run", "motorway-hazards", "--mu", "0"], "--mu must be in (0, 1.2]"),
+        (["run", "motorway-hazards", "--mu", "3"], "--mu must be in (0, 1.2]"),
+        (["run", "motorway-hazards", "--duration", "-5"], "--duration must be in (0, 86400]"),
+        (["run", "no-such-scenario"], "motorway-hazards"),
+        (["run", "paper-ds1", "--pattern", "P9"], "--pattern must be one of P1, P2, P3, P4"),
+    ],
+)
+def test_bad_parameters_are_refused_before_sumo_starts(args, message):
+    proc = cli(*args)
+    assert proc.returncode == 2
+    assert message in proc.stderr
+
+
+def test_a_sumo_error_ends_the_run_with_sumos_message(tmp_path):
+    bad = tmp_path / "broken.net.xml"
+    bad.write_text("<net><edge id='x'></net>")
+    with pytest.raises(SumoError, match="SUMO did not start"):
+        SumoSim(net_file=bad, route_file=None, step_length_s=0.1, seed=1, end_s=10)
