@@ -71,26 +71,30 @@ def contact_time(
     gap, vf, vp, af, ap = np.broadcast_arrays(gap, vf, vp, af, ap)
     tsf = stop_time(vf, af)
     tsp = stop_time(vp, ap)
-    bounds = (np.zeros_like(gap), np.minimum(tsf, tsp), np.maximum(tsf, tsp))
+    t_mid = np.minimum(tsf, tsp)
+    t_last = np.maximum(tsf, tsp)
     result = np.full(gap.shape, np.inf)
-    for k in range(3):
-        t0 = bounds[k]
-        t1 = bounds[k + 1] if k < 2 else np.full(gap.shape, np.inf)
-        reached = np.isfinite(t0)
+    # Segment 0 starts now, at the initial state (a vehicle at rest with a <= 0 has ts = 0).
+    af0 = np.where(tsf <= 0.0, 0.0, af)
+    ap0 = np.where(tsp <= 0.0, 0.0, ap)
+    s = _segment_root(gap, vf - vp, af0 - ap0)
+    result = np.where(s <= t_mid, s, result)
+    for t0, t1 in ((t_mid, t_last), (t_last, np.full(gap.shape, np.inf))):
+        reached = np.isfinite(t0) & np.isinf(result)
+        if not reached.any():
+            break
         t0_finite = np.where(reached, t0, 0.0)
-        # State at the segment start (exact, no reversing).
-        dxf, vf0 = advance(vf, af, t0_finite)
-        dxp, vp0 = advance(vp, ap, t0_finite)
-        d0 = gap - dxf + dxp
-        # A vehicle past its stop event is at rest exactly (no rounding residue of v + a t).
+        # State at the segment start (exact; past its stop event a vehicle is at rest).
+        tf = np.minimum(t0_finite, tsf)
+        tp = np.minimum(t0_finite, tsp)
         stopped_f = t0_finite >= tsf
         stopped_p = t0_finite >= tsp
-        vf0 = np.where(stopped_f, 0.0, vf0)
-        vp0 = np.where(stopped_p, 0.0, vp0)
-        af0 = np.where(stopped_f, 0.0, af)
-        ap0 = np.where(stopped_p, 0.0, ap)
+        d0 = gap - (vf * tf + 0.5 * af * tf * tf) + (vp * tp + 0.5 * ap * tp * tp)
+        vf0 = np.where(stopped_f, 0.0, np.maximum(vf + af * t0_finite, 0.0))
+        vp0 = np.where(stopped_p, 0.0, np.maximum(vp + ap * t0_finite, 0.0))
+        ar0 = np.where(stopped_f, 0.0, af) - np.where(stopped_p, 0.0, ap)
         length = np.where(reached, t1 - t0_finite, -1.0)
-        s = _segment_root(d0, vf0 - vp0, af0 - ap0)
-        hit = np.isinf(result) & reached & (s <= length)
+        s = _segment_root(d0, vf0 - vp0, ar0)
+        hit = reached & (s <= length)
         result = np.where(hit, t0 + s, result)
     return result

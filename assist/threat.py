@@ -56,6 +56,7 @@ def dca(
     *,
     delay_s: float = DEFAULT_DELAY_S,
     cap_mps2: float = DEFAULT_CAP_MPS2,
+    contact_time_s: ArrayLike | None = None,
 ) -> FloatArray:
     """Deceleration for Collision Avoidance [m/s^2, positive = braking needed].
 
@@ -72,7 +73,8 @@ def dca(
     - otherwise the ego stops behind the leader's rest point: vf_T^2 / (2 (D_T + S_p)),
       S_p = vp_T^2 / (2 |ap|).
 
-    The result is clipped to [-cap, cap].
+    The result is clipped to [-cap, cap]. ``contact_time_s`` may pass a precomputed
+    `contact_time` for the same inputs (it is only used to detect contact inside the delay).
     """
     xr = as_float(xr_m)
     vf = np.maximum(as_float(vf_mps), 0.0)
@@ -83,7 +85,7 @@ def dca(
     dxf, vf_t = advance(vf, af, delay_s)
     dxp, vp_t = advance(vp, ap, delay_s)
     gap_t = gap - dxf + dxp
-    t_c = contact_time(gap, vf, af, vp, ap)
+    t_c = contact_time(gap, vf, af, vp, ap) if contact_time_s is None else as_float(contact_time_s)
     contact_in_delay = t_c <= delay_s
     vr_t = vf_t - vp_t
     dec_p = -ap  # leader deceleration, > 0 when braking
@@ -136,6 +138,7 @@ def laca(
     delay_s: float = DEFAULT_DELAY_S,
     cap_mps2: float = DEFAULT_CAP_MPS2,
     lateral_margin_m: float = 0.0,
+    contact_time_s: ArrayLike | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """Lateral Acceleration for Collision Avoidance (right, left) [m/s^2, signed, left +].
 
@@ -161,7 +164,11 @@ def laca(
     yr_t = yr + vry * t + 0.5 * ary * t * t
     vry_t = vry + ary * t
     overlap = np.abs(yr_t) < half_w
-    t_c = contact_time(-as_float(xr_m), vf_mps, af_mps2, vp_mps, ap_mps2)
+    t_c = (
+        contact_time(-as_float(xr_m), vf_mps, af_mps2, vp_mps, ap_mps2)
+        if contact_time_s is None
+        else as_float(contact_time_s)
+    )
     no_steer = ~overlap | ~np.isfinite(t_c)
     in_delay = t_c <= t
     tau = t_c - t
@@ -247,7 +254,17 @@ def compute_threat(
             )
         )
     )
-    o = dca(xr, vf, vp, af, ap, delay_s=params.delay_brake_s, cap_mps2=params.cap_mps2)
+    t_c = contact_time(-xr, vf, af, vp, ap)
+    o = dca(
+        xr,
+        vf,
+        vp,
+        af,
+        ap,
+        delay_s=params.delay_brake_s,
+        cap_mps2=params.cap_mps2,
+        contact_time_s=t_c,
+    )
     p = pdca(
         xr,
         vf,
@@ -273,6 +290,7 @@ def compute_threat(
         delay_s=params.delay_steer_s,
         cap_mps2=params.cap_mps2,
         lateral_margin_m=params.lateral_margin_m,
+        contact_time_s=t_c,
     )
     return ThreatIndices(
         dca=o,

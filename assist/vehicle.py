@@ -31,7 +31,7 @@ from assist.friction import saturate
 
 KINEMATIC_BELOW_MPS = 2.0
 """Speed below which the bicycle model switches to kinematic steering [m/s]."""
-MAX_SUBSTEP_S = 0.002
+MAX_SUBSTEP_S = 0.005
 """Longest integration sub-step of the bicycle model [s]."""
 MAX_WHEEL_ANGLE_RAD = 0.6
 """Mechanical limit of the front wheel angle [rad]."""
