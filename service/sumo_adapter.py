@@ -129,9 +129,10 @@ class SumoSim:
         end_s: float,
         gui: bool = False,
         extra: list[str] | None = None,
+        traci: bool = False,
     ) -> None:
         preflight(net_file, route_file)
-        ls = _backend(gui)
+        ls = _backend(gui or traci)
         c = ls.constants
         global _VARS
         _VARS = (

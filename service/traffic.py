@@ -99,6 +99,8 @@ class RunConfig:
     pattern: PairPattern | None = None
     """For pair studies: the leader braking pattern of this run."""
     gui: bool = False
+    traci: bool = False
+    """Drive SUMO through the TraCI client instead of libsumo (always so with the GUI)."""
     threat: ThreatParams = field(
         default_factory=lambda: ThreatParams(lateral_margin_m=TRAFFIC_LATERAL_MARGIN_M)
     )
@@ -263,6 +265,7 @@ class TrafficRun:
             seed=self.cfg.seed,
             end_s=s.duration_s,
             gui=self.cfg.gui,
+            traci=self.cfg.traci,
         )
         try:
             self.sim = sim
@@ -528,6 +531,7 @@ class TrafficRun:
             "m_conflict": z.copy(),
             "m_response_t": np.full(k, np.nan),
             "m_collision": np.zeros(k, np.bool_),
+            "m_side": np.zeros(k, np.int8),
             "m_ctype": np.full(k, "", dtype=object),
         }
         for f in DriverTraits._fields:
@@ -748,6 +752,8 @@ class TrafficRun:
         c["m_decel"] = np.maximum(c["m_decel"], -st.ax_mps2)
         c["m_lat"] = np.maximum(c["m_lat"], np.abs(st.ay_mps2))
         c["m_auto"] = c["m_auto"] + (cmd.started & acting)
+        first_side = (c["m_side"] == Side.NONE) & auto & (cmd.side != Side.NONE)
+        c["m_side"] = np.where(first_side, cmd.side, c["m_side"]).astype(np.int8)
         c["m_guid"] = c["m_guid"] + (g_on & ~c["guid_prev"])
         c["m_conflict"] = c["m_conflict"] + (g_on & (coop == CooperationState.CONFLICT))
         first = np.isnan(c["m_response_t"]) & dcmd.responding
@@ -1019,6 +1025,7 @@ class TrafficRun:
                 "decel_max_mps2": float(c["m_decel"][i]),
                 "lat_accel_max_mps2": float(c["m_lat"][i]),
                 "auto_activations": int(c["m_auto"][i]),
+                "avoidance_side": Side(int(c["m_side"][i])).name.lower(),
                 "guidance_activations": int(c["m_guid"][i]),
                 "conflict_share": float(c["m_conflict"][i]) / n,
                 "reaction_time_s": float(c["t_reaction_time_s"][i]),

@@ -171,3 +171,28 @@ def test_a_sumo_error_ends_the_run_with_sumos_message(tmp_path):
     bad.write_text("<net><edge id='x'></net>")
     with pytest.raises(SumoError, match="SUMO did not start"):
         SumoSim(net_file=bad, route_file=None, step_length_s=0.1, seed=1, end_s=10)
+
+
+@pytest.mark.parametrize(("lane", "side"), [(0, "left"), (2, "right")])
+def test_avoidance_never_steers_off_the_road(lane, side):
+    # In the outer lanes only one side has a lane to move into.
+    s = load_scenario("paper-ds1")
+    data = s.model_dump()
+    data["pair_study"].update({"lane_index": lane, "drivers": 11})
+    s = parse_scenario(data, source="test")
+    pattern = s.pair_study.patterns[2]
+    r = run(
+        RunConfig(scenario=s, penetration_rate=1.0, mu=0.6, variant="auto", seed=1, pattern=pattern)
+    )
+    acted = r.events[r.events["auto_activations"] > 0]
+    assert len(acted) >= 5
+    assert set(acted["avoidance_side"]) == {side}
+
+
+def test_traci_and_libsumo_give_the_same_run():
+    s = with_overrides(load_scenario("paper-ds1"), drivers=4)
+    pattern = s.pair_study.patterns[2]
+    base = dict(scenario=s, penetration_rate=1.0, mu=0.6, variant="auto", seed=4, pattern=pattern)
+    a = run(RunConfig(**base))
+    b = run(RunConfig(**base, traci=True))
+    pd.testing.assert_frame_equal(a.events, b.events)
