@@ -188,6 +188,8 @@ class SumoSim:
         self.step_length_s = step_length_s
         self._lane_counts: dict[str, int] = {}
         self._sumo_pairs: set[tuple[str, str]] = set()
+        self.departed: list[str] = []
+        """Vehicles that entered the network in the last step."""
         self.sumo_collisions: list[dict[str, Any]] = []
         self.closed = False
 
@@ -199,7 +201,8 @@ class SumoSim:
             ls.simulationStep()
         except Exception as exc:
             raise SumoError(f"SUMO failed during the run: {exc}") from exc
-        for vid in ls.simulation.getDepartedIDList():
+        self.departed = list(ls.simulation.getDepartedIDList())
+        for vid in self.departed:
             ls.vehicle.subscribe(vid, _VARS)
         for col in ls.simulation.getCollisions():
             pair = (col.collider, col.victim)

@@ -308,10 +308,11 @@ class TrafficRun:
             self._control(arr, index, t)
 
     def _assign_equipment(self, arr: VehicleArrays) -> None:
-        p = self.cfg.penetration_rate
-        for vid in arr.ids:
-            if vid not in self.equipped:
-                self.equipped[vid] = bool(self.rng_equip.random() < p)
+        """Equip each newly departed vehicle with probability = penetration rate (seeded)."""
+        new = [vid for vid in self.sim.departed if vid not in self.equipped]
+        if new:
+            draws = self.rng_equip.random(len(new)) < self.cfg.penetration_rate
+            self.equipped.update(zip(new, draws.tolist(), strict=True))
 
     @staticmethod
     def _lane_leaders(arr: VehicleArrays) -> tuple[np.ndarray, np.ndarray]:
@@ -330,7 +331,7 @@ class TrafficRun:
         """Threat indices of every equipped vehicle against its lane leader (statistics)."""
         if arr.n == 0 or self.cfg.penetration_rate == 0.0:
             return
-        eq = np.fromiter((self.equipped[v] for v in arr.ids), dtype=np.bool_, count=arr.n)
+        eq = np.fromiter(map(self.equipped.__getitem__, arr.ids), dtype=np.bool_, count=arr.n)
         sel = np.flatnonzero(eq & (leader >= 0))
         if sel.size == 0:
             return
@@ -365,15 +366,11 @@ class TrafficRun:
         self, arr: VehicleArrays, order: np.ndarray, leader: np.ndarray, t: float
     ) -> None:
         hz = self.cfg.scenario.hazard
-        if arr.n == 0 or t < self.cfg.scenario.warmup_s:
-            times = []
-        else:
-            times = []
-        due = [ts for ts in hz.times_s if t - self.dt < ts <= t + 1e-9]
+        due = sum(1 for ts in hz.times_s if t - self.dt < ts <= t + 1e-9)
         n_random = 0
         if hz.rate_per_veh_h > 0.0 and t >= self.cfg.scenario.warmup_s and arr.n:
             n_random = int(self.rng_hazard.poisson(hz.rate_per_veh_h * arr.n * self.dt / 3600.0))
-        for _ in range(len(due) + n_random + len(times)):
+        for _ in range(due + n_random):
             self._start_event(arr, order, leader, t)
 
     def _start_event(
@@ -384,7 +381,8 @@ class TrafficRun:
         follower = np.full(n, -1, dtype=np.int64)
         has = leader >= 0
         follower[leader[has]] = np.flatnonzero(has)
-        controlled = np.fromiter((v in self._ctl_set() for v in arr.ids), np.bool_, count=n)
+        ctl = self._ctl_set()
+        controlled = np.fromiter(map(ctl.__contains__, arr.ids), np.bool_, count=n)
         internal = np.fromiter((e.startswith(":") for e in arr.edge_id), np.bool_, count=n)
         f_ok = follower >= 0
         gap = np.full(n, np.inf)
