@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-from hypothesis import assume, event, given, settings
+from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 
 from assist.kinematics import contact_time
@@ -39,8 +39,11 @@ FIRST_CHUNK_S = 4.0
 MAX_CHUNKS = 60
 
 FAST = settings(max_examples=120, deadline=None)
-SLOW = settings(max_examples=80, deadline=None)
-BISECT = settings(max_examples=60, deadline=None)
+# The branch-targeted strategies filter by regime on purpose (assume), which the health check
+# flags under CI's derandomised profile; the tests still require their examples to run.
+_FILTERING = [HealthCheck.filter_too_much, HealthCheck.too_slow]
+SLOW = settings(max_examples=80, deadline=None, suppress_health_check=_FILTERING)
+BISECT = settings(max_examples=60, deadline=None, suppress_health_check=_FILTERING)
 
 
 # --------------------------------------------------------------------------------------------
