@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: demo test lint typecheck unit bench-threat nets clean
+.PHONY: demo numerical test lint typecheck unit bench-threat nets clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -12,8 +12,12 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
-## demo: create .venv, install fleetsafe and run its main job (the report's numerical study)
+## demo: create .venv, install fleetsafe and run its main job (a small real campaign)
 demo: $(STAMP)
+	$(VENV)/bin/fleetsafe campaign run sumo_nets/campaigns/demo.toml --out out/demo
+
+## numerical: the report's two-vehicle numerical study (no SUMO)
+numerical: $(STAMP)
 	$(VENV)/bin/fleetsafe paper numerical --out out/numerical
 
 ## test: lint, type-check and run the whole test suite

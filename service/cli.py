@@ -233,7 +233,91 @@ def _print_table(title: str, rows: list[dict[str, object]], *, transpose: bool =
             table.add_column(k, justify="right")
         for r in rows:
             table.add_row(*(fmt(v) for v in r.values()))
-    Console().print(table)
+    Console(width=None if sys.stdout.isatty() else 200).print(table)
+
+
+def _cmd_campaign_run(args: argparse.Namespace) -> int:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    from service.campaign import CampaignError, DaskExecutor, LocalExecutor, load_campaign_file
+    from service.runner import CampaignRunner, submit_campaign
+    from service.stats import campaign_statistics, results_json
+    from service.store import Store, StoreError
+
+    try:
+        spec = load_campaign_file(args.spec)
+    except CampaignError as exc:
+        print(f"fleetsafe campaign run: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        store = Store(args.data)
+    except StoreError as exc:
+        print(f"fleetsafe campaign run: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    executor = DaskExecutor(args.dask) if args.dask else LocalExecutor(args.workers)
+    runner = CampaignRunner(store=store, executor=executor)
+    cid = submit_campaign(store, spec)
+    runner.start()
+    try:
+        with Progress(
+            "[progress.description]{task.description}",
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeRemainingColumn(),
+            disable=args.json or not sys.stderr.isatty(),
+            transient=True,
+        ) as bar:
+            task = bar.add_task(f"campaign {spec.name}", total=None)
+
+            def show(c: dict[str, object]) -> None:
+                counts = c["counts"]
+                assert isinstance(counts, dict)
+                bar.update(task, total=counts["total"], completed=counts["done"] + counts["failed"])
+
+            record = runner.wait(cid, progress=show)
+    finally:
+        runner.stop()
+        executor.shutdown()
+    table = campaign_statistics(store.campaign_run_table(cid), store.campaign_event_table(cid))
+    out: Path = args.out or Path("out") / "campaigns" / cid
+    out.mkdir(parents=True, exist_ok=True)
+    payload = results_json(record, table)
+    (out / "results.json").write_text(json.dumps(payload, indent=2) + "\n")
+    table.to_csv(out / "results.csv", index=False)
+    table.to_parquet(out / "results.parquet", index=False)
+    if len(table):
+        from service.plots import campaign_figure
+
+        campaign_figure(table, out / "collision_rate.png", title=f"{spec.name}: {spec.scenario}")
+    failed = record["counts"]["failed"]
+    if args.json:
+        print(json.dumps(payload, indent=2))
+    else:
+        cols = ["variant", "mu", "penetration_rate", "runs", "hazards", "collisions",
+                "collision_rate", "collision_rate_ci_low", "collision_rate_ci_high",
+                "auto_activations_per_hazard", "utilisation_mean", "utilisation_p95"]  # fmt: skip
+        rows = table[[c for c in cols if c in table.columns]].to_dict(orient="records")
+        if rows:
+            _print_table(f"Campaign {spec.name} ({cid})", rows)
+        print(f"results in {out} (results.json/csv/parquet, collision_rate.png)", file=sys.stderr)
+        if failed:
+            print(f"{failed} run(s) failed; see the store in {args.data}", file=sys.stderr)
+    return EXIT_OK
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from api.app import create_app
+    from service.settings import SettingsError, load_settings
+
+    try:
+        settings = load_settings(data_dir=args.data, workers=args.workers, dask_address=args.dask)
+    except SettingsError as exc:
+        print(f"fleetsafe serve: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level="info")
+    return EXIT_OK
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -401,6 +485,51 @@ def build_parser() -> argparse.ArgumentParser:
     runp.add_argument("--json", action="store_true", help="print the summary as JSON")
     runp.add_argument("--gui", action="store_true", help="show the run in sumo-gui (via TraCI)")
     runp.set_defaults(func=_cmd_run)
+
+    camp = sub.add_parser("campaign", help="campaigns: grids of runs with statistics")
+    camp_sub = camp.add_subparsers(dest="campaign_command", required=True, metavar="ACTION")
+    crun = camp_sub.add_parser(
+        "run",
+        help="run a campaign in-process (no server) and print its statistics",
+        description=(
+            "Run a campaign spec (TOML: name, scenario, penetration_rates, mu, variants, seeds, "
+            "optional duration_s and hazard_rate_per_veh_h) through the same store and "
+            "dispatcher as the service, with a progress bar; print the statistics table and "
+            "write results.json/csv/parquet and collision_rate.png."
+        ),
+    )
+    crun.add_argument("spec", type=Path, help="campaign spec (.toml)")
+    crun.add_argument("--data", type=Path, default=Path("fleetsafe-data"), help="data folder")
+    crun.add_argument(
+        "--workers",
+        type=_int_in("--workers", 1, 256),
+        default=None,
+        help="local worker processes (default: one per core)",
+    )
+    crun.add_argument(
+        "--dask", default=None, metavar="ADDR", help="Dask scheduler, tcp://HOST:8786"
+    )
+    crun.add_argument("--out", type=Path, default=None, help="results folder")
+    crun.add_argument("--json", action="store_true", help="print the results JSON")
+    crun.set_defaults(func=_cmd_campaign_run)
+
+    serve = sub.add_parser(
+        "serve",
+        help="serve the REST API (campaigns over HTTP; OpenAPI at /docs)",
+        description=(
+            "Serve the REST API with uvicorn. Settings come from FLEETSAFE_* environment "
+            "variables (FLEETSAFE_DATA_DIR, FLEETSAFE_API_KEYS, FLEETSAFE_WORKERS, "
+            "FLEETSAFE_DASK_ADDRESS, ...); the options here override them."
+        ),
+    )
+    serve.add_argument("--host", default="127.0.0.1")
+    serve.add_argument("--port", type=_int_in("--port", 1, 65535), default=8000)
+    serve.add_argument("--data", type=Path, default=None, help="data folder (FLEETSAFE_DATA_DIR)")
+    serve.add_argument(
+        "--workers", type=_int_in("--workers", 1, 256), default=None, help="local worker processes"
+    )
+    serve.add_argument("--dask", default=None, metavar="ADDR", help="Dask scheduler address")
+    serve.set_defaults(func=_cmd_serve)
     return parser
 
 

@@ -75,3 +75,50 @@ def numerical_study_figure(ts: pd.DataFrame, summary: dict[str, Any], path: Path
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def campaign_figure(table: pd.DataFrame, path: Path, *, title: str) -> Path:
+    """Collision rate and utilisation against penetration rate, one line per variant and mu.
+
+    ``table`` is the campaign statistics (service.stats); the collision-rate panel shades the
+    Wilson 95 % interval.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
+    for (scenario, variant, mu), g in table.groupby(["scenario", "variant", "mu"], sort=True):
+        g = g.sort_values("penetration_rate")
+        x = 100.0 * g["penetration_rate"]
+        label = f"{variant}, mu {mu:g}" + (
+            f" ({scenario})" if table["scenario"].nunique() > 1 else ""
+        )
+        (line,) = ax1.plot(x, g["collision_rate"], marker="o", label=label)
+        ax1.fill_between(
+            x,
+            g["collision_rate_ci_low"],
+            g["collision_rate_ci_high"],
+            color=line.get_color(),
+            alpha=0.15,
+        )
+        ax2.plot(
+            x, g["utilisation_mean"], marker="o", color=line.get_color(), label=f"{label} mean"
+        )
+        ax2.plot(x, g["utilisation_p95"], ls="--", color=line.get_color(), label=f"{label} p95")
+    ax1.set_xlabel("penetration rate [%]")
+    ax1.set_ylabel("collisions per hazard [-]")
+    ax1.set_title("Collision rate (Wilson 95 % band)")
+    ax1.set_ylim(bottom=0.0)
+    ax2.set_xlabel("penetration rate [%]")
+    ax2.set_ylabel("friction utilisation η [-]")
+    ax2.set_title("Tyre utilisation of hazard responders")
+    for a in (ax1, ax2):
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7)
+    fig.suptitle(title)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,377 @@
+"""Campaigns: a grid of runs (scenario x penetration rates x mu x variants x seeds).
+
+A campaign spec (JSON over HTTP, TOML on the CLI; the same fields) expands to run specs; each
+run executes in a child process (`python -m service.worker`, libsumo holds one simulation per
+process) started by an executor: a local pool of worker threads (default, one per core) or a
+Dask distributed cluster, whose workers start the same child process. The same campaign gives
+identical results on either, because each run is deterministic in its spec.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import threading
+import tomllib
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from pathlib import Path
+from typing import Annotated, Any, Literal, Protocol
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+MAX_RUNS_DEFAULT = 10_000
+"""Largest grid a campaign may expand to unless configured otherwise [runs]."""
+RUN_TIMEOUT_S = 3600.0
+"""Wall-clock limit of one run in its child process [s]."""
+
+Variant = Literal["off", "auto", "guided"]
+
+
+class CampaignError(ValueError):
+    """A campaign spec that cannot be accepted; the message names the field and the range."""
+
+
+class RunSpec(BaseModel):
+    """One run of a campaign: everything that determines its result."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    scenario: str
+    penetration_rate: float
+    mu: float
+    variant: Variant
+    seed: int
+    pattern: str | None = None
+    duration_s: float | None = None
+    hazard_rate_per_veh_h: float | None = None
+
+    def key(self) -> str:
+        """A stable, human-readable key, unique within a campaign."""
+        parts = [
+            self.scenario,
+            f"p{self.penetration_rate:g}",
+            f"mu{self.mu:g}",
+            self.variant,
+            f"s{self.seed}",
+        ]
+        if self.pattern:
+            parts.append(self.pattern)
+        return "/".join(parts)
+
+
+class CampaignSpec(BaseModel):
+    """What a user asks for; expands to the grid of runs."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    name: Annotated[str, Field(min_length=1, max_length=100, pattern=r"^[A-Za-z0-9 _.-]+$")]
+    scenario: Annotated[str, Field(min_length=1, max_length=64)]
+    penetration_rates: Annotated[list[Annotated[float, Field(ge=0.0, le=1.0)]], Field(min_length=1)]
+    mu: Annotated[list[Annotated[float, Field(gt=0.0, le=1.2)]], Field(min_length=1)]
+    variants: Annotated[list[Variant], Field(min_length=1)]
+    seeds: (
+        Annotated[int, Field(ge=1, le=10_000)]
+        | Annotated[
+            list[Annotated[int, Field(ge=0, le=2**31 - 1)]], Field(min_length=1, max_length=10_000)
+        ]
+    )
+    duration_s: Annotated[float, Field(gt=0.0, le=86_400.0)] | None = None
+    hazard_rate_per_veh_h: Annotated[float, Field(ge=0.0, le=1000.0)] | None = None
+
+    @field_validator("penetration_rates", "mu", "variants")
+    @classmethod
+    def _unique(cls, v: list[Any]) -> list[Any]:
+        if len(set(v)) != len(v):
+            raise ValueError("values must be unique")
+        return v
+
+    @field_validator("seeds")
+    @classmethod
+    def _unique_seeds(cls, v: int | list[int]) -> int | list[int]:
+        if isinstance(v, list) and len(set(v)) != len(v):
+            raise ValueError("seeds must be unique")
+        return v
+
+    def seed_list(self) -> list[int]:
+        """Explicit seeds: a count n means seeds 1..n."""
+        return list(range(1, self.seeds + 1)) if isinstance(self.seeds, int) else list(self.seeds)
+
+    def grid_size(self, patterns: int = 1) -> int:
+        return (
+            len(self.penetration_rates)
+            * len(self.mu)
+            * len(self.variants)
+            * len(self.seed_list())
+            * patterns
+        )
+
+
+def parse_campaign(
+    data: Any, *, source: str = "campaign", max_runs: int = MAX_RUNS_DEFAULT
+) -> CampaignSpec:
+    """Validate a campaign spec (dict from JSON or TOML) and its grid; CampaignError if bad."""
+    from service.scenario import ScenarioError, load_scenario, with_overrides
+
+    try:
+        spec = CampaignSpec.model_validate(data)
+    except ValidationError as exc:
+        lines = []
+        for err in exc.errors():
+            loc = ".".join(str(p) for p in err["loc"])
+            lines.append(f"{loc}: {err['msg']}")
+        raise CampaignError(f"{source}: invalid campaign: " + "; ".join(lines)) from None
+    try:
+        scenario = with_overrides(
+            load_scenario(spec.scenario),
+            duration_s=spec.duration_s,
+            hazard_rate_per_veh_h=spec.hazard_rate_per_veh_h,
+        )
+    except ScenarioError as exc:
+        raise CampaignError(f"{source}: scenario: {exc}") from None
+    patterns = len(scenario.pair_study.patterns) if scenario.pair_study else 1
+    n = spec.grid_size(patterns)
+    if n > max_runs:
+        raise CampaignError(
+            f"{source}: the grid has {n} runs, more than the limit of {max_runs} "
+            "(penetration_rates x mu x variants x seeds"
+            + (" x patterns" if patterns > 1 else "")
+            + "); split the campaign or raise FLEETSAFE_MAX_RUNS"
+        )
+    return spec
+
+
+def load_campaign_file(path: Path, *, max_runs: int = MAX_RUNS_DEFAULT) -> CampaignSpec:
+    """Read a campaign spec from a TOML file."""
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise CampaignError(f"{path}: cannot read the campaign file: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise CampaignError(f"{path}: not valid TOML: {exc}") from None
+    return parse_campaign(data, source=str(path), max_runs=max_runs)
+
+
+def expand(spec: CampaignSpec) -> list[RunSpec]:
+    """The campaign's runs, in a deterministic order (pair studies: one run per pattern)."""
+    from service.scenario import load_scenario
+
+    scenario = load_scenario(spec.scenario)
+    patterns: list[str | None] = (
+        [p.name for p in scenario.pair_study.patterns] if scenario.pair_study else [None]
+    )
+    return [
+        RunSpec(
+            scenario=spec.scenario,
+            penetration_rate=p,
+            mu=mu,
+            variant=v,
+            seed=seed,
+            pattern=pat,
+            duration_s=spec.duration_s,
+            hazard_rate_per_veh_h=spec.hazard_rate_per_veh_h,
+        )
+        for v in spec.variants
+        for mu in spec.mu
+        for p in spec.penetration_rates
+        for seed in spec.seed_list()
+        for pat in patterns
+    ]
+
+
+# --------------------------------------------------------------------------- one run
+def execute_run(spec: dict[str, Any]) -> dict[str, Any]:
+    """Run one RunSpec in this process; return {"summary": ..., "events": [...]} (JSON-able).
+
+    This is what the child process executes; everything it returns is plain data.
+    """
+    from service.run_output import jsonable_summary
+    from service.scenario import load_scenario, with_overrides
+    from service.traffic import RunConfig, run
+
+    rs = RunSpec.model_validate(spec)
+    scenario = with_overrides(
+        load_scenario(rs.scenario),
+        duration_s=rs.duration_s,
+        hazard_rate_per_veh_h=rs.hazard_rate_per_veh_h,
+    )
+    pattern = None
+    if scenario.pair_study is not None:
+        by_name = {p.name: p for p in scenario.pair_study.patterns}
+        pattern = by_name[rs.pattern or scenario.pair_study.patterns[0].name]
+    result = run(
+        RunConfig(
+            scenario=scenario,
+            penetration_rate=rs.penetration_rate,
+            mu=rs.mu,
+            variant=rs.variant,
+            seed=rs.seed,
+            pattern=pattern,
+        )
+    )
+    events = json.loads(result.events.to_json(orient="records"))
+    return {"summary": jsonable_summary(result.summary), "events": events}
+
+
+class RunFailed(RuntimeError):
+    """A run's child process failed; the message carries its reason."""
+
+
+def run_in_child(spec: dict[str, Any], *, timeout_s: float = RUN_TIMEOUT_S) -> dict[str, Any]:
+    """Execute one run in a fresh child process (`python -m service.worker`).
+
+    The same function runs on Dask workers, so both executors isolate libsumo the same way.
+    A crash, a non-zero exit or a time-out raises RunFailed with the reason.
+    """
+    root = str(Path(__file__).resolve().parent.parent)
+    env = dict(os.environ)
+    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "service.worker"],
+            input=json.dumps(spec),
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+            cwd=root,
+            env=env,
+        )
+    except subprocess.TimeoutExpired:
+        raise RunFailed(f"the run exceeded its time limit of {timeout_s:g} s") from None
+    if proc.returncode != 0:
+        tail = proc.stderr.strip().splitlines()[-3:]
+        reason = " | ".join(tail) if tail else ""
+        how = (
+            f"the worker process died (signal {-proc.returncode})"
+            if proc.returncode < 0
+            else f"the worker process exited with code {proc.returncode}"
+        )
+        raise RunFailed(f"{how}: {reason}" if reason else how)
+    try:
+        out: dict[str, Any] = json.loads(proc.stdout)
+    except json.JSONDecodeError:
+        raise RunFailed("the worker process printed no result") from None
+    return out
+
+
+# --------------------------------------------------------------------------- executors
+class Executor(Protocol):
+    """Runs run specs somewhere and hands back futures of their results."""
+
+    def submit(self, spec: dict[str, Any]) -> Future[dict[str, Any]]: ...
+
+    def shutdown(self) -> None: ...
+
+    @property
+    def workers(self) -> int: ...
+
+
+class LocalExecutor:
+    """A pool of worker threads, each running one child process at a time (default)."""
+
+    def __init__(self, workers: int | None = None) -> None:
+        self._workers = workers or max(1, os.cpu_count() or 1)
+        self._pool = ThreadPoolExecutor(self._workers, thread_name_prefix="fleetsafe-run")
+
+    @property
+    def workers(self) -> int:
+        return self._workers
+
+    def submit(self, spec: dict[str, Any]) -> Future[dict[str, Any]]:
+        return self._pool.submit(run_in_child, spec)
+
+    def shutdown(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+
+class DaskExecutor:
+    """A Dask distributed cluster (`dask scheduler` + `dask worker`) at an address."""
+
+    def __init__(self, address: str) -> None:
+        from distributed import Client
+
+        self._client = Client(address, timeout=30)
+        info = self._client.scheduler_info()
+        self._workers = max(1, sum(w.get("nthreads", 1) for w in info["workers"].values()))
+
+    @property
+    def workers(self) -> int:
+        return self._workers
+
+    def submit(self, spec: dict[str, Any]) -> Future[dict[str, Any]]:
+        fut: Future[dict[str, Any]] = Future()
+        dfut = self._client.submit(run_in_child, spec, pure=False)
+
+        def done(d: Any) -> None:
+            try:
+                fut.set_result(d.result())
+            except BaseException as exc:
+                fut.set_exception(exc)
+
+        dfut.add_done_callback(done)
+        return fut
+
+    def shutdown(self) -> None:
+        self._client.close()
+
+
+# --------------------------------------------------------------------------- in-process runner
+ProgressFn = Callable[[int, int, int], None]
+"""Called as progress(done, failed, total)."""
+
+
+def run_campaign_inprocess(
+    spec: CampaignSpec,
+    *,
+    executor: Executor,
+    max_attempts: int = 2,
+    progress: ProgressFn | None = None,
+) -> tuple[list[tuple[RunSpec, dict[str, Any]]], list[tuple[RunSpec, str]]]:
+    """Run every run of a campaign through an executor; return (finished, failed).
+
+    A failed run is retried up to ``max_attempts`` times in all, then reported with its reason;
+    the campaign completes without it. Finished runs come back in grid order.
+    """
+    runs = expand(spec)
+    results: dict[int, dict[str, Any]] = {}
+    failures: dict[int, str] = {}
+    attempts = dict.fromkeys(range(len(runs)), 0)
+    lock = threading.Lock()
+    all_done = threading.Event()
+    if not runs:
+        return [], []
+
+    def launch(i: int) -> None:
+        attempts[i] += 1
+        fut = executor.submit(runs[i].model_dump())
+        fut.add_done_callback(lambda f, i=i: finished(i, f))
+
+    def finished(i: int, fut: Future[dict[str, Any]]) -> None:
+        retry = False
+        with lock:
+            try:
+                results[i] = fut.result()
+            except Exception as exc:
+                if attempts[i] < max_attempts:
+                    retry = True
+                else:
+                    failures[i] = str(exc) or type(exc).__name__
+            n_done, n_failed = len(results), len(failures)
+            complete = n_done + n_failed == len(runs)
+        if retry:
+            launch(i)
+            return
+        if progress:
+            progress(n_done, n_failed, len(runs))
+        if complete:
+            all_done.set()
+
+    for i in range(len(runs)):
+        launch(i)
+    all_done.wait()
+    return (
+        [(runs[i], results[i]) for i in sorted(results)],
+        [(runs[i], failures[i]) for i in sorted(failures)],
+    )

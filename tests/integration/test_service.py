@@ -1,0 +1,236 @@
+"""The campaign service for real: uvicorn over HTTP, SQLite, kill -9 recovery, Dask cluster."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+from service.campaign import DaskExecutor, LocalExecutor, parse_campaign
+from service.runner import CampaignRunner, submit_campaign
+from service.stats import campaign_statistics, results_json
+from service.store import Store
+
+pytestmark = pytest.mark.sumo
+
+ROOT = Path(__file__).resolve().parents[2]
+KEY = "test-key-123"
+SMALL = {
+    "name": "small",
+    "scenario": "paper-ds1",
+    "penetration_rates": [0.0, 1.0],
+    "mu": [0.6],
+    "variants": ["auto"],
+    "seeds": [3],
+}  # 2 penetration rates x 4 patterns = 8 runs
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Server:
+    def __init__(self, data: Path) -> None:
+        self.data = data
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.proc: subprocess.Popen[bytes] | None = None
+
+    def start(self) -> None:
+        env = dict(os.environ, FLEETSAFE_DATA_DIR=str(self.data), FLEETSAFE_API_KEYS=KEY)
+        env["FLEETSAFE_WORKERS"] = "2"
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "uvicorn", "--factory", "api.app:create_app",
+             "--host", "127.0.0.1", "--port", str(self.port)],
+            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )  # fmt: skip
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
+                if httpx.get(self.url + "/health", timeout=1).status_code == 200:
+                    return
+            except httpx.HTTPError:
+                time.sleep(0.2)
+        raise AssertionError("the server did not come up")
+
+    def kill9(self) -> None:
+        assert self.proc is not None
+        self.proc.send_signal(signal.SIGKILL)
+        self.proc.wait(10)
+
+    def stop(self) -> None:
+        if self.proc and self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+
+
+@pytest.fixture
+def server(tmp_path):
+    s = Server(tmp_path / "data")
+    s.start()
+    yield s
+    s.stop()
+
+
+def auth() -> dict[str, str]:
+    return {"Authorization": f"Bearer {KEY}"}
+
+
+def wait_done(url: str, cid: str, timeout_s: float = 240) -> dict:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        c = httpx.get(f"{url}/campaigns/{cid}", timeout=10).json()
+        if c["progress"]["queued"] + c["progress"]["running"] == 0:
+            return c
+        time.sleep(0.5)
+    raise AssertionError(f"campaign {cid} did not finish")
+
+
+def in_process_results(data: Path, spec: dict, executor) -> list[dict]:
+    store = Store(data)
+    runner = CampaignRunner(store=store, executor=executor)
+    cid = submit_campaign(store, parse_campaign(spec))
+    runner.start()
+    try:
+        record = runner.wait(cid, timeout_s=300)
+    finally:
+        runner.stop()
+        executor.shutdown()
+    table = campaign_statistics(store.campaign_run_table(cid), store.campaign_event_table(cid))
+    return results_json(record, table)["rows"]
+
+
+def test_a_whole_campaign_over_http(server):
+    r = httpx.post(f"{server.url}/campaigns", json=SMALL, headers=auth(), timeout=30)
+    assert r.status_code == 202
+    cid = r.json()["id"]
+    assert r.headers["location"] == f"/campaigns/{cid}"
+    c = wait_done(server.url, cid)
+    assert c["status"] == "done" and c["progress"]["done"] == 8
+    body = httpx.get(f"{server.url}/campaigns/{cid}/results", timeout=30).json()
+    rows = body["rows"]
+    assert body["campaign"]["id"] == cid
+    assert {r["penetration_rate"] for r in rows} == {0.0, 1.0}
+    for key in ("scenario", "variant", "mu", "penetration_rate", "runs", "vehicle_km", "hazards",
+                "collisions", "collision_rate", "collision_rate_ci_low", "collision_rate_ci_high",
+                "utilisation_mean", "utilisation_p95", "utilisation_max",
+                "auto_activations_per_hazard"):  # fmt: skip
+        assert key in rows[0]
+    by_p = {r["penetration_rate"]: r for r in rows}
+    # Everyone equipped: the automatic system acts and collisions fall against nobody equipped.
+    assert by_p[1.0]["auto_activations_per_hazard"] > 0 == by_p[0.0]["auto_activations_per_hazard"]
+    assert by_p[1.0]["collisions"] < by_p[0.0]["collisions"]
+    csv = httpx.get(f"{server.url}/campaigns/{cid}/results?format=csv", timeout=30)
+    assert csv.headers["content-type"].startswith("text/csv") and "collision_rate" in csv.text
+    png = httpx.get(f"{server.url}/campaigns/{cid}/plots/collision_rate.png", timeout=60)
+    assert png.status_code == 200 and png.content[:4] == b"\x89PNG"
+    runs = httpx.get(f"{server.url}/campaigns/{cid}/runs?limit=3", timeout=10).json()
+    assert runs["total"] == 8 and len(runs["items"]) == 3
+    listed = httpx.get(f"{server.url}/campaigns?status=done", timeout=10).json()
+    assert cid in [c["id"] for c in listed["items"]]
+
+
+@pytest.mark.parametrize(
+    ("body", "field"),
+    [
+        ({**SMALL, "penetration_rates": [1.5]}, "penetration_rates"),
+        ({**SMALL, "mu": [0.0]}, "mu"),
+        ({**SMALL, "mu": [3.0]}, "mu"),
+        ({**SMALL, "seeds": -2}, "seeds"),
+        ({**SMALL, "scenario": "no-such-scenario"}, "scenario"),
+        ({**SMALL, "seeds": 10_000, "penetration_rates": [0, 0.5, 1]}, "grid"),
+        ({k: v for k, v in SMALL.items() if k != "mu"}, "mu"),
+    ],
+)
+def test_bad_campaigns_are_refused_and_nothing_is_stored(server, body, field):
+    r = httpx.post(f"{server.url}/campaigns", json=body, headers=auth(), timeout=30)
+    assert r.status_code == 422
+    assert r.headers["content-type"].startswith("application/problem+json")
+    assert field in json.dumps(r.json())
+    assert httpx.get(f"{server.url}/campaigns", timeout=10).json()["total"] == 0
+
+
+def test_writes_need_a_valid_key_and_unknown_ids_are_404(server):
+    assert httpx.post(f"{server.url}/campaigns", json=SMALL, timeout=10).status_code == 401
+    wrong = {"Authorization": "Bearer nope"}
+    assert (
+        httpx.post(f"{server.url}/campaigns", json=SMALL, headers=wrong, timeout=10).status_code
+        == 403
+    )
+    r = httpx.get(f"{server.url}/campaigns/doesnotexist", timeout=10)
+    assert r.status_code == 404 and r.headers["content-type"].startswith("application/problem+json")
+    bad = httpx.post(
+        f"{server.url}/campaigns",
+        content=b"{not json",
+        headers={**auth(), "content-type": "application/json"},
+    )
+    assert bad.status_code == 422
+
+
+def test_kill_9_mid_campaign_then_restart_gives_the_uninterrupted_results(tmp_path):
+    s = Server(tmp_path / "data")
+    s.start()
+    try:
+        cid = httpx.post(f"{s.url}/campaigns", json=SMALL, headers=auth(), timeout=30).json()["id"]
+        deadline = time.monotonic() + 120
+        while httpx.get(f"{s.url}/campaigns/{cid}", timeout=10).json()["progress"]["done"] < 2:
+            assert time.monotonic() < deadline
+            time.sleep(0.2)
+        s.kill9()
+        s.start()
+        c = wait_done(s.url, cid)
+        assert c["progress"]["done"] == 8 and c["progress"]["failed"] == 0
+        rows = httpx.get(f"{s.url}/campaigns/{cid}/results", timeout=30).json()["rows"]
+    finally:
+        s.stop()
+    reference = in_process_results(tmp_path / "ref", SMALL, LocalExecutor(2))
+    assert rows == reference
+
+
+def test_a_dask_cluster_gives_the_same_results_as_the_local_pool(tmp_path):
+    port = free_port()
+    addr = f"tcp://127.0.0.1:{port}"
+    scheduler = [sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1",
+                 "--port", str(port), "--no-dashboard"]  # fmt: skip
+    worker = [sys.executable, "-m", "dask", "worker", addr, "--nthreads", "1",
+              "--nworkers", "2", "--no-dashboard"]  # fmt: skip
+    quiet = {"cwd": ROOT, "stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    procs = [subprocess.Popen(scheduler, **quiet)]
+    try:
+        time.sleep(2)
+        procs.append(subprocess.Popen(worker, **quiet))
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                ex = DaskExecutor(addr)
+                if ex.workers >= 2:
+                    break
+                ex.shutdown()
+            except OSError:
+                pass
+            assert time.monotonic() < deadline, "the Dask cluster did not come up"
+            time.sleep(1)
+        dask_rows = in_process_results(tmp_path / "dask", SMALL, ex)
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    local_rows = in_process_results(tmp_path / "local", SMALL, LocalExecutor(2))
+    assert dask_rows == local_rows
