@@ -219,29 +219,40 @@ class RunFailed(RuntimeError):
     """A run's child process failed; the message carries its reason."""
 
 
-def run_in_child(spec: dict[str, Any], *, timeout_s: float = RUN_TIMEOUT_S) -> dict[str, Any]:
+def run_in_child(
+    spec: dict[str, Any],
+    *,
+    timeout_s: float = RUN_TIMEOUT_S,
+    on_start: Callable[[subprocess.Popen[str]], None] | None = None,
+) -> dict[str, Any]:
     """Execute one run in a fresh child process (`python -m service.worker`).
 
     The same function runs on Dask workers, so both executors isolate libsumo the same way.
-    A crash, a non-zero exit or a time-out raises RunFailed with the reason.
+    A crash, a non-zero exit or a time-out raises RunFailed with the reason. ``on_start``
+    receives the child process (the local executor keeps it so that a cancel can stop it).
     """
     root = str(Path(__file__).resolve().parent.parent)
     env = dict(os.environ)
     env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "service.worker"],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=root,
+        env=env,
+    )
+    if on_start is not None:
+        on_start(proc)
     try:
-        proc = subprocess.run(
-            [sys.executable, "-m", "service.worker"],
-            input=json.dumps(spec),
-            capture_output=True,
-            text=True,
-            timeout=timeout_s,
-            cwd=root,
-            env=env,
-        )
+        stdout, stderr = proc.communicate(json.dumps(spec), timeout=timeout_s)
     except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
         raise RunFailed(f"the run exceeded its time limit of {timeout_s:g} s") from None
     if proc.returncode != 0:
-        tail = proc.stderr.strip().splitlines()[-3:]
+        tail = stderr.strip().splitlines()[-3:]
         reason = " | ".join(tail) if tail else ""
         how = (
             f"the worker process died (signal {-proc.returncode})"
@@ -250,7 +261,7 @@ def run_in_child(spec: dict[str, Any], *, timeout_s: float = RUN_TIMEOUT_S) -> d
         )
         raise RunFailed(f"{how}: {reason}" if reason else how)
     try:
-        out: dict[str, Any] = json.loads(proc.stdout)
+        out: dict[str, Any] = json.loads(stdout)
     except json.JSONDecodeError:
         raise RunFailed("the worker process printed no result") from None
     return out
@@ -261,6 +272,9 @@ class Executor(Protocol):
     """Runs run specs somewhere and hands back futures of their results."""
 
     def submit(self, spec: dict[str, Any]) -> Future[dict[str, Any]]: ...
+
+    def cancel(self, spec: dict[str, Any]) -> None:
+        """Stop the run of this spec if it is running (best effort)."""
 
     def shutdown(self) -> None: ...
 
@@ -274,15 +288,44 @@ class LocalExecutor:
     def __init__(self, workers: int | None = None) -> None:
         self._workers = workers or max(1, os.cpu_count() or 1)
         self._pool = ThreadPoolExecutor(self._workers, thread_name_prefix="fleetsafe-run")
+        self._procs: dict[str, subprocess.Popen[str]] = {}
+        self._lock = threading.Lock()
 
     @property
     def workers(self) -> int:
         return self._workers
 
+    def _key(self, spec: dict[str, Any]) -> str:
+        return json.dumps(spec, sort_keys=True)
+
     def submit(self, spec: dict[str, Any]) -> Future[dict[str, Any]]:
-        return self._pool.submit(run_in_child, spec)
+        key = self._key(spec)
+
+        def keep(proc: subprocess.Popen[str]) -> None:
+            with self._lock:
+                self._procs[key] = proc
+
+        def job() -> dict[str, Any]:
+            try:
+                return run_in_child(spec, on_start=keep)
+            finally:
+                with self._lock:
+                    self._procs.pop(key, None)
+
+        return self._pool.submit(job)
+
+    def cancel(self, spec: dict[str, Any]) -> None:
+        with self._lock:
+            proc = self._procs.get(self._key(spec))
+        if proc is not None and proc.poll() is None:
+            proc.kill()
 
     def shutdown(self) -> None:
+        with self._lock:
+            procs = list(self._procs.values())
+        for proc in procs:
+            if proc.poll() is None:
+                proc.kill()
         self._pool.shutdown(wait=False, cancel_futures=True)
 
 
@@ -295,6 +338,8 @@ class DaskExecutor:
         self._client = Client(address, timeout=30)
         info = self._client.scheduler_info()
         self._workers = max(1, sum(w.get("nthreads", 1) for w in info["workers"].values()))
+        self._futures: dict[str, Any] = {}
+        self._lock = threading.Lock()
 
     @property
     def workers(self) -> int:
@@ -311,7 +356,15 @@ class DaskExecutor:
                 fut.set_exception(exc)
 
         dfut.add_done_callback(done)
+        with self._lock:
+            self._futures[json.dumps(spec, sort_keys=True)] = dfut
         return fut
+
+    def cancel(self, spec: dict[str, Any]) -> None:
+        with self._lock:
+            dfut = self._futures.pop(json.dumps(spec, sort_keys=True), None)
+        if dfut is not None:
+            dfut.cancel()
 
     def shutdown(self) -> None:
         self._client.close()

@@ -320,6 +320,64 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _client_call(args: argparse.Namespace, method: str, path: str, **kw: object) -> object:
+    """One HTTP call to a running service; prints problem details and exits 2 on 4xx."""
+    import os
+
+    import httpx
+
+    headers = {}
+    key = args.key or os.environ.get("FLEETSAFE_API_KEY")
+    if key:
+        headers["Authorization"] = f"Bearer {key}"
+    try:
+        r = httpx.request(method, args.url.rstrip("/") + path, headers=headers, timeout=60, **kw)  # type: ignore[arg-type]
+    except httpx.HTTPError as exc:
+        raise SystemExit(f"fleetsafe campaign: cannot reach {args.url}: {exc}") from None
+    if r.status_code >= 400:
+        try:
+            detail = r.json().get("detail", r.text)
+        except ValueError:
+            detail = r.text
+        print(f"fleetsafe campaign: {r.status_code}: {detail}", file=sys.stderr)
+        raise SystemExit(EXIT_BAD_INPUT if r.status_code < 500 else 1)
+    return r
+
+
+def _cmd_campaign_submit(args: argparse.Namespace) -> int:
+    import tomllib
+
+    try:
+        body = tomllib.loads(args.spec.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        print(f"fleetsafe campaign submit: error: {args.spec}: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    r = _client_call(args, "POST", "/campaigns", json=body)
+    print(r.json()["id"])  # type: ignore[attr-defined]
+    return EXIT_OK
+
+
+def _cmd_campaign_status(args: argparse.Namespace) -> int:
+    r = _client_call(args, "GET", f"/campaigns/{args.id}")
+    print(json.dumps(r.json(), indent=2))  # type: ignore[attr-defined]
+    return EXIT_OK
+
+
+def _cmd_campaign_results(args: argparse.Namespace) -> int:
+    r = _client_call(args, "GET", f"/campaigns/{args.id}/results", params={"format": args.format})
+    if args.format == "parquet":
+        sys.stdout.buffer.write(r.content)  # type: ignore[attr-defined]
+    else:
+        sys.stdout.write(r.text)  # type: ignore[attr-defined]
+    return EXIT_OK
+
+
+def _cmd_campaign_cancel(args: argparse.Namespace) -> int:
+    r = _client_call(args, "POST", f"/campaigns/{args.id}/cancel")
+    print(r.json()["status"])  # type: ignore[attr-defined]
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the `fleetsafe` command."""
     parser = argparse.ArgumentParser(
@@ -512,6 +570,27 @@ def build_parser() -> argparse.ArgumentParser:
     crun.add_argument("--out", type=Path, default=None, help="results folder")
     crun.add_argument("--json", action="store_true", help="print the results JSON")
     crun.set_defaults(func=_cmd_campaign_run)
+    for name, what, func in (
+        ("submit", "submit a campaign spec (.toml) to a running service; prints its id", None),
+        ("status", "show a campaign's status and progress", _cmd_campaign_status),
+        ("results", "print a campaign's statistics (json, csv or parquet)", _cmd_campaign_results),
+        (
+            "cancel",
+            "cancel a campaign (running runs stop, queued ones never start)",
+            _cmd_campaign_cancel,
+        ),
+    ):
+        sp = camp_sub.add_parser(name, help=what, description=what)
+        if name == "submit":
+            sp.add_argument("spec", type=Path, help="campaign spec (.toml)")
+            sp.set_defaults(func=_cmd_campaign_submit)
+        else:
+            sp.add_argument("id", help="campaign id")
+            sp.set_defaults(func=func)
+        if name == "results":
+            sp.add_argument("--format", choices=["json", "csv", "parquet"], default="json")
+        sp.add_argument("--url", default="http://127.0.0.1:8000", help="service address")
+        sp.add_argument("--key", default=None, help="API key (or FLEETSAFE_API_KEY)")
 
     serve = sub.add_parser(
         "serve",

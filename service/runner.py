@@ -44,6 +44,7 @@ class CampaignRunner:
         self.max_attempts = max_attempts
         self.poll_s = poll_s
         self._inflight: dict[int, Future[dict[str, Any]]] = {}
+        self._specs: dict[int, tuple[str, dict[str, Any]]] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._wake = threading.Event()
@@ -76,6 +77,7 @@ class CampaignRunner:
     # ------------------------------------------------------------------ dispatching
     def _loop(self) -> None:
         while not self._stop.is_set():
+            self._stop_cancelled()
             free = self.executor.workers - self.inflight
             if free > 0:
                 for run in self.store.claim_runs(limit=free):
@@ -87,11 +89,13 @@ class CampaignRunner:
         fut = self.executor.submit(run["spec"])
         with self._lock:
             self._inflight[run["id"]] = fut
+            self._specs[run["id"]] = (run["campaign_id"], run["spec"])
         fut.add_done_callback(lambda f, run=run: self._finished(run, f))
 
     def _finished(self, run: dict[str, Any], fut: Future[dict[str, Any]]) -> None:
         with self._lock:
             self._inflight.pop(run["id"], None)
+            self._specs.pop(run["id"], None)
         try:
             result = fut.result()
         except Exception as exc:
@@ -100,6 +104,20 @@ class CampaignRunner:
         else:
             self.store.finish_run(run["id"], summary=result["summary"], events=result["events"])
         self._wake.set()
+
+    def _stop_cancelled(self) -> None:
+        """Kill the running runs of campaigns that were cancelled (they stop promptly)."""
+        with self._lock:
+            running = dict(self._specs)
+        campaigns = {cid for cid, _ in running.values()}
+        cancelled = set()
+        for cid in campaigns:
+            c = self.store.get_campaign(cid)
+            if c is not None and c["status"] == "cancelled":
+                cancelled.add(cid)
+        for cid, spec in running.values():
+            if cid in cancelled:
+                self.executor.cancel(spec)
 
     def wait(
         self,

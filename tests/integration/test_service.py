@@ -40,20 +40,24 @@ def free_port() -> int:
 
 
 class Server:
-    def __init__(self, data: Path) -> None:
+    def __init__(self, data: Path, *, keys: str | None = KEY) -> None:
         self.data = data
+        self.keys = keys
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.proc: subprocess.Popen[bytes] | None = None
 
     def start(self) -> None:
-        env = dict(os.environ, FLEETSAFE_DATA_DIR=str(self.data), FLEETSAFE_API_KEYS=KEY)
-        env["FLEETSAFE_WORKERS"] = "2"
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "uvicorn", "--factory", "api.app:create_app",
-             "--host", "127.0.0.1", "--port", str(self.port)],
-            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        )  # fmt: skip
+        env = dict(os.environ, FLEETSAFE_DATA_DIR=str(self.data), FLEETSAFE_WORKERS="2")
+        env.pop("FLEETSAFE_API_KEYS", None)
+        if self.keys is not None:
+            env["FLEETSAFE_API_KEYS"] = self.keys
+        self.log = self.data.parent / f"server-{self.port}.log"
+        self.data.parent.mkdir(parents=True, exist_ok=True)
+        cmd = [sys.executable, "-m", "uvicorn", "--factory", "api.app:create_app",
+               "--host", "127.0.0.1", "--port", str(self.port)]  # fmt: skip
+        with open(self.log, "ab") as log:
+            self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=log)
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
             try:
@@ -234,3 +238,60 @@ def test_a_dask_cluster_gives_the_same_results_as_the_local_pool(tmp_path):
                 p.kill()
     local_rows = in_process_results(tmp_path / "local", SMALL, LocalExecutor(2))
     assert dask_rows == local_rows
+
+
+def cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "service.cli", *args], capture_output=True, text=True, cwd=ROOT,
+        timeout=120,
+    )  # fmt: skip
+
+
+def test_campaign_commands_against_the_service(server, tmp_path):
+    spec = tmp_path / "small.toml"
+    spec.write_text(
+        'name = "small"\nscenario = "paper-ds1"\npenetration_rates = [0.0, 1.0]\n'
+        'mu = [0.6]\nvariants = ["auto"]\nseeds = [3]\n'
+    )
+    sub = cli("campaign", "submit", str(spec), "--url", server.url, "--key", KEY)
+    assert sub.returncode == 0, sub.stderr
+    cid = sub.stdout.strip()
+    wait_done(server.url, cid)
+    st = cli("campaign", "status", cid, "--url", server.url)
+    assert json.loads(st.stdout)["status"] == "done"
+    res = cli("campaign", "results", cid, "--url", server.url, "--format", "csv")
+    assert res.returncode == 0 and res.stdout.startswith("scenario,")
+    # A second campaign, cancelled at once: it ends cancelled and its runs stop.
+    cid2 = cli("campaign", "submit", str(spec), "--url", server.url, "--key", KEY).stdout.strip()
+    assert cli("campaign", "cancel", cid2, "--url", server.url, "--key", KEY).stdout.strip() == (
+        "cancelled"
+    )
+    deadline = time.monotonic() + 30
+    while True:
+        c = httpx.get(f"{server.url}/campaigns/{cid2}", timeout=10).json()
+        if c["progress"]["running"] == 0:
+            break
+        assert time.monotonic() < deadline, "cancelled runs kept running"
+        time.sleep(0.3)
+    assert c["status"] == "cancelled" and c["progress"]["done"] < 8
+    assert cli("campaign", "status", "nope", "--url", server.url).returncode == 2
+    assert cli("campaign", "submit", str(spec), "--url", server.url).returncode == 2  # no key
+
+
+def test_a_key_is_created_at_first_start_and_only_its_hash_is_kept(tmp_path):
+    s = Server(tmp_path / "data", keys=None)
+    s.start()
+    try:
+        text = s.log.read_text()
+        lines = [ln.strip() for ln in text.splitlines()]
+        key = lines[lines.index(next(ln for ln in lines if "created an API key" in ln)) + 1]
+        assert len(key) >= 32
+        stored = (tmp_path / "data" / "api_keys.sha256").read_text()
+        assert key not in stored
+        r = httpx.post(f"{s.url}/campaigns", json=SMALL, headers={"Authorization": f"Bearer {key}"})
+        assert r.status_code == 202
+        httpx.post(
+            f"{s.url}/campaigns/{r.json()['id']}/cancel", headers={"Authorization": f"Bearer {key}"}
+        )
+    finally:
+        s.stop()

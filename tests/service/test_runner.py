@@ -1,0 +1,98 @@
+"""The dispatcher's logic above the executor (a fake executor; the real ones are integration
+tests): retries, failure reasons, completion, cancellation."""
+
+from __future__ import annotations
+
+import threading
+from concurrent.futures import Future
+from typing import Any
+
+from service.campaign import parse_campaign
+from service.runner import CampaignRunner, submit_campaign
+from service.store import Store
+
+SPEC = {
+    "name": "fake",
+    "scenario": "motorway-hazards",
+    "penetration_rates": [0.0, 0.5],
+    "mu": [0.8],
+    "variants": ["auto"],
+    "seeds": 2,
+}
+
+
+class FakeExecutor:
+    """Finishes runs at once; seeds listed in `crash` always fail like a dying worker."""
+
+    workers = 2
+
+    def __init__(self, crash: set[int] | None = None, hold: bool = False) -> None:
+        self.crash = crash or set()
+        self.calls: list[dict[str, Any]] = []
+        self.cancelled: list[dict[str, Any]] = []
+        self.hold = hold
+        self.pending: list[Future[dict[str, Any]]] = []
+        self.lock = threading.Lock()
+
+    def submit(self, spec: dict[str, Any]) -> Future[dict[str, Any]]:
+        fut: Future[dict[str, Any]] = Future()
+        with self.lock:
+            self.calls.append(spec)
+        if self.hold:
+            self.pending.append(fut)
+        elif spec["seed"] in self.crash:
+            fut.set_exception(RuntimeError("the worker process died (signal 9)"))
+        else:
+            fut.set_result({"summary": {"hazards": 1, "collisions": 0}, "events": []})
+        return fut
+
+    def cancel(self, spec: dict[str, Any]) -> None:
+        self.cancelled.append(spec)
+        for fut in self.pending:
+            if not fut.done():
+                fut.set_exception(RuntimeError("cancelled"))
+
+    def shutdown(self) -> None:
+        pass
+
+
+def run_with(executor, tmp_path, max_attempts=3):
+    store = Store(tmp_path)
+    runner = CampaignRunner(store=store, executor=executor, max_attempts=max_attempts, poll_s=0.01)
+    cid = submit_campaign(store, parse_campaign(SPEC))
+    runner.start()
+    try:
+        record = runner.wait(cid, timeout_s=20)
+    finally:
+        runner.stop()
+    return store, cid, record
+
+
+def test_failing_runs_are_retried_then_failed_with_their_reason(tmp_path):
+    ex = FakeExecutor(crash={2})
+    store, cid, record = run_with(ex, tmp_path, max_attempts=3)
+    assert record["counts"]["done"] == 2 and record["counts"]["failed"] == 2
+    failed, _ = store.list_runs(cid, status="failed")
+    assert all("signal 9" in r["error"] and r["attempts"] == 3 for r in failed)
+    # Each crashing run was tried exactly three times, each good run once.
+    seeds = [c["seed"] for c in ex.calls]
+    assert seeds.count(2) == 6 and seeds.count(1) == 2
+    assert record["status"] == "done"  # the campaign completes without the failed runs
+
+
+def test_cancelling_stops_running_runs_and_queues_nothing_more(tmp_path):
+    ex = FakeExecutor(hold=True)
+    store = Store(tmp_path)
+    runner = CampaignRunner(store=store, executor=ex, poll_s=0.01)
+    cid = submit_campaign(store, parse_campaign(SPEC))
+    runner.start()
+    try:
+        while len(ex.calls) < 2:
+            pass
+        store.cancel_campaign(cid)
+        record = runner.wait(cid, timeout_s=10)
+    finally:
+        runner.stop()
+    assert len(ex.cancelled) == 2  # both running runs were told to stop
+    assert len(ex.calls) == 2  # nothing else was started
+    assert record["counts"]["done"] == 0 and record["status"] == "cancelled"
