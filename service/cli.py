@@ -15,7 +15,7 @@ EXIT_OK = 0
 EXIT_BAD_INPUT = 2
 
 
-def _positive_float(name: str, low: float, high: float, *, low_open: bool = False):  # type: ignore[no-untyped-def]
+def _float_in(name: str, low: float, high: float, *, low_open: bool = False):  # type: ignore[no-untyped-def]
     """An argparse type accepting floats in [low, high] (or (low, high]) with a clear error."""
 
     def parse(text: str) -> float:
@@ -406,25 +406,25 @@ def build_parser() -> argparse.ArgumentParser:
     threat.add_argument("--output", required=True, type=Path, help="output CSV")
     threat.add_argument(
         "--delay-brake",
-        type=_positive_float("--delay-brake", 0.0, 5.0),
+        type=_float_in("--delay-brake", 0.0, 5.0),
         default=DEFAULT_DELAY_S,
         help="braking delay T_D,a used by DCA/ODCA/PDCA [s] (default %(default)s)",
     )
     threat.add_argument(
         "--delay-steer",
-        type=_positive_float("--delay-steer", 0.0, 5.0),
+        type=_float_in("--delay-steer", 0.0, 5.0),
         default=DEFAULT_DELAY_S,
         help="steering delay T_L,a used by LACA [s] (default %(default)s)",
     )
     threat.add_argument(
         "--cap",
-        type=_positive_float("--cap", 0.0, 100.0, low_open=True),
+        type=_float_in("--cap", 0.0, 100.0, low_open=True),
         default=DEFAULT_CAP_MPS2,
         help="cap on reported DCA and |LACA| [m/s^2] (default %(default)s)",
     )
     threat.add_argument(
         "--mu",
-        type=_positive_float("--mu", 0.0, 1.2, low_open=True),
+        type=_float_in("--mu", 0.0, 1.2, low_open=True),
         default=0.8,
         help="road friction for rows without a mu column, in (0, 1.2] (default %(default)s)",
     )
@@ -457,13 +457,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     num.add_argument(
         "--activation-factor",
-        type=_positive_float("--activation-factor", 0.1, 2.0),
+        type=_float_in("--activation-factor", 0.1, 2.0),
         default=None,
         help="activation level as a fraction of mu g (default: 1.0 for dca, 0.95 for odca)",
     )
     num.add_argument(
         "--dt",
-        type=_positive_float("--dt", 0.0005, 0.1),
+        type=_float_in("--dt", 0.0005, 0.1),
         default=0.01,
         help="control step [s], in [0.0005, 0.1] (default %(default)s)",
     )
@@ -492,7 +492,7 @@ def build_parser() -> argparse.ArgumentParser:
         sim.add_argument("--seed", type=_int_in("--seed", 0, 2**31 - 1), default=1)
         sim.add_argument(
             "--step",
-            type=_positive_float("--step", 0.01, 1.0),
+            type=_float_in("--step", 0.01, 1.0),
             default=None,
             help="SUMO step length [s] (default: the scenario's, 0.1)",
         )
@@ -515,13 +515,13 @@ def build_parser() -> argparse.ArgumentParser:
     runp.add_argument("scenario", help="built-in scenario name or path to a .toml file")
     runp.add_argument(
         "--penetration",
-        type=_positive_float("--penetration", 0.0, 1.0),
+        type=_float_in("--penetration", 0.0, 1.0),
         default=None,
         help="share of equipped vehicles, in [0, 1]",
     )
     runp.add_argument(
         "--mu",
-        type=_positive_float("--mu", 0.0, 1.2, low_open=True),
+        type=_float_in("--mu", 0.0, 1.2, low_open=True),
         default=None,
         help="road friction coefficient, in (0, 1.2]",
     )
@@ -534,7 +534,7 @@ def build_parser() -> argparse.ArgumentParser:
     runp.add_argument("--seed", type=_int_in("--seed", 0, 2**31 - 1), default=None)
     runp.add_argument(
         "--duration",
-        type=_positive_float("--duration", 0.0, 86400.0, low_open=True),
+        type=_float_in("--duration", 0.0, 86400.0, low_open=True),
         default=None,
         help="simulated time [s], in (0, 86400]",
     )
