@@ -188,10 +188,14 @@ class _Event:
 
 
 class TrafficRun:
-    """One run; call `run()` once."""
+    """One run; call `run()` once. ``telemetry`` (service.telemetry.RunTelemetry or None)
+    receives per-step vehicle samples and run events."""
 
-    def __init__(self, cfg: RunConfig) -> None:
+    def __init__(self, cfg: RunConfig, telemetry: Any = None) -> None:
         self.cfg = cfg
+        self.tel = telemetry
+        self._mon: tuple[np.ndarray, Any, np.ndarray, np.ndarray] | None = None
+        self._last_ctl: dict[str, Any] | None = None
         s = cfg.scenario
         self.dt = s.step_length_s
         self.pop: DriverPopulation = s.driver_population()
@@ -243,7 +247,10 @@ class TrafficRun:
             for first, count in batches:
                 self._simulate(routes, first, count)
         self.wall_s = time.perf_counter() - t0
-        return self._result()
+        result = self._result()
+        if self.tel is not None:
+            self.tel.event("run_end", {"summary": result.summary})
+        return result
 
     def _road_length_m(self) -> float:
         import sumolib
@@ -303,9 +310,13 @@ class TrafficRun:
                 index = {vid: i for i, vid in enumerate(arr.ids)}
             self._end_events(t)
         self._start_random_hazards(arr, order, leader, t)
+        self._last_ctl = None
         if len(self.ctl):
             index = {vid: i for i, vid in enumerate(arr.ids)}
             self._control(arr, index, t)
+        if self.tel is not None:
+            self._publish(arr, t)
+            self._mon = None
 
     def _assign_equipment(self, arr: VehicleArrays) -> None:
         """Equip each newly departed vehicle with probability = penetration rate (seeded)."""
@@ -351,6 +362,8 @@ class TrafficRun:
             arr.width_m[ld],
             self.cfg.threat,
         )
+        if self.tel is not None:
+            self._mon = (sel, idx, gap, ld)
         ok = gap > 0.0
         if ok.any():
             self.stats["odca_max_mps2"] = max(
@@ -360,6 +373,59 @@ class TrafficRun:
             bins = np.minimum((np.minimum(ttc, 1e3) / 0.05).astype(np.int64), 200)
             self.ttc_hist += np.bincount(bins, minlength=201)
             self.stats["monitored_steps"] += int(ok.sum())
+
+    def _publish(self, arr: VehicleArrays, t: float) -> None:
+        """One telemetry sample per vehicle: SUMO state, monitoring indices, event control."""
+        n = arr.n
+        nan = np.full(n, np.nan)
+        v: dict[str, Any] = {
+            "vehicle": arr.ids,
+            "lane": arr.lane_id,
+            "x_m": arr.x_m,
+            "y_m": arr.y_m,
+            "speed_mps": arr.speed_mps,
+            "accel_mps2": arr.accel_mps2,
+            "equipped": np.fromiter(map(self.equipped.__getitem__, arr.ids), np.bool_, count=n),
+            "leader": [None] * n,
+            "gap_m": nan.copy(),
+            "ttc_s": nan.copy(),
+            "dca": nan.copy(),
+            "odca": nan.copy(),
+            "pdca": nan.copy(),
+            "laca_right": nan.copy(),
+            "laca_left": nan.copy(),
+            "utilisation": np.abs(arr.accel_mps2) / (self.cfg.mu * G_MPS2),
+            "guidance_torque_nm": np.zeros(n),
+            "cooperation_state": np.zeros(n, np.int8),
+            "mode": ["manual"] * n,
+            "intervening": np.zeros(n, np.bool_),
+        }
+        if self._mon is not None:
+            sel, idx, gap, ld = self._mon
+            for name in ("dca", "odca", "pdca", "laca_right", "laca_left", "ttc"):
+                v["ttc_s" if name == "ttc" else name][sel] = getattr(idx, name)
+            v["gap_m"][sel] = gap
+            for i, j in zip(sel.tolist(), ld.tolist(), strict=True):
+                v["leader"][i] = arr.ids[j]
+        c = self._last_ctl
+        if c is not None:
+            index = {vid: i for i, vid in enumerate(arr.ids)}
+            rows = [index.get(vid, -1) for vid in c["vid"]]
+            for k, i in enumerate(rows):
+                if i < 0:
+                    continue
+                for name in ("dca", "odca", "pdca", "laca_right", "laca_left", "ttc_s",
+                             "gap_m", "utilisation", "guidance_torque_nm"):  # fmt: skip
+                    v[name][i] = c[name][k]
+                v["cooperation_state"][i] = c["cooperation_state"][k]
+                v["mode"][i] = c["mode"][k]
+                v["intervening"][i] = True
+                v["leader"][i] = c["leader"][k]
+        self.tel.step(t, self.step_count, v)
+
+    def _event(self, kind: str, payload: dict[str, Any]) -> None:
+        if self.tel is not None:
+            self.tel.event(kind, {"time_s": self.sim.time_s, **payload})
 
     # ------------------------------------------------------------------ hazards
     def _start_random_hazards(
@@ -539,6 +605,11 @@ class TrafficRun:
         for vid in (arr.ids[i] for i in members):
             self.sim.take_control(vid)
         self.ctl.append([arr.ids[i] for i in members], cols)
+        self._event(
+            "hazard_start",
+            {"event_id": ev.event_id, "hazard_vehicle": ev.hazard_vid,
+             "responders": ev.responders, "pattern": pattern, "decel_mps2": decel},
+        )  # fmt: skip
 
     def _insert_pairs(self, first: int, n: int) -> None:
         """Pair studies: independent (leader, ego) pairs, controlled from the start."""
@@ -759,6 +830,26 @@ class TrafficRun:
         self.stats["laca_max_mps2"] = max(
             self.stats["laca_max_mps2"], float(np.max(np.where(ahead & resp, chosen, 0.0)))
         )
+        if self.tel is not None:
+            mode = np.where(auto, "automatic", np.where(g_on, "guidance", "manual"))
+            self._last_ctl = {
+                "vid": list(c.vid),
+                "dca": idx.dca, "odca": idx.odca, "pdca": idx.pdca,
+                "laca_right": idx.laca_right, "laca_left": idx.laca_left,
+                "ttc_s": np.where(has_leader, ttc, np.nan),
+                "gap_m": np.where(has_leader, gap, np.nan),
+                "utilisation": u, "guidance_torque_nm": tau,
+                "cooperation_state": np.where(g_on, coop, 0),
+                "mode": mode.tolist(),
+                "leader": [lead_ids[i] if has_leader[i] else None for i in range(k)],
+            }  # fmt: skip
+            for i in np.flatnonzero(cmd.started & acting):
+                side = Side(int(cmd.side[i])).name.lower()
+                self._event(
+                    "intervention_start", {"vehicle": c.vid[i], "leader": lead_ids[i], "side": side}
+                )
+            for i in np.flatnonzero(cmd.ended & acting):
+                self._event("intervention_end", {"vehicle": c.vid[i]})
         c["guid_prev"] = g_on
         c["vy_prev"] = vlat
         c["av_active"] = cmd.active & acting
@@ -941,6 +1032,7 @@ class TrafficRun:
                     "equipped_a": self.equipped.get(arr.ids[back], False),
                 }
             )
+            self._event("collision", dict(self.collisions[-1]))
             for v in (va, vb):
                 p = ctl_pos.get(v)
                 if p is not None:
@@ -1085,6 +1177,6 @@ class TrafficRun:
         return RunResult(summary, ev, col, pd.DataFrame(self.sumo_collisions))
 
 
-def run(cfg: RunConfig) -> RunResult:
-    """Run one simulation and return its result."""
-    return TrafficRun(cfg).run()
+def run(cfg: RunConfig, telemetry: Any = None) -> RunResult:
+    """Run one simulation and return its result (``telemetry``: see TrafficRun)."""
+    return TrafficRun(cfg, telemetry).run()
