@@ -295,3 +295,15 @@ def test_a_key_is_created_at_first_start_and_only_its_hash_is_kept(tmp_path):
         )
     finally:
         s.stop()
+
+
+def test_reads_can_require_a_key(tmp_path, monkeypatch):
+    monkeypatch.setenv("FLEETSAFE_READS_NEED_KEY", "true")
+    s = Server(tmp_path / "data")
+    s.start()
+    try:
+        assert httpx.get(f"{s.url}/campaigns", timeout=10).status_code == 401
+        assert httpx.get(f"{s.url}/campaigns", headers=auth(), timeout=10).status_code == 200
+        assert httpx.get(f"{s.url}/health", timeout=10).status_code == 200  # liveness stays open
+    finally:
+        s.stop()
