@@ -182,8 +182,10 @@ def expand(spec: CampaignSpec) -> list[RunSpec]:
 
 
 # --------------------------------------------------------------------------- one run
-def execute_run(spec: dict[str, Any]) -> dict[str, Any]:
+def execute_run(spec: dict[str, Any], *, campaign: str = "local") -> dict[str, Any]:
     """Run one RunSpec in this process; return {"summary": ..., "events": [...]} (JSON-able).
+
+    ``campaign`` names the campaign the run belongs to ("local" outside one).
 
     This is what the child process executes; everything it returns is plain data.
     """
@@ -222,6 +224,7 @@ class RunFailed(RuntimeError):
 def run_in_child(
     spec: dict[str, Any],
     *,
+    campaign: str = "local",
     timeout_s: float = RUN_TIMEOUT_S,
     on_start: Callable[[subprocess.Popen[str]], None] | None = None,
 ) -> dict[str, Any]:
@@ -246,7 +249,8 @@ def run_in_child(
     if on_start is not None:
         on_start(proc)
     try:
-        stdout, stderr = proc.communicate(json.dumps(spec), timeout=timeout_s)
+        job = {"spec": spec, "campaign": campaign}
+        stdout, stderr = proc.communicate(json.dumps(job), timeout=timeout_s)
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.communicate()
@@ -271,7 +275,7 @@ def run_in_child(
 class Executor(Protocol):
     """Runs run specs somewhere and hands back futures of their results."""
 
-    def submit(self, spec: dict[str, Any]) -> Future[dict[str, Any]]: ...
+    def submit(self, spec: dict[str, Any], campaign: str = "local") -> Future[dict[str, Any]]: ...
 
     def cancel(self, spec: dict[str, Any]) -> None:
         """Stop the run of this spec if it is running (best effort)."""
@@ -298,7 +302,7 @@ class LocalExecutor:
     def _key(self, spec: dict[str, Any]) -> str:
         return json.dumps(spec, sort_keys=True)
 
-    def submit(self, spec: dict[str, Any]) -> Future[dict[str, Any]]:
+    def submit(self, spec: dict[str, Any], campaign: str = "local") -> Future[dict[str, Any]]:
         key = self._key(spec)
 
         def keep(proc: subprocess.Popen[str]) -> None:
@@ -307,7 +311,7 @@ class LocalExecutor:
 
         def job() -> dict[str, Any]:
             try:
-                return run_in_child(spec, on_start=keep)
+                return run_in_child(spec, campaign=campaign, on_start=keep)
             finally:
                 with self._lock:
                     self._procs.pop(key, None)
@@ -345,9 +349,9 @@ class DaskExecutor:
     def workers(self) -> int:
         return self._workers
 
-    def submit(self, spec: dict[str, Any]) -> Future[dict[str, Any]]:
+    def submit(self, spec: dict[str, Any], campaign: str = "local") -> Future[dict[str, Any]]:
         fut: Future[dict[str, Any]] = Future()
-        dfut = self._client.submit(run_in_child, spec, pure=False)
+        dfut = self._client.submit(run_in_child, spec, campaign=campaign, pure=False)
 
         def done(d: Any) -> None:
             try:

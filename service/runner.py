@@ -86,7 +86,7 @@ class CampaignRunner:
             self._wake.clear()
 
     def _launch(self, run: dict[str, Any]) -> None:
-        fut = self.executor.submit(run["spec"])
+        fut = self.executor.submit(run["spec"], run["campaign_id"])
         with self._lock:
             self._inflight[run["id"]] = fut
             self._specs[run["id"]] = (run["campaign_id"], run["spec"])

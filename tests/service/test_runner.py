@@ -34,7 +34,7 @@ class FakeExecutor:
         self.pending: list[Future[dict[str, Any]]] = []
         self.lock = threading.Lock()
 
-    def submit(self, spec: dict[str, Any]) -> Future[dict[str, Any]]:
+    def submit(self, spec: dict[str, Any], campaign: str = "local") -> Future[dict[str, Any]]:
         fut: Future[dict[str, Any]] = Future()
         with self.lock:
             self.calls.append(spec)
