@@ -98,13 +98,10 @@ class VehicleArrays:
     speed_mps: np.ndarray
     accel_mps2: np.ndarray
     lane_id: list[str]
-    lane_index: np.ndarray
     lane_pos_m: np.ndarray
-    edge_id: list[str]
     length_m: np.ndarray
     width_m: np.ndarray
-    lat_lane_m: np.ndarray
-    """Lateral offset from the lane centre [m] (left positive)."""
+
 
     @property
     def n(self) -> int:
@@ -141,12 +138,7 @@ class SumoSim:
             c.VAR_SPEED,
             c.VAR_ACCELERATION,
             c.VAR_LANE_ID,
-            c.VAR_LANE_INDEX,
             c.VAR_LANEPOSITION,
-            c.VAR_ROAD_ID,
-            c.VAR_LENGTH,
-            c.VAR_WIDTH,
-            c.VAR_LANEPOSITION_LAT,
         )
         cmd = [
             sumo_binary(gui),
@@ -189,6 +181,7 @@ class SumoSim:
         self._lane_counts: dict[str, int] = {}
         self._sumo_pairs: set[tuple[str, str]] = set()
         self.departed: list[str] = []
+        self._dims: dict[str, tuple[float, float]] = {}
         """Vehicles that entered the network in the last step."""
         self.sumo_collisions: list[dict[str, Any]] = []
         self.closed = False
@@ -204,6 +197,8 @@ class SumoSim:
         self.departed = list(ls.simulation.getDepartedIDList())
         for vid in self.departed:
             ls.vehicle.subscribe(vid, _VARS)
+            # Static per vehicle: read once, not subscribed every step.
+            self._dims[vid] = (ls.vehicle.getLength(vid), ls.vehicle.getWidth(vid))
         for col in ls.simulation.getCollisions():
             pair = (col.collider, col.victim)
             if pair not in self._sumo_pairs and pair[::-1] not in self._sumo_pairs:
@@ -232,6 +227,7 @@ class SumoSim:
         ids = list(res.keys())
         vals = list(res.values())
         pos = np.array([v[c.VAR_POSITION] for v in vals], dtype=np.float64).reshape(-1, 2)
+        dims = np.array([self._dims[vid] for vid in ids], dtype=np.float64).reshape(-1, 2)
         # SUMO reports -2^30 for values it does not have (e.g. a vehicle's first step).
         speed = np.array([v[c.VAR_SPEED] for v in vals], dtype=np.float64)
         accel = np.array([v[c.VAR_ACCELERATION] for v in vals], dtype=np.float64)
@@ -243,12 +239,9 @@ class SumoSim:
             speed_mps=np.maximum(speed, 0.0),
             accel_mps2=np.where(accel < -1e6, 0.0, accel),
             lane_id=[v[c.VAR_LANE_ID] for v in vals],
-            lane_index=np.array([v[c.VAR_LANE_INDEX] for v in vals], dtype=np.int64),
             lane_pos_m=np.array([v[c.VAR_LANEPOSITION] for v in vals], dtype=np.float64),
-            edge_id=[v[c.VAR_ROAD_ID] for v in vals],
-            length_m=np.array([v[c.VAR_LENGTH] for v in vals], dtype=np.float64),
-            width_m=np.array([v[c.VAR_WIDTH] for v in vals], dtype=np.float64),
-            lat_lane_m=np.array([v[c.VAR_LANEPOSITION_LAT] for v in vals], dtype=np.float64),
+            length_m=dims[:, 0].copy(),
+            width_m=dims[:, 1].copy(),
         )
 
     # ----------------------------------------------------------------------- static data
@@ -258,6 +251,18 @@ class SumoSim:
             n = int(self._ls.edge.getLaneNumber(edge_id)) if not edge_id.startswith(":") else 1
             self._lane_counts[edge_id] = n
         return n
+
+    def edge_and_lane(self, vid: str, lane_id: str) -> tuple[str, int]:
+        """(edge id, lane index) of a vehicle, from its lane id `<edge>_<index>` when it has
+        one, else asked from SUMO (a vehicle placed off its lanes reports an empty lane id)."""
+        edge, _, index = lane_id.rpartition("_")
+        if edge and index.isdigit():
+            return edge, int(index)
+        return str(self._ls.vehicle.getRoadID(vid)), int(self._ls.vehicle.getLaneIndex(vid))
+
+    def lateral_offset(self, vid: str) -> float:
+        """Lateral offset of a vehicle from its lane centre [m] (left positive)."""
+        return float(self._ls.vehicle.getLateralLanePosition(vid))
 
     def lane_width(self, lane_id: str) -> float:
         return float(self._ls.lane.getWidth(lane_id))

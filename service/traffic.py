@@ -350,7 +350,7 @@ class TrafficRun:
         gap = arr.lane_pos_m[ld] - arr.length_m[ld] - arr.lane_pos_m[sel]
         idx = compute_threat(
             -gap,
-            arr.lat_lane_m[sel] - arr.lat_lane_m[ld],
+            0.0,  # SUMO-driven vehicles keep their lane centre
             arr.speed_mps[sel],
             arr.speed_mps[ld],
             arr.accel_mps2[sel],
@@ -449,7 +449,7 @@ class TrafficRun:
         follower[leader[has]] = np.flatnonzero(has)
         ctl = self._ctl_set()
         controlled = np.fromiter(map(ctl.__contains__, arr.ids), np.bool_, count=n)
-        internal = np.fromiter((e.startswith(":") for e in arr.edge_id), np.bool_, count=n)
+        internal = np.fromiter((ln.startswith(":") for ln in arr.lane_id), np.bool_, count=n)
         f_ok = follower >= 0
         gap = np.full(n, np.inf)
         fi = follower[f_ok]
@@ -912,8 +912,9 @@ class TrafficRun:
         obstacle's rear.
         """
         k = len(c)
-        lane_idx = arr.lane_index[me]
-        n_lanes = np.array([self.sim.lane_count(arr.edge_id[j]) for j in me])
+        where = [self.sim.edge_and_lane(arr.ids[j], arr.lane_id[j]) for j in me]
+        lane_idx = np.array([lane for _, lane in where])
+        n_lanes = np.array([self.sim.lane_count(edge) for edge, _ in where])
         ahead = np.where(has_leader, np.minimum(gap, 200.0), 50.0)
         lo = xf - c["length"] - ADJACENT_BEHIND_M
         hi = xf + ahead + 5.0
@@ -941,14 +942,15 @@ class TrafficRun:
         angle = np.degrees(np.arctan2(hx, hy)) % 360.0
         # Lateral position relative to the current lane centre after this step.
         d_now = -(arr.x_m[me] - c["o_x"]) * uy + (arr.y_m[me] - c["o_y"]) * ux
-        lat_next = arr.lat_lane_m[me] + (yf - d_now)
+        lat_now = np.array([self.sim.lateral_offset(vid) for vid in c.vid])
+        lat_next = lat_now + (yf - d_now)
         shift = np.rint(lat_next / c["lane_w"]).astype(np.int64)
         failed: list[int] = []
         for i, vid in enumerate(c.vid):
             j = me[i]
-            edge = arr.edge_id[j]
+            edge, lane_now = self.sim.edge_and_lane(vid, arr.lane_id[j])
             n = self.sim.lane_count(edge)
-            lane = int(np.clip(arr.lane_index[j] + shift[i], 0, n - 1))
+            lane = int(np.clip(lane_now + shift[i], 0, n - 1))
             ok = self.sim.place(
                 vid,
                 edge_id=edge,
