@@ -102,7 +102,6 @@ class VehicleArrays:
     length_m: np.ndarray
     width_m: np.ndarray
 
-
     @property
     def n(self) -> int:
         return len(self.ids)
