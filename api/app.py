@@ -103,19 +103,27 @@ class State:
         self.store = Store(settings.data_dir)
         self.store.requeue_interrupted()
         self.key_hashes = _load_key_hashes(settings)
+        from service.telemetry import endpoint_owner
+
+        # This process owns the Zenoh endpoint; its worker processes publish through it.
+        self.hub = endpoint_owner()
         self.executor = (
             DaskExecutor(settings.dask_address)
             if settings.dask_address
             else LocalExecutor(settings.workers)
         )
         self.runner = CampaignRunner(
-            store=self.store, executor=self.executor, max_attempts=settings.max_attempts
+            store=self.store,
+            executor=self.executor,
+            max_attempts=settings.max_attempts,
+            on_progress=self.hub.progress,
         )
         self.started = time.monotonic()
 
     def close(self) -> None:
         self.runner.stop()
         self.executor.shutdown()
+        self.hub.close()
         self.store.close()
 
 

@@ -203,16 +203,24 @@ def execute_run(spec: dict[str, Any], *, campaign: str = "local") -> dict[str, A
     if scenario.pair_study is not None:
         by_name = {p.name: p for p in scenario.pair_study.patterns}
         pattern = by_name[rs.pattern or scenario.pair_study.patterns[0].name]
-    result = run(
-        RunConfig(
-            scenario=scenario,
-            penetration_rate=rs.penetration_rate,
-            mu=rs.mu,
-            variant=rs.variant,
-            seed=rs.seed,
-            pattern=pattern,
+    from service.telemetry import open_run_telemetry
+
+    # Live samples to the Zenoh endpoint (FLEETSAFE_TELEMETRY=off: none); they never slow a run.
+    tel = open_run_telemetry(campaign=campaign, run=rs.key())
+    try:
+        result = run(
+            RunConfig(
+                scenario=scenario,
+                penetration_rate=rs.penetration_rate,
+                mu=rs.mu,
+                variant=rs.variant,
+                seed=rs.seed,
+                pattern=pattern,
+            ),
+            tel,
         )
-    )
+    finally:
+        tel.close()
     events = json.loads(result.events.to_json(orient="records"))
     return {"summary": jsonable_summary(result.summary), "events": events}
 

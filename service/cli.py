@@ -173,11 +173,19 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except (ScenarioError, ValueError) as exc:
         print(f"fleetsafe run: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    from service.telemetry import endpoint_owner, open_run_telemetry
+
+    hub = endpoint_owner()
+    run_id = f"{scenario.name}/p{cfg.penetration_rate:g}/mu{cfg.mu:g}/{cfg.variant}/s{cfg.seed}"
+    tel = open_run_telemetry(campaign="local", run=run_id)
     try:
-        result = run(cfg)
+        result = run(cfg, tel)
     except SumoError as exc:
         print(f"fleetsafe run: SUMO error: {exc}", file=sys.stderr)
         return 1
+    finally:
+        tel.close()
+        hub.close()
     if args.out is not None:
         from service.run_output import write_run
 
@@ -254,8 +262,11 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
     except StoreError as exc:
         print(f"fleetsafe campaign run: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    from service.telemetry import endpoint_owner
+
+    hub = endpoint_owner()  # this process owns the Zenoh endpoint; workers publish through it
     executor = DaskExecutor(args.dask) if args.dask else LocalExecutor(args.workers)
-    runner = CampaignRunner(store=store, executor=executor)
+    runner = CampaignRunner(store=store, executor=executor, on_progress=hub.progress)
     cid = submit_campaign(store, spec)
     runner.start()
     try:
@@ -278,6 +289,7 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
     finally:
         runner.stop()
         executor.shutdown()
+        hub.close()
     table = campaign_statistics(store.campaign_run_table(cid), store.campaign_event_table(cid))
     out: Path = args.out or Path("out") / "campaigns" / cid
     out.mkdir(parents=True, exist_ok=True)

@@ -38,7 +38,9 @@ class CampaignRunner:
         executor: Executor,
         max_attempts: int = MAX_ATTEMPTS,
         poll_s: float = 0.2,
+        on_progress: Callable[[str, dict[str, int]], None] | None = None,
     ) -> None:
+        self.on_progress = on_progress
         self.store = store
         self.executor = executor
         self.max_attempts = max_attempts
@@ -103,6 +105,13 @@ class CampaignRunner:
             self.store.fail_run(run["id"], error=reason, retry=run["attempts"] < self.max_attempts)
         else:
             self.store.finish_run(run["id"], summary=result["summary"], events=result["events"])
+        if self.on_progress is not None:
+            c = self.store.get_campaign(run["campaign_id"])
+            if c is not None:
+                try:
+                    self.on_progress(c["id"], dict(c["counts"]))
+                except Exception:  # progress is best effort: it never stops the campaign
+                    pass
         self._wake.set()
 
     def _stop_cancelled(self) -> None:

@@ -314,9 +314,9 @@ class TrafficRun:
         if len(self.ctl):
             index = {vid: i for i, vid in enumerate(arr.ids)}
             self._control(arr, index, t)
-        if self.tel is not None:
+        if self.tel is not None and self.tel.wants_step(self.step_count, bool(len(self.ctl))):
             self._publish(arr, t)
-            self._mon = None
+        self._mon = None
 
     def _assign_equipment(self, arr: VehicleArrays) -> None:
         """Equip each newly departed vehicle with probability = penetration rate (seeded)."""

@@ -104,6 +104,16 @@ def wait_done(url: str, cid: str, timeout_s: float = 240) -> dict:
 
 
 def in_process_results(data: Path, spec: dict, executor) -> list[dict]:
+    """The campaign through the same store and dispatcher, without a server (and without
+    telemetry: the results must not depend on it)."""
+    os.environ["FLEETSAFE_TELEMETRY"] = "off"
+    try:
+        return _in_process_results(data, spec, executor)
+    finally:
+        os.environ.pop("FLEETSAFE_TELEMETRY", None)
+
+
+def _in_process_results(data: Path, spec: dict, executor) -> list[dict]:
     store = Store(data)
     runner = CampaignRunner(store=store, executor=executor)
     cid = submit_campaign(store, parse_campaign(spec))
@@ -211,7 +221,8 @@ def test_a_dask_cluster_gives_the_same_results_as_the_local_pool(tmp_path):
                  "--port", str(port), "--no-dashboard"]  # fmt: skip
     worker = [sys.executable, "-m", "dask", "worker", addr, "--nthreads", "1",
               "--nworkers", "2", "--no-dashboard"]  # fmt: skip
-    quiet = {"cwd": ROOT, "stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    quiet = {"cwd": ROOT, "stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL,
+             "env": dict(os.environ, FLEETSAFE_TELEMETRY="off")}  # fmt: skip
     procs = [subprocess.Popen(scheduler, **quiet)]
     try:
         time.sleep(2)

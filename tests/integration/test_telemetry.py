@@ -1,0 +1,683 @@
+"""Live telemetry for real (service/telemetry.py): Zenoh sessions on loopback, a router hub, runs
+publishing from other processes, subscribers, the latest/** queryable, the liveliness token,
+runs without a router and reconnection, the publish policy, FLEETSAFE_TELEMETRY=off, the JSON
+Schema and the encoding cost.
+
+Each test uses its own free TCP port. The publishers and the subscriber of the multi-process
+tests are this file run as a script (``python test_telemetry.py publish|subscribe ARGS``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import numpy as np
+import pytest
+import zenoh
+
+from service import telemetry as tm
+
+ROOT = Path(__file__).resolve().parents[2]
+THIS = Path(__file__).resolve()
+ENV_VARS = (
+    "FLEETSAFE_TELEMETRY", "FLEETSAFE_ZENOH_MODE", "FLEETSAFE_ZENOH_LISTEN",
+    "FLEETSAFE_ZENOH_CONNECT", "FLEETSAFE_ZENOH_CONFIG", "FLEETSAFE_EVERY_K_STEPS",
+    "FLEETSAFE_ONLY_EQUIPPED", "FLEETSAFE_THREAT_ODCA_MIN_MPS2", "FLEETSAFE_THREAT_TTC_MAX_S",
+    "FLEETSAFE_EVERYTHING",
+)  # fmt: skip
+INF, NAN = float("inf"), float("nan")
+SPECIAL_IDS = ["car 1/a", "b*#?$", "ü-3", "plain", "~tilde", "%pct"]
+"""The fleet of `special_fleet`: ids with key-expression specials, spaces and non-ASCII."""
+SELECTED_PERIODIC = {"car 1/a", "plain", "~tilde"}
+"""Who the default thresholds publish at a k-th step (see `special_fleet`)."""
+
+
+# --------------------------------------------------------------------------- helpers
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def settings(port: int, **kw: Any) -> tm.TelemetrySettings:
+    return tm.TelemetrySettings(zenoh_connect=f"tcp/127.0.0.1:{port}", **kw)
+
+
+def clean_env(**extra: str) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k not in ENV_VARS}
+    env["PYTHONPATH"] = str(ROOT)
+    env.update(extra)
+    return env
+
+
+def client_session(port: int) -> zenoh.Session:
+    """A plain Zenoh client of the hub, like any outside subscriber."""
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"client"')
+    cfg.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    cfg.insert_json5("connect/retry", '{"period_init_ms": 100, "period_max_ms": 500}')
+    return zenoh.open(cfg)
+
+
+def drain(sub: Any, into: list[tuple[str, str]]) -> int:
+    """Move every queued sample of ``sub`` into ``into`` as (key, payload); how many moved."""
+    n = 0
+    while (sample := sub.try_recv()) is not None:
+        into.append((str(sample.key_expr), sample.payload.to_string()))
+        n += 1
+    return n
+
+
+def wait_for(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        time.sleep(0.01)
+
+
+def _no_constant(name: str) -> Any:
+    raise ValueError(f"non-strict JSON constant {name}")
+
+
+_VALIDATOR: jsonschema.Draft202012Validator | None = None
+
+
+def validated(payload: str) -> dict[str, Any]:
+    """``payload`` parsed as strict JSON and validated against service/telemetry_schema.json."""
+    global _VALIDATOR
+    if _VALIDATOR is None:
+        schema = json.loads(tm.SCHEMA_PATH.read_text())
+        jsonschema.Draft202012Validator.check_schema(schema)
+        _VALIDATOR = jsonschema.Draft202012Validator(schema)
+    doc = json.loads(payload, parse_constant=_no_constant)
+    errors = sorted(_VALIDATOR.iter_errors(doc), key=str)
+    assert not errors, f"{payload[:300]} does not validate: {errors[0]}"
+    assert doc["schema"] == tm.SCHEMA_ID
+    return dict(doc)
+
+
+def special_fleet(k: int = 0) -> dict[str, Any]:
+    """Six vehicles at step ``k``; with the default thresholds a k-th step publishes
+    `SELECTED_PERIODIC` ("plain" is in an intervention: it is published at every step)."""
+    return {
+        "vehicle": list(SPECIAL_IDS),
+        "lane": ["main_0", "main_1", "main_0", "main_2", "main_1", "main_0"],
+        "x_m": np.array([10.0, 20.0, 30.0, 40.0, 50.0, 60.0]) + 3.0 * k,
+        "y_m": np.array([0.0, 3.2, 0.0, 6.4, 3.2, 0.0]),
+        "speed_mps": np.full(6, 30.0),
+        "accel_mps2": np.array([0.0, -1.0, 0.5, -7.0, 0.0, 0.1]),
+        "equipped": np.array([True, True, False, True, True, True]),
+        "leader": [None, "car 1/a", "b*#?$", "ü-3", None, "plain"],
+        "gap_m": np.array([NAN, 12.0, 15.0, 4.0, INF, 30.0]),
+        "ttc_s": np.array([3.0, INF, 1.0, 0.8, 8.0, 12.0]),
+        "dca": np.array([2.0, NAN, 5.0, 7.5, -1.0, 0.5]),
+        "odca": np.array([2.0, NAN, 5.0, 7.5, -1.0, 0.5]),
+        "pdca": np.array([4.0, NAN, 6.0, 9.0, 1.0, 2.0]),
+        "laca_right": np.array([-1.4, NAN, -2.0, -3.0, INF, -1.0]),
+        "laca_left": np.array([10.0, NAN, 2.0, 3.0, -INF, 1.0]),
+        "utilisation": np.array([0.1, 0.0, 0.2, 0.95, 0.0, 0.05]),
+        "guidance_torque_nm": np.array([0.0, 0.0, 0.0, 2.5, 0.0, 0.0]),
+        "cooperation_state": np.array([0, 1, 2, 3, 4, 7]),
+        "mode": ["manual", "manual", "manual", "automatic", "guidance", "manual"],
+        "intervening": np.array([False, False, False, True, False, False]),
+    }
+
+
+def fleet(n: int, seed: int = 0) -> dict[str, Any]:
+    """A synthetic all-equipped fleet of ``n`` vehicles: ODCA ~ N(-0.2, 1) m/s^2 (2 % unknown),
+    TTC finite for 10 % (0.5-30 s): the default policy selects ~15 % at a k-th step."""
+    rng = np.random.default_rng(seed)
+    ids = [f"flow.{i}" for i in range(n)]
+    odca = rng.normal(-0.2, 1.0, n)
+    odca[rng.random(n) < 0.02] = np.nan
+    ttc = np.full(n, np.inf)
+    closing = rng.random(n) < 0.1
+    ttc[closing] = rng.uniform(0.5, 30.0, int(closing.sum()))
+    intervening = np.zeros(n, dtype=bool)
+    intervening[:3] = True
+    return {
+        "vehicle": ids,
+        "lane": [f"main_{i % 3}" for i in range(n)],
+        "x_m": rng.uniform(0.0, 5000.0, n),
+        "y_m": rng.choice([0.0, 3.2, 6.4], n),
+        "speed_mps": rng.uniform(20.0, 36.0, n),
+        "accel_mps2": rng.normal(0.0, 0.5, n),
+        "equipped": np.ones(n, dtype=bool),
+        "leader": [None, *ids[:-1]],
+        "gap_m": rng.uniform(5.0, 80.0, n),
+        "ttc_s": ttc,
+        "dca": odca.copy(),
+        "odca": odca,
+        "pdca": odca + 3.0,
+        "laca_right": rng.normal(-2.0, 1.0, n),
+        "laca_left": rng.normal(2.0, 1.0, n),
+        "utilisation": rng.uniform(0.0, 0.3, n),
+        "guidance_torque_nm": np.where(intervening, 2.0, 0.0),
+        "cooperation_state": np.where(intervening, 2, 0),
+        "mode": ["guidance" if i < 3 else "manual" for i in range(n)],
+        "intervening": intervening,
+    }
+
+
+EVENTS: list[tuple[str, dict[str, Any]]] = [
+    ("hazard_start", {"time_s": 0.2, "vehicle": "b*#?$", "decel_mps2": np.float64(7.2)}),
+    ("intervention_start", {"time_s": 0.3, "vehicle": "plain", "side": "right"}),
+    ("collision", {"time_s": 0.4, "a": "plain", "b": "ü-3", "rel_speed_mps": np.inf}),
+    ("intervention_end", {"vehicle": "plain", "outcome": "collision"}),
+    ("run_end", {"summary": {"collisions": np.int64(1), "ttc_p5_s": np.nan, "ok": True}}),
+]
+
+
+def publish_main(args: dict[str, Any]) -> None:
+    """A run in its own process: connect, wait for a subscriber, publish, close."""
+    st = settings(args["port"], **args.get("settings", {}))
+    tel = tm.open_run_telemetry(campaign=args["campaign"], run=args["run"], settings=st)
+    assert isinstance(tel, tm.RunTelemetry)
+    if not tel.wait_connected(10.0):
+        sys.exit("no connection to the hub")
+    wait_for(tel.matched, 10.0, "a subscriber")
+    for k in range(args["steps"]):
+        tel.step(0.1 * k, k, special_fleet(k))
+        time.sleep(0.005)
+    for kind, payload in EVENTS:
+        tel.event(kind, payload)
+    tel.close()
+    print(json.dumps({"samples": tel.published_samples, "steps": tel.published_steps}))
+
+
+def subscribe_main(args: dict[str, Any]) -> None:
+    """A subscriber in its own process: every fleetsafe sample until each run has ended."""
+    session = client_session(args["port"])
+    sub = session.declare_subscriber("fleetsafe/**", zenoh.handlers.RingChannel(1 << 16))
+    print("ready", flush=True)
+    got: list[tuple[str, str]] = []
+    ended: set[str] = set()
+    deadline = time.monotonic() + args["timeout_s"]
+    while len(ended) < args["runs"] and time.monotonic() < deadline:
+        if not drain(sub, got):
+            time.sleep(0.005)
+        ended = {json.loads(p)["run"] for k, p in got if k.endswith("/event/run_end")}
+    sub.undeclare()
+    session.close()
+    print(json.dumps(got))
+
+
+def spawn(role: str, args: dict[str, Any]) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, str(THIS), role, json.dumps(args)],
+        cwd=ROOT,
+        env=clean_env(),
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def finish(proc: subprocess.Popen[str], timeout_s: float = 30.0) -> str:
+    try:
+        out, err = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+        raise AssertionError(f"{proc.args!r} timed out: {err[-2000:]}") from None
+    assert proc.returncode == 0, f"{proc.args!r} exited {proc.returncode}: {err[-2000:]}"
+    return out
+
+
+# --------------------------------------------------------------------------- fixtures
+@pytest.fixture(autouse=True)
+def _no_fleetsafe_env(monkeypatch: pytest.MonkeyPatch) -> None:
+    for name in ENV_VARS:
+        monkeypatch.delenv(name, raising=False)
+
+
+@pytest.fixture
+def port() -> int:
+    return free_port()
+
+
+@pytest.fixture
+def hub(port: int) -> Iterator[tm.Hub]:
+    h = tm.endpoint_owner(settings(port))
+    assert isinstance(h, tm.Hub) and h.mode == "router"
+    yield h
+    h.close()
+
+
+@pytest.fixture
+def client(hub: tm.Hub, port: int) -> Iterator[zenoh.Session]:
+    s = client_session(port)
+    yield s
+    s.close()
+
+
+# --------------------------------------------------------------------------- tests
+def test_samples_from_a_run_process_reach_a_subscriber_and_validate(
+    hub: tm.Hub, client: zenoh.Session, port: int
+) -> None:
+    """A run in another process publishes through the router; every payload (threat, step,
+    event, progress) received over Zenoh validates against the JSON Schema."""
+    sub = client.declare_subscriber("fleetsafe/**", zenoh.handlers.RingChannel(1 << 16))
+    steps = 6
+    proc = spawn(
+        "publish",
+        {"port": port, "campaign": "camp 1", "run": "run/7", "steps": steps,
+         "settings": {"every_k_steps": 2}},
+    )  # fmt: skip
+    got: list[tuple[str, str]] = []
+    wait_for(
+        lambda: drain(sub, got) >= 0 and any(k.endswith("/event/run_end") for k, _ in got),
+        20.0,
+        "the run_end event",
+    )
+    stats = json.loads(finish(proc))
+    hub.progress("camp 1", {"done": 3, "failed": 0, "total": 8})
+    wait_for(
+        lambda: drain(sub, got) >= 0 and any("/progress" in k for k, _ in got), 10.0, "progress"
+    )
+    sub.undeclare()
+
+    docs = [(key, validated(payload)) for key, payload in got]
+    prefix = "fleetsafe/camp%201/run%2F7"
+    threat = [(k, d) for k, d in docs if d["type"] == "threat"]
+    batches = [d for _, d in docs if d["type"] == "step"]
+    events = [(k, d) for k, d in docs if d["type"] == "event"]
+    progress = [(k, d) for k, d in docs if d["type"] == "progress"]
+
+    # Threat samples: the k-th steps' selection plus the intervening vehicle at every step.
+    expected = [
+        (k, vid) for k in range(steps) for vid in SPECIAL_IDS
+        if vid == "plain" or (k % 2 == 0 and vid in SELECTED_PERIODIC)
+    ]  # fmt: skip
+    assert sorted((d["step_index"], d["vehicle"]) for _, d in threat) == sorted(expected)
+    assert stats["samples"] == len(expected)
+    for key, d in threat:
+        chunk = key.removeprefix(f"{prefix}/vehicle/").removesuffix("/threat")
+        assert tm.unescape_chunk(chunk) == d["vehicle"]
+        assert key == tm.threat_key("camp 1", "run/7", d["vehicle"])
+        assert (d["campaign"], d["run"]) == ("camp 1", "run/7")
+    car = next(d for _, d in threat if d["vehicle"] == "car 1/a" and d["step_index"] == 2)
+    assert car["x_m"] == pytest.approx(16.0) and car["time_s"] == pytest.approx(0.2)
+    assert car["gap_m"] is None and car["leader"] is None and car["cooperation_state"] is None
+    plain = next(d for _, d in threat if d["vehicle"] == "plain")
+    assert plain["mode"] == "automatic" and plain["intervening"] and plain["cooperation_state"] == 3
+    tilde = next(d for _, d in threat if d["vehicle"] == "~tilde")
+    assert tilde["laca_right"] is None and tilde["laca_left"] is None and tilde["gap_m"] is None
+
+    # Batches: one per step, each with the vehicles published at that step.
+    assert sorted(d["step_index"] for d in batches) == list(range(steps))
+    for d in batches:
+        assert d["n_vehicles"] == 6
+        want = {vid for k, vid in expected if k == d["step_index"]}
+        assert {e["vehicle"] for e in d["vehicles"]} == want
+
+    # Events, reliable: all five kinds, in order, numpy values and inf made JSON.
+    assert [d["kind"] for _, d in events] == [kind for kind, _ in EVENTS]
+    assert [k for k, _ in events] == [f"{prefix}/event/{kind}" for kind, _ in EVENTS]
+    collision = next(d for _, d in events if d["kind"] == "collision")
+    assert collision["data"]["rel_speed_mps"] is None and collision["time_s"] == 0.4
+    end = next(d for _, d in events if d["kind"] == "run_end")
+    assert end["data"]["summary"] == {"collisions": 1, "ttc_p5_s": None, "ok": True}
+    assert end["time_s"] == pytest.approx(0.1 * (steps - 1))  # the last step's time
+    assert [k for k, _ in progress] == ["fleetsafe/camp%201/progress"]
+    assert progress[0][1]["counts"] == {"done": 3, "failed": 0, "total": 8}
+
+
+def test_two_run_processes_one_subscriber_process(hub: tm.Hub, port: int) -> None:
+    """Two runs in two processes, a subscriber in a third, all clients of the router: the
+    subscriber sees both runs' samples."""
+    sub = spawn("subscribe", {"port": port, "runs": 2, "timeout_s": 25.0})
+    assert sub.stdout is not None
+    assert sub.stdout.readline().strip() == "ready"
+    pubs = [
+        spawn("publish", {"port": port, "campaign": "c2", "run": run, "steps": 5})
+        for run in ("run-a", "run-b")
+    ]
+    for p in pubs:
+        finish(p)
+    got = json.loads(finish(sub))
+    seen: dict[tuple[str, str], int] = {}
+    for key, payload in got:
+        d = validated(payload)
+        assert key.startswith(f"fleetsafe/c2/{d['run']}/")
+        seen[(d["run"], d["type"])] = seen.get((d["run"], d["type"]), 0) + 1
+    for run in ("run-a", "run-b"):
+        # every_k_steps=5 (default) over 5 steps: step 0 publishes 3 vehicles, steps 1-4 "plain"
+        assert seen[(run, "threat")] == 3 + 4
+        assert seen[(run, "step")] == 5
+        assert seen[(run, "event")] == len(EVENTS)
+
+
+def test_latest_queryable_and_liveliness_token(
+    hub: tm.Hub, client: zenoh.Session, port: int
+) -> None:
+    """latest/** answers each vehicle's latest sample (and the latest batch); the alive token
+    is visible while the run is open and gone after close()."""
+    alive = tm.alive_key("local", "r 3")
+    tokens = client.liveliness().declare_subscriber(alive, zenoh.handlers.RingChannel(64))
+    tel = tm.open_run_telemetry(campaign=None, run="r 3", settings=settings(port))
+    assert isinstance(tel, tm.RunTelemetry) and tel.wait_connected(10.0)
+    for k in range(4):
+        tel.step(0.1 * k, k, special_fleet(k))  # k-th steps: 0 (the default every 5th)
+
+    def get(selector: str) -> dict[str, dict[str, Any]]:
+        return {
+            str(r.ok.key_expr): validated(r.ok.payload.to_string())
+            for r in client.get(selector, timeout=5.0)
+            if r.ok is not None
+        }
+
+    prefix = "fleetsafe/local/r%203/latest"
+    wait_for(lambda: len(get(f"{prefix}/**")) > 0, 10.0, "the queryable")
+    everything = get(f"{prefix}/**")
+    assert set(everything) == {f"{prefix}/step"} | {
+        tm.latest_key("local", "r 3", vid) for vid in SELECTED_PERIODIC
+    }
+    latest = {d["vehicle"]: d for k, d in everything.items() if "/vehicle/" in k}
+    assert latest["plain"]["step_index"] == 3 and latest["plain"]["x_m"] == pytest.approx(49.0)
+    assert latest["car 1/a"]["step_index"] == 0 and latest["car 1/a"]["type"] == "threat"
+    assert everything[f"{prefix}/step"]["step_index"] == 3
+    one = get(tm.latest_key("local", "r 3", "car 1/a"))
+    assert list(one) == [f"{prefix}/vehicle/car%201%2Fa"]
+    assert one[f"{prefix}/vehicle/car%201%2Fa"] == latest["car 1/a"]
+    assert set(get(f"{prefix}/vehicle/*")) == set(everything) - {f"{prefix}/step"}
+    assert get(tm.latest_key("local", "r 3", "b*#?$")) == {}  # never published
+
+    def alive_now() -> list[str]:
+        return [str(r.ok.key_expr) for r in client.liveliness().get(alive, timeout=2.0) if r.ok]
+
+    wait_for(lambda: alive_now() == ["fleetsafe/local/r%203/alive"], 5.0, "the token")
+    tel.close()
+    tel.close()  # idempotent
+    tel.step(1.0, 10, special_fleet())  # no-ops after close
+    tel.event("run_end", {})
+    wait_for(lambda: alive_now() == [], 5.0, "the token to go")
+    kinds: list[zenoh.SampleKind] = []
+
+    def token_deleted() -> bool:
+        while (s := tokens.try_recv()) is not None:
+            kinds.append(s.kind)
+        return zenoh.SampleKind.DELETE in kinds
+
+    wait_for(token_deleted, 5.0, "the liveliness DELETE")
+    assert kinds[0] == zenoh.SampleKind.PUT
+    tokens.undeclare()
+
+
+def test_policy_select_is_vectorised_and_follows_the_rules(monkeypatch: pytest.MonkeyPatch) -> None:
+    eq = np.array([True, True, True, False, True, True, False])
+    odca = np.array([1.5, 0.5, np.nan, 9.0, -2.0, 1.0, 0.0])
+    ttc = np.array([np.inf, 12.0, 4.0, 1.0, 9.99, np.nan, 30.0])
+    iv = np.array([False, False, False, False, False, False, True])
+    p = tm.PublishPolicy()  # the default: odca > 1 or ttc < 10, equipped, every 5th step
+    assert p == tm.PublishPolicy.from_settings(tm.TelemetrySettings())
+    assert p.select(0, eq, odca, ttc, iv).tolist() == [1, 0, 1, 0, 1, 0, 1]
+    assert p.select(10, eq, odca, ttc, iv).dtype == np.bool_
+    assert p.select(3, eq, odca, ttc, iv).tolist() == [0, 0, 0, 0, 0, 0, 1]
+    everyone = tm.PublishPolicy(only_equipped=False)
+    assert everyone.select(5, eq, odca, ttc, iv).tolist() == [1, 0, 1, 1, 1, 0, 1]
+    no_threshold = tm.PublishPolicy(ttc_max_s=np.inf, every_k_steps=2)
+    assert not no_threshold.threat_filter
+    assert no_threshold.select(4, eq, odca, ttc, iv).tolist() == [1, 1, 1, 0, 1, 1, 1]
+    assert no_threshold.select(5, eq, odca, ttc, iv).tolist() == [0, 0, 0, 0, 0, 0, 1]
+    assert tm.PublishPolicy(everything=True).select(7, eq, odca, ttc, iv).all()
+    assert tm.PublishPolicy(everything=True).periodic(7) and not p.periodic(7)
+    with pytest.raises(ValueError):
+        tm.PublishPolicy(every_k_steps=0)
+    # Vectorised: a large fleet agrees with the rules written element by element.
+    n = 100_000
+    rng = np.random.default_rng(4)
+    eq_n, iv_n = rng.random(n) < 0.5, rng.random(n) < 0.01
+    odca_n = np.where(rng.random(n) < 0.05, np.nan, rng.normal(0.0, 1.5, n))
+    ttc_n = np.where(rng.random(n) < 0.7, np.inf, rng.uniform(0.0, 40.0, n))
+    t0 = time.perf_counter()
+    got = p.select(0, eq_n, odca_n, ttc_n, iv_n)
+    assert time.perf_counter() - t0 < 0.05  # ~1 ms: no Python loop over vehicles
+    with np.errstate(invalid="ignore"):
+        want = iv_n | (eq_n & ((odca_n > 1.0) | (ttc_n < 10.0)))
+    assert np.array_equal(got, want)
+    # Settings from the environment.
+    monkeypatch.setenv("FLEETSAFE_EVERY_K_STEPS", "3")
+    monkeypatch.setenv("FLEETSAFE_ONLY_EQUIPPED", "false")
+    monkeypatch.setenv("FLEETSAFE_THREAT_TTC_MAX_S", "inf")
+    monkeypatch.setenv("FLEETSAFE_ZENOH_MODE", "PEER")
+    monkeypatch.setenv("FLEETSAFE_ZENOH_CONNECT", "tcp/10.0.0.1:7447, tcp/10.0.0.2:7447")
+    s = tm.TelemetrySettings()
+    assert (s.every_k_steps, s.only_equipped, s.zenoh_mode) == (3, False, "peer")
+    assert tm.PublishPolicy.from_settings(s) == tm.PublishPolicy(3, False, 1.0, np.inf, False)
+    cfg = tm.zenoh_config(s, role="run")
+    assert json.loads(cfg.get_json("mode")) == "peer"
+    two = ["tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"]
+    assert json.loads(cfg.get_json("connect/endpoints")) == two
+    assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False
+    router = tm.zenoh_config(s, role="router")
+    assert json.loads(router.get_json("mode")) == "router"
+    assert json.loads(router.get_json("listen/endpoints")) == two
+    monkeypatch.setenv("FLEETSAFE_ZENOH_CONFIG", "/nonexistent/zenoh.json5")
+    with pytest.raises(ValueError, match="no such Zenoh configuration file"):
+        tm.TelemetrySettings()
+
+
+def test_escaping_is_deterministic_reversible_and_makes_valid_keys() -> None:
+    ids = [*SPECIAL_IDS, "", "a/b/c", "**", "$*", "@admin", "x?y=1#z", "a b", ".", "..", "%2F"]
+    chunks = [tm.escape_chunk(i) for i in ids]
+    assert len(set(chunks)) == len(ids)
+    for i, c in zip(ids, chunks, strict=True):
+        assert tm.unescape_chunk(c) == i and tm.escape_chunk(i) == c
+        assert not set(c) & set("/*$#? @~") or c == "~"
+        key = tm.threat_key(i or "local", i or "r", i)
+        assert str(zenoh.KeyExpr(key)) == key  # valid and canonical
+    assert tm.escape_chunk("car 1/a") == "car%201%2Fa" and tm.escape_chunk("") == "~"
+    assert tm.step_key("c", "r") == "fleetsafe/c/r/step"
+    assert tm.event_key("c", "r", "collision") == "fleetsafe/c/r/event/collision"
+    assert tm.progress_key("c") == "fleetsafe/c/progress"
+    assert tm.latest_key("c", "r") == "fleetsafe/c/r/latest/step"
+
+
+def test_telemetry_off_is_null_and_never_imports_zenoh() -> None:
+    code = (
+        "import sys\n"
+        "import numpy as np\n"
+        "from service import telemetry as tm\n"
+        "t = tm.open_run_telemetry(campaign=None, run='r')\n"
+        "assert isinstance(t, tm.NullTelemetry) and t.campaign == 'local', t\n"
+        "assert not t.wants_step(0, True)\n"
+        "t.step(0.0, 0, {'vehicle': ['a']})\n"
+        "t.event('collision', {'a': 1})\n"
+        "t.close()\n"
+        "h = tm.endpoint_owner()\n"
+        "assert isinstance(h, tm.NullHub), h\n"
+        "h.progress('c', {'done': 1})\n"
+        "h.close()\n"
+        "assert 'zenoh' not in sys.modules\n"
+        "print('ok')\n"
+    )
+    for value in ("off", "OFF", "false", "0"):
+        out = subprocess.run(
+            [sys.executable, "-c", code],
+            cwd=ROOT,
+            env=clean_env(FLEETSAFE_TELEMETRY=value),
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-2000:]
+
+
+def test_no_router_never_blocks_then_telemetry_resumes(port: int) -> None:
+    """Without a router a client run cannot open a session: step() goes on, quickly and
+    without raising, and telemetry starts once the router appears; when the router dies and
+    comes back, the client session reconnects by itself and samples flow again."""
+    st = settings(port)
+    t0 = time.perf_counter()
+    tel = tm.RunTelemetry(campaign="c5", run="r5", settings=st)
+    assert time.perf_counter() - t0 < 3.0 and not tel.connected
+    big = fleet(1000, seed=5)
+    t0 = time.perf_counter()
+    for k in range(200):
+        tel.step(0.1 * k, k, big)
+        if k == 100:
+            tel.event("hazard_start", {"k": k})
+    elapsed = time.perf_counter() - t0
+    assert elapsed < 5.0, f"200 steps of 1000 vehicles without a router took {elapsed:.2f} s"
+    assert tel.published_samples == 0
+
+    hub = tm.endpoint_owner(st)
+    sub_session = client_session(port)
+    try:
+        sub = sub_session.declare_subscriber("fleetsafe/c5/r5/**", zenoh.handlers.RingChannel(4096))
+        got: list[tuple[str, str]] = []
+        k = 200
+
+        def step_until(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
+            nonlocal k
+            deadline = time.monotonic() + timeout_s
+            while not cond():
+                assert time.monotonic() < deadline, f"timed out waiting for {what}"
+                tel.step(0.1 * k, k, big)
+                k += 1
+                drain(sub, got)
+                time.sleep(0.01)
+
+        step_until(lambda: any(key.endswith("/threat") for key, _ in got), 15.0, "samples")
+        assert tel.connected
+        validated(got[-1][1])
+
+        hub.close()  # the router goes away: the run goes on
+        t0 = time.perf_counter()
+        for _ in range(50):
+            tel.step(0.1 * k, k, big)
+            k += 1
+        assert time.perf_counter() - t0 < 3.0
+        restart_k = k
+        hub = tm.endpoint_owner(st)
+        assert isinstance(hub, tm.Hub) and hub.mode == "router"
+        got.clear()
+
+        def after_restart() -> bool:
+            return any(json.loads(p)["step_index"] > restart_k for _, p in got)
+
+        step_until(after_restart, 15.0, "samples after the router restarted")
+    finally:
+        tel.close()
+        sub_session.close()
+        hub.close()
+
+
+def test_peer_mode_from_a_zenoh_config_file(port: int, tmp_path: Path) -> None:
+    """FLEETSAFE_ZENOH_CONFIG: a JSON5 file (here: a peer) is the base configuration. A peer
+    opens without a router and connects to it in the background once it is there."""
+    path = tmp_path / "zenoh.json5"
+    path.write_text(
+        "{\n  // a peer that reaches the hub\n  mode: 'peer',\n"
+        f"  connect: {{ endpoints: ['tcp/127.0.0.1:{port}'] }},\n"
+        "  listen: { endpoints: [] },\n  scouting: { multicast: { enabled: false } },\n}\n"
+    )
+    st = tm.TelemetrySettings(zenoh_config=str(path))
+    assert json.loads(tm.zenoh_config(st, role="run").get_json("mode")) == "peer"
+    tel = tm.open_run_telemetry(campaign=None, run="peer-run", settings=st)
+    assert isinstance(tel, tm.RunTelemetry)
+    hub = tm.endpoint_owner(settings(port))
+    sub_session = client_session(port)
+    try:
+        assert tel.connected  # a peer's session opens at once
+        sub = sub_session.declare_subscriber(
+            "fleetsafe/local/peer-run/**", zenoh.handlers.RingChannel(256)
+        )
+        wait_for(tel.matched, 10.0, "the peer to reach the router and see the subscriber")
+        tel.step(0.0, 0, special_fleet())
+        got: list[tuple[str, str]] = []
+        wait_for(lambda: drain(sub, got) >= 0 and len(got) >= 4, 10.0, "the peer's samples")
+        assert {validated(p)["type"] for _, p in got} == {"step", "threat"}
+    finally:
+        tel.close()
+        sub_session.close()
+        hub.close()
+
+
+def test_encoding_cost_per_1000_vehicles(
+    hub: tm.Hub, client: zenoh.Session, port: int, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """step() for 1000 all-equipped vehicles, a subscriber listening: the default policy's cost
+    per step, and publishing everything at every step for comparison (loose bounds only)."""
+    sub = client.declare_subscriber("fleetsafe/**", zenoh.handlers.RingChannel(1 << 12))
+    big = fleet(1000, seed=6)
+    lines = []
+    for name, kw in (("default", {}), ("everything", {"everything": True})):
+        tel = tm.RunTelemetry(campaign="cost", run=name, settings=settings(port, **kw))
+        try:
+            assert tel.wait_connected(10.0)
+            wait_for(tel.matched, 10.0, "the subscriber")
+            steps = 100
+            for k in range(10):  # warm the caches and the per-vehicle publishers
+                tel.step(0.1 * k, k * 5, big)
+            n0 = tel.published_samples
+            t0 = time.perf_counter()
+            for k in range(steps):
+                tel.step(0.1 * k, k, big)
+            per_step_ms = 1e3 * (time.perf_counter() - t0) / steps
+            per_step_samples = (tel.published_samples - n0) / steps
+        finally:
+            tel.close()
+        lines.append(
+            f"telemetry {name}: {per_step_ms:.3f} ms per step of 1000 vehicles "
+            f"({per_step_samples:.0f} samples per step)"
+        )
+        limit_ms = 5.0 if name == "default" else 100.0
+        assert per_step_ms < limit_ms, lines[-1]
+    drain(sub, [])
+    sub.undeclare()
+    with capsys.disabled():
+        print("\n" + "\n".join(lines))
+
+
+if __name__ == "__main__":
+    {"publish": publish_main, "subscribe": subscribe_main}[sys.argv[1]](json.loads(sys.argv[2]))
+
+
+def test_a_real_sumo_run_streams_validated_threat_samples_and_events():
+    """End to end: a traffic run (libsumo) with the assist publishes through the hub."""
+    from service.scenario import load_scenario, with_overrides
+    from service.traffic import RunConfig, run
+
+    port = free_port()
+    st = settings(port)
+    hub = tm.endpoint_owner(st)
+    try:
+        client = client_session(port)
+        sub = client.declare_subscriber("fleetsafe/**", zenoh.handlers.RingChannel(1 << 16))
+        s = with_overrides(load_scenario("paper-ds1"), drivers=3)
+        cfg = RunConfig(scenario=s, penetration_rate=1.0, mu=0.6, variant="auto", seed=1,
+                        pattern=s.pair_study.patterns[2])  # fmt: skip
+        tel = tm.open_run_telemetry(campaign=None, run="ds1/P3", settings=st)
+        assert tel.wait_connected(10.0)
+        wait_for(tel.matched, 10.0, "the subscriber to match")
+        result = run(cfg, tel)
+        tel.close()
+        got: list[tuple[str, str]] = []
+        wait_for(lambda: drain(sub, got) >= 0 and any(k.endswith("run_end") for k, _ in got),
+                 20.0, "run_end")  # fmt: skip
+        sub.undeclare()
+        client.close()
+    finally:
+        hub.close()
+    docs = [(k, validated(p)) for k, p in got]
+    kinds = {k.rsplit("/", 1)[1] for k, _ in docs if "/event/" in k}
+    assert {"hazard_start", "intervention_start", "run_end"} <= kinds
+    threats = [d for k, d in docs if k.endswith("/threat")]
+    assert threats and all(k.startswith("fleetsafe/local/") for k, _ in docs)
+    assert any(d["mode"] == "automatic" for d in threats)
+    end = next(d for k, d in docs if k.endswith("/event/run_end"))
+    assert end["data"]["summary"]["auto_activations"] == result.summary["auto_activations"]
