@@ -390,6 +390,12 @@ def _cmd_campaign_cancel(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_watch(args: argparse.Namespace) -> int:
+    from service.watch import watch
+
+    return watch(args.keyexpr, connect=args.connect, as_json=args.json, seconds=args.seconds)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the `fleetsafe` command."""
     parser = argparse.ArgumentParser(
@@ -621,6 +627,28 @@ def build_parser() -> argparse.ArgumentParser:
     )
     serve.add_argument("--dask", default=None, metavar="ADDR", help="Dask scheduler address")
     serve.set_defaults(func=_cmd_serve)
+
+    w = sub.add_parser(
+        "watch",
+        help="live view of the telemetry bus (threatened vehicles, events, progress)",
+        description=(
+            "Subscribe to fleetsafe's Zenoh telemetry and show the most threatened vehicles, "
+            "recent run events and campaign progress; --json prints one JSON line per sample. "
+            "Key expressions: fleetsafe/<campaign>/<run>/vehicle/<vehicle>/threat, "
+            "fleetsafe/<campaign>/<run>/step, fleetsafe/<campaign>/<run>/event/<kind>, "
+            "fleetsafe/<campaign>/progress."
+        ),
+    )
+    w.add_argument("keyexpr", nargs="?", default="fleetsafe/**", help="key expression")
+    w.add_argument("--connect", default="tcp/127.0.0.1:7447", help="Zenoh endpoint(s)")
+    w.add_argument("--json", action="store_true", help="JSON lines instead of the live view")
+    w.add_argument(
+        "--seconds",
+        type=_float_in("--seconds", 0.0, 1e9, low_open=True),
+        default=None,
+        help="stop after this long (default: until Ctrl-C)",
+    )
+    w.set_defaults(func=_cmd_watch)
     return parser
 
 

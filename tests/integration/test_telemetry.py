@@ -681,3 +681,33 @@ def test_a_real_sumo_run_streams_validated_threat_samples_and_events():
     assert any(d["mode"] == "automatic" for d in threats)
     end = next(d for k, d in docs if k.endswith("/event/run_end"))
     assert end["data"]["summary"]["auto_activations"] == result.summary["auto_activations"]
+
+
+def test_watch_prints_json_lines_of_a_live_run():
+    from service.scenario import load_scenario, with_overrides
+    from service.traffic import RunConfig, run
+
+    port = free_port()
+    st = settings(port)
+    hub = tm.endpoint_owner(st)
+    try:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "service.cli", "watch", "--json", "--seconds", "8",
+             "--connect", f"tcp/127.0.0.1:{port}"],
+            cwd=ROOT, env=clean_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        s = with_overrides(load_scenario("paper-ds1"), drivers=2)
+        cfg = RunConfig(scenario=s, penetration_rate=1.0, mu=0.6, variant="auto", seed=1,
+                        pattern=s.pair_study.patterns[2])  # fmt: skip
+        tel = tm.open_run_telemetry(campaign="c1", run="r1", settings=st)
+        wait_for(tel.matched, 10.0, "the watcher to subscribe")
+        run(cfg, tel)
+        tel.close()
+        out, err = proc.communicate(timeout=30)
+    finally:
+        hub.close()
+    lines = [json.loads(ln) for ln in out.splitlines() if ln.strip()]
+    keys = {d["key"] for d in lines}
+    assert "fleetsafe/c1/r1/event/run_end" in keys, err[-500:]
+    assert any(k.endswith("/threat") for k in keys)
+    assert all(d["payload"]["schema"] == tm.SCHEMA_ID for d in lines)
