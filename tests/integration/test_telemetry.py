@@ -681,6 +681,11 @@ def test_a_real_sumo_run_streams_validated_threat_samples_and_events():
     assert any(d["mode"] == "automatic" for d in threats)
     end = next(d for k, d in docs if k.endswith("/event/run_end"))
     assert end["data"]["summary"]["auto_activations"] == result.summary["auto_activations"]
+    # The events equal the run's own records.
+    n_hazards = sum(1 for k, _ in docs if k.endswith("/event/hazard_start"))
+    n_collisions = sum(1 for k, _ in docs if k.endswith("/event/collision"))
+    assert n_hazards == result.summary["hazards"]
+    assert n_collisions == len(result.collisions)
 
 
 def test_watch_prints_json_lines_of_a_live_run():
@@ -711,3 +716,51 @@ def test_watch_prints_json_lines_of_a_live_run():
     assert "fleetsafe/c1/r1/event/run_end" in keys, err[-500:]
     assert any(k.endswith("/threat") for k in keys)
     assert all(d["payload"]["schema"] == tm.SCHEMA_ID for d in lines)
+
+
+SLOW_SUBSCRIBER = """
+import sys, time, zenoh
+conf = zenoh.Config()
+conf.insert_json5("mode", '"client"')
+conf.insert_json5("connect/endpoints", '["tcp/127.0.0.1:%d"]')
+with zenoh.open(conf) as session:
+    sub = session.declare_subscriber("fleetsafe/**", lambda sample: time.sleep(0.05))
+    print("ready", flush=True)
+    time.sleep(120)
+"""
+
+
+def test_a_slow_subscriber_does_not_slow_the_run():
+    from service.scenario import load_scenario, with_overrides
+    from service.traffic import RunConfig, run
+
+    port = free_port()
+    st = settings(port, everything=True)
+    s = with_overrides(load_scenario("motorway-hazards"), duration_s=90.0)
+    cfg = RunConfig(scenario=s, penetration_rate=1.0, mu=0.8, variant="auto", seed=2)
+    hub = tm.endpoint_owner(st)
+    slow = None
+
+    def timed() -> float:
+        tel = tm.open_run_telemetry(campaign=None, run="slow", settings=st)
+        try:
+            t0 = time.perf_counter()
+            run(cfg, tel)
+            return time.perf_counter() - t0
+        finally:
+            tel.close()
+
+    try:
+        alone = min(timed() for _ in range(2))
+        slow = subprocess.Popen(
+            [sys.executable, "-c", SLOW_SUBSCRIBER % port], cwd=ROOT, env=clean_env(),
+            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+        )  # fmt: skip
+        assert slow.stdout is not None and slow.stdout.readline().strip() == "ready"
+        with_slow = min(timed() for _ in range(2))
+    finally:
+        if slow is not None:
+            slow.kill()
+            slow.wait(10)
+        hub.close()
+    assert with_slow < 1.15 * alone + 0.3, (alone, with_slow)
