@@ -678,6 +678,8 @@ def test_a_real_sumo_run_streams_validated_threat_samples_and_events():
     assert {"hazard_start", "intervention_start", "run_end"} <= kinds
     threats = [d for k, d in docs if k.endswith("/threat")]
     assert threats and all(k.startswith("fleetsafe/local/") for k, _ in docs)
+    # One sample per published vehicle per published step reached the subscriber.
+    assert len(threats) == tel.published_samples
     assert any(d["mode"] == "automatic" for d in threats)
     end = next(d for k, d in docs if k.endswith("/event/run_end"))
     assert end["data"]["summary"]["auto_activations"] == result.summary["auto_activations"]
