@@ -252,8 +252,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 body.model_dump(), source="body", max_runs=state.settings.max_runs
             )
         except CampaignError as exc:
-            field = "scenario" if "scenario" in str(exc).split(":")[1] else "grid"
-            return problem(422, "Invalid campaign", str(exc), errors=[{"field": field}])
+            return problem(422, "Invalid campaign", str(exc), errors=[{"field": exc.field}])
         cid = submit_campaign(state.store, spec)
         state.runner.wake()
         c = _campaign_or_404(state, cid)

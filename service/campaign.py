@@ -33,6 +33,11 @@ Variant = Literal["off", "auto", "guided"]
 class CampaignError(ValueError):
     """A campaign spec that cannot be accepted; the message names the field and the range."""
 
+    def __init__(self, message: str, *, field: str = "") -> None:
+        super().__init__(message)
+        self.field = field
+        """The offending field (dotted path), or "grid" for the size of the grid."""
+
 
 class RunSpec(BaseModel):
     """One run of a campaign: everything that determines its result."""
@@ -122,7 +127,10 @@ def parse_campaign(
         for err in exc.errors():
             loc = ".".join(str(p) for p in err["loc"])
             lines.append(f"{loc}: {err['msg']}")
-        raise CampaignError(f"{source}: invalid campaign: " + "; ".join(lines)) from None
+        first = ".".join(str(p) for p in exc.errors()[0]["loc"]) if exc.errors() else ""
+        raise CampaignError(
+            f"{source}: invalid campaign: " + "; ".join(lines), field=first
+        ) from None
     try:
         scenario = with_overrides(
             load_scenario(spec.scenario),
@@ -130,7 +138,7 @@ def parse_campaign(
             hazard_rate_per_veh_h=spec.hazard_rate_per_veh_h,
         )
     except ScenarioError as exc:
-        raise CampaignError(f"{source}: scenario: {exc}") from None
+        raise CampaignError(f"{source}: scenario: {exc}", field="scenario") from None
     patterns = len(scenario.pair_study.patterns) if scenario.pair_study else 1
     n = spec.grid_size(patterns)
     if n > max_runs:
@@ -138,7 +146,8 @@ def parse_campaign(
             f"{source}: the grid has {n} runs, more than the limit of {max_runs} "
             "(penetration_rates x mu x variants x seeds"
             + (" x patterns" if patterns > 1 else "")
-            + "); split the campaign or raise FLEETSAFE_MAX_RUNS"
+            + "); split the campaign or raise FLEETSAFE_MAX_RUNS",
+            field="grid",
         )
     return spec
 
