@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from assist.avoidance import AvoidanceParams, Side, avoidance_step
+from assist.avoidance import ActivationIndex, AvoidanceParams, Side, avoidance_step
 from assist.constants import G_MPS2
 from assist.driver import (
     DriverPopulation,
@@ -210,14 +210,12 @@ class TrafficRun:
         self.events: list[_Event] = []
         self.rows: list[dict[str, Any]] = []
         self.collisions: list[dict[str, Any]] = []
-        self.removed: set[str] = set()
         self.ctl_head = 0
         self.window_steps = max(1, round(cfg.guidance.window_s / self.dt))
         self.stats = {
             "vehicle_km": 0.0,
             "odca_max_mps2": 0.0,
             "laca_max_mps2": 0.0,
-            "monitored_steps": 0,
         }
         self.ttc_hist = np.zeros(201, dtype=np.int64)  # 0.05 s bins over [0, 10) s, + overflow
         self.step_count = 0
@@ -302,20 +300,22 @@ class TrafficRun:
         self.stats["vehicle_km"] += float(arr.speed_mps.sum()) * self.dt / 1000.0
         order, leader = self._lane_leaders(arr)
         self._monitor(arr, leader)
+        # Row of each vehicle in this step's arrays (built once; only event steps need it).
+        index: dict[str, int] | None = None
         if len(self.ctl):
             index = {vid: i for i, vid in enumerate(arr.ids)}
             self._drop_missing(index)
             if len(self.ctl):
                 self._collisions(arr, index, t)
-                index = {vid: i for i, vid in enumerate(arr.ids)}
             self._end_events(t)
         self._start_random_hazards(arr, order, leader, t)
         self._last_ctl = None
         if len(self.ctl):
-            index = {vid: i for i, vid in enumerate(arr.ids)}
+            if index is None:
+                index = {vid: i for i, vid in enumerate(arr.ids)}
             self._control(arr, index, t)
         if self.tel is not None and self.tel.wants_step(self.step_count, bool(len(self.ctl))):
-            self._publish(arr, t)
+            self._publish(arr, t, index)
         self._mon = None
 
     def _assign_equipment(self, arr: VehicleArrays) -> None:
@@ -372,9 +372,8 @@ class TrafficRun:
             ttc = idx.ttc[ok]
             bins = np.minimum((np.minimum(ttc, 1e3) / 0.05).astype(np.int64), 200)
             self.ttc_hist += np.bincount(bins, minlength=201)
-            self.stats["monitored_steps"] += int(ok.sum())
 
-    def _publish(self, arr: VehicleArrays, t: float) -> None:
+    def _publish(self, arr: VehicleArrays, t: float, index: dict[str, int] | None) -> None:
         """One telemetry sample per vehicle: SUMO state, monitoring indices, event control."""
         n = arr.n
         nan = np.full(n, np.nan)
@@ -405,11 +404,11 @@ class TrafficRun:
             for name in ("dca", "odca", "pdca", "laca_right", "laca_left", "ttc"):
                 v["ttc_s" if name == "ttc" else name][sel] = getattr(idx, name)
             v["gap_m"][sel] = gap
-            for i, j in zip(sel.tolist(), ld.tolist(), strict=True):
-                v["leader"][i] = arr.ids[j]
+            leaders = np.full(n, None, dtype=object)
+            leaders[sel] = np.asarray(arr.ids, dtype=object)[ld]
+            v["leader"] = leaders.tolist()
         c = self._last_ctl
-        if c is not None:
-            index = {vid: i for i, vid in enumerate(arr.ids)}
+        if c is not None and index is not None:
             rows = [index.get(vid, -1) for vid in c["vid"]]
             for k, i in enumerate(rows):
                 if i < 0:
@@ -733,7 +732,7 @@ class TrafficRun:
         free_left, free_right = self._free_sides(arr, c, fr, me, li, has_leader, xf, yf, gap)
         # Automatic avoidance.
         acting = resp & c["equipped"] & (cfg.variant in ("auto", "guided"))
-        index_v = idx.odca if cfg.avoidance.activation_index.value == "odca" else idx.dca
+        index_v = idx.dca if cfg.avoidance.activation_index is ActivationIndex.DCA else idx.odca
         cmd = avoidance_step(
             active=c["av_active"] & acting,
             side=c["av_side"],
@@ -1048,7 +1047,6 @@ class TrafficRun:
                 self._finish_row(p, outcome_if_none="collision")
                 keep[p] = False
             self.sim.remove(v)
-            self.removed.add(v)
         c.keep(keep)
 
     # ------------------------------------------------------------------ event ends
