@@ -198,6 +198,7 @@ def execute_run(spec: dict[str, Any], *, campaign: str = "local") -> dict[str, A
 
     This is what the child process executes; everything it returns is plain data.
     """
+    from service.assist_config import run_config_overrides
     from service.run_output import jsonable_summary
     from service.scenario import load_scenario, with_overrides
     from service.traffic import RunConfig, run
@@ -225,6 +226,7 @@ def execute_run(spec: dict[str, Any], *, campaign: str = "local") -> dict[str, A
                 variant=rs.variant,
                 seed=rs.seed,
                 pattern=pattern,
+                **run_config_overrides(),  # FLEETSAFE_ASSIST_* of this process
             ),
             tel,
         )

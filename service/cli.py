@@ -649,6 +649,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="stop after this long (default: until Ctrl-C)",
     )
     w.set_defaults(func=_cmd_watch)
+
+    from service.regress import add_parser as add_regress_parser
+
+    add_regress_parser(sub)
     return parser
 
 

@@ -107,6 +107,9 @@ class RunConfig:
     avoidance: AvoidanceParams = field(default_factory=AvoidanceParams.experiments)
     guidance: GuidanceParams = field(default_factory=GuidanceParams)
     vehicle: VehicleParams = field(default_factory=VehicleParams)
+    auto_avoidance: bool = True
+    """Whether equipped vehicles of the auto and guided variants run the automatic avoidance law
+    (False: guidance only; a deliberately degraded assist for regression checks)."""
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.penetration_rate <= 1.0:
@@ -731,7 +734,7 @@ class TrafficRun:
         # Free space beside the ego: the side's lane exists and no other vehicle is there.
         free_left, free_right = self._free_sides(arr, c, fr, me, li, has_leader, xf, yf, gap)
         # Automatic avoidance.
-        acting = resp & c["equipped"] & (cfg.variant in ("auto", "guided"))
+        acting = resp & c["equipped"] & (cfg.variant in ("auto", "guided")) & cfg.auto_avoidance
         index_v = idx.dca if cfg.avoidance.activation_index is ActivationIndex.DCA else idx.odca
         cmd = avoidance_step(
             active=c["av_active"] & acting,

@@ -1,0 +1,68 @@
+"""Assist configuration read from the environment by each run's worker process.
+
+These settings change what the assist does in every run of a process tree (the service, its
+local worker processes, or the processes of a Dask worker started with them):
+
+- ``FLEETSAFE_ASSIST_AUTO_AVOIDANCE`` (default true): false disables the automatic
+  brake-and-steer avoidance of the ``auto`` and ``guided`` variants (guidance stays on). A
+  deliberately degraded assist, used by the regression tests and for what-if studies.
+- ``FLEETSAFE_ASSIST_ACTIVATION_FACTOR`` (default 0.95, accepted 0.1 to 2.0): the activation
+  level as a fraction of mu g (the report's experiments use 0.95).
+- ``FLEETSAFE_ASSIST_LATERAL_MARGIN_M`` (default 0.3, accepted 0 to 2): LACA's clearance beyond
+  w/2 in traffic runs [m].
+
+They are not part of a run's spec: a campaign's results depend on them, so `fleetsafe regress`
+records them with every baseline.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from pydantic import Field, ValidationError
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class AssistSettingsError(ValueError):
+    """An invalid FLEETSAFE_ASSIST_* variable; the message names it and the accepted range."""
+
+
+class AssistSettings(BaseSettings):
+    """Assist tuning shared by every run of this process tree."""
+
+    model_config = SettingsConfigDict(env_prefix="FLEETSAFE_ASSIST_", extra="ignore", frozen=True)
+
+    auto_avoidance: bool = True
+    """Run the automatic avoidance law on equipped vehicles (variants auto and guided)."""
+    activation_factor: Annotated[float, Field(ge=0.1, le=2.0)] = 0.95
+    """Activation level as a fraction of mu g [-]."""
+    lateral_margin_m: Annotated[float, Field(ge=0.0, le=2.0)] = 0.3
+    """LACA clearance beyond w/2 [m]."""
+
+
+def load_assist_settings() -> AssistSettings:
+    """The FLEETSAFE_ASSIST_* settings of this process; AssistSettingsError when invalid."""
+    try:
+        return AssistSettings()
+    except ValidationError as exc:
+        msgs = [
+            "FLEETSAFE_ASSIST_" + "_".join(str(p) for p in e["loc"]).upper() + f": {e['msg']}"
+            for e in exc.errors()
+        ]
+        raise AssistSettingsError("invalid assist settings: " + "; ".join(msgs)) from None
+
+
+def run_config_overrides(settings: AssistSettings | None = None) -> dict[str, Any]:
+    """Keyword arguments of `service.traffic.RunConfig` that apply these settings."""
+    from assist.avoidance import AvoidanceParams
+    from assist.threat import ThreatParams
+
+    s = settings or load_assist_settings()
+    base = AvoidanceParams.experiments()
+    return {
+        "auto_avoidance": s.auto_avoidance,
+        "avoidance": AvoidanceParams(
+            activation_index=base.activation_index, activation_factor=s.activation_factor
+        ),
+        "threat": ThreatParams(lateral_margin_m=s.lateral_margin_m),
+    }
