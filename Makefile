@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: demo numerical test lint typecheck unit bench-threat nets clean
+.PHONY: demo numerical test lint typecheck unit bench bench-threat nightly nets clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -36,6 +36,15 @@ unit: $(STAMP)
 ## bench-threat: rows per second of `fleetsafe threat` on 10^6 random pairs
 bench-threat: $(STAMP)
 	$(PY) -m service.bench_threat --rows 1000000
+
+## bench: the benchmark harness (bench/): fleetsafe against plain sumo and SUMO's SSM device
+bench: $(STAMP)
+	$(PY) -m bench
+
+## nightly: the full regression suite against the committed baseline, report in out/nightly
+nightly: $(STAMP)
+	$(VENV)/bin/fleetsafe regress regression/nightly.toml \
+		--baseline regression/baselines/nightly.json --report out/nightly
 
 ## nets: rebuild the SUMO networks from their plain-XML sources
 nets: $(STAMP)
