@@ -1,16 +1,1294 @@
-"""`fleetsafe regress`: the nightly regression of fleet scenarios against a baseline."""
+"""`fleetsafe regress`: the nightly regression of fleet scenarios against a baseline.
+
+A *suite* (TOML, e.g. ``regression/nightly.toml``) names cases; each case is a campaign (a fleet
+scenario with penetration rates, mu values, variants and fixed seeds) plus per-metric
+tolerances. The suite runs through the campaign machinery (in this process with local worker
+processes, on a Dask cluster with ``--dask``, or on a running service with ``--url``) and each
+case's statistics table (`service.stats.campaign_statistics`, one row per variant x mu x
+penetration rate) is compared with the *baseline* (JSON, e.g.
+``regression/baselines/nightly.json``), which records the same tables and what produced them.
+
+Two checks, both reported:
+
+- **Exact**: every column of every row against the baseline. With the same code, SUMO version,
+  assist settings and seeds the results are identical; any difference is listed metric by
+  metric. When the baseline was produced by the same clean commit, SUMO version and assist
+  settings, a difference is a determinism failure (exit code 1).
+- **Statistical** (for intended changes): each metric with a tolerance in the suite is
+  classified *improved*, *unchanged* or *regressed*:
+
+  - ``collision_rate``: two-proportion score test (statsmodels ``test_proportions_2indep``) on
+    min(collisions, hazards) of hazards, or ``method = "interval-overlap"`` (95 % Wilson
+    intervals that do not overlap); a change counts when p < ``alpha`` and
+    |difference| >= ``min_difference``.
+  - ``auto_activations_per_hazard``, ``guidance_activations_per_hazard``: Poisson rate score
+    test (``test_poisson_2indep``) of activations per hazard, same rule.
+  - distribution quantiles (``utilisation_p50/p95/max``, ``workload_p50/p95/max``,
+    ``conflict_share``, ``collisions_per_million_vkm``, ``ttc_p5``...): a change counts when
+    |difference| > ``tolerance`` (absolute, in the metric's unit).
+
+  ``better = "lower"`` or ``"higher"`` turns a change into improved or regressed.
+
+Exit codes: 0 nothing regressed, 1 something regressed, 2 the suite could not run (bad suite,
+missing or corrupt baseline, a baseline made for a different case definition, failed runs, an
+unreachable service).
+"""
 
 from __future__ import annotations
 
 import argparse
-from typing import Any
+import datetime as dt
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+import tomllib
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+EXIT_OK = 0
+EXIT_REGRESSED = 1
+EXIT_CANNOT_RUN = 2
+
+BASELINE_FORMAT = "fleetsafe-regression-baseline"
+BASELINE_VERSION = 1
+GROUP_COLUMNS = ("variant", "mu", "penetration_rate")
+"""A case's rows are identified by these (the scenario is the case's)."""
+
+ROOT = Path(__file__).resolve().parent.parent
+
+Verdict = Literal["improved", "unchanged", "regressed"]
 
 
+class RegressError(Exception):
+    """The suite cannot run or be compared; the message says what to do."""
+
+
+# ============================================================================ suite model
+METRIC_KINDS: dict[str, str] = {
+    "collision_rate": "proportion",
+    "auto_activations_per_hazard": "rate",
+    "guidance_activations_per_hazard": "rate",
+    "utilisation_mean": "quantile",
+    "utilisation_p50": "quantile",
+    "utilisation_p95": "quantile",
+    "utilisation_max": "quantile",
+    "workload_mean": "quantile",
+    "workload_p50": "quantile",
+    "workload_p95": "quantile",
+    "workload_max": "quantile",
+    "conflict_share": "quantile",
+    "collisions_per_million_vkm": "quantile",
+    "odca_max": "quantile",
+    "laca_max": "quantile",
+    "ttc_p5": "quantile",
+}
+"""Metrics the statistical check knows, and how each is compared (see the module docstring)."""
+
+
+class Tolerance(BaseModel):
+    """How one metric is compared and which direction is better."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    better: Literal["lower", "higher"] = "lower"
+    alpha: Annotated[float, Field(gt=0.0, lt=1.0)] = 0.05
+    """Significance level of the test (proportion and rate metrics) [-]."""
+    min_difference: Annotated[float, Field(ge=0.0)] = 0.0
+    """Smallest |current - baseline| that counts as a change (proportion and rate metrics)."""
+    tolerance: Annotated[float, Field(ge=0.0)] = 0.0
+    """Largest |current - baseline| still unchanged (quantile metrics), in the metric's unit."""
+    method: Literal["two-proportion", "interval-overlap"] = "two-proportion"
+    """collision_rate only: the score test, or non-overlapping 95 % Wilson intervals."""
+
+
+def _check_metric_names(v: dict[str, Any]) -> dict[str, Any]:
+    unknown = sorted(set(v) - set(METRIC_KINDS))
+    if unknown:
+        raise ValueError(
+            f"unknown metric(s) {', '.join(unknown)}; known: {', '.join(sorted(METRIC_KINDS))}"
+        )
+    return v
+
+
+class Case(BaseModel):
+    """One regression case: a fleet campaign with fixed seeds and its tolerances."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    name: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
+    description: str = ""
+    scenario: Annotated[str, Field(min_length=1, max_length=64)]
+    penetration_rates: list[float]
+    mu: list[float]
+    variants: list[str]
+    seeds: Annotated[list[int], Field(min_length=1)]
+    """Fixed seeds (explicit, so the baseline stays comparable)."""
+    duration_s: float | None = None
+    hazard_rate_per_veh_h: float | None = None
+    quick: bool = False
+    """Part of the ``--quick`` selection."""
+    tolerances: dict[str, Tolerance] = Field(default_factory=dict)
+    """Per-metric tolerances overriding the suite's."""
+
+    @field_validator("tolerances")
+    @classmethod
+    def _known(cls, v: dict[str, Tolerance]) -> dict[str, Tolerance]:
+        return _check_metric_names(v)
+
+    def campaign_data(self) -> dict[str, Any]:
+        data: dict[str, Any] = {
+            "name": f"regress-{self.name}",
+            "scenario": self.scenario,
+            "penetration_rates": self.penetration_rates,
+            "mu": self.mu,
+            "variants": self.variants,
+            "seeds": self.seeds,
+        }
+        if self.duration_s is not None:
+            data["duration_s"] = self.duration_s
+        if self.hazard_rate_per_veh_h is not None:
+            data["hazard_rate_per_veh_h"] = self.hazard_rate_per_veh_h
+        return data
+
+
+class Suite(BaseModel):
+    """A regression suite: named cases and suite-wide default tolerances."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    name: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
+    description: str = ""
+    tolerances: dict[str, Tolerance] = Field(default_factory=dict)
+    cases: Annotated[list[Case], Field(min_length=1, alias="case")]
+    """The [[case]] tables."""
+
+    @field_validator("tolerances")
+    @classmethod
+    def _known(cls, v: dict[str, Tolerance]) -> dict[str, Tolerance]:
+        return _check_metric_names(v)
+
+    @field_validator("cases")
+    @classmethod
+    def _unique(cls, v: list[Case]) -> list[Case]:
+        names = [c.name for c in v]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(f"case names must be unique; repeated: {', '.join(dup)}")
+        return v
+
+    def selected(self, quick: bool) -> list[Case]:
+        return [c for c in self.cases if c.quick] if quick else list(self.cases)
+
+    def tolerances_for(self, case: Case) -> dict[str, Tolerance]:
+        return {**self.tolerances, **case.tolerances}
+
+
+@dataclass(frozen=True)
+class LoadedSuite:
+    suite: Suite
+    path: Path
+    specs: dict[str, dict[str, Any]]
+    """Each case's validated campaign spec (CampaignSpec.model_dump())."""
+
+
+def load_suite(path: Path, *, max_runs: int = 100_000) -> LoadedSuite:
+    """Read and validate a suite; every case's campaign is validated like a submitted one."""
+    from service.campaign import CampaignError, parse_campaign
+
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise RegressError(f"{path}: cannot read the suite: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise RegressError(f"{path}: not valid TOML: {exc}") from None
+    try:
+        suite = Suite.model_validate(data)
+    except ValidationError as exc:
+        msgs = []
+        for err in exc.errors():
+            loc = list(err["loc"])
+            if len(loc) >= 2 and loc[0] == "case" and isinstance(loc[1], int):
+                cases = data.get("case", [])
+                name = cases[loc[1]].get("name", loc[1]) if loc[1] < len(cases) else loc[1]
+                loc = [f"case[{name}]", *loc[2:]]
+            msgs.append(".".join(str(p) for p in loc) + f": {err['msg']}")
+        raise RegressError(f"{path}: invalid suite: " + "; ".join(msgs)) from None
+    specs: dict[str, dict[str, Any]] = {}
+    for case in suite.cases:
+        try:
+            spec = parse_campaign(
+                case.campaign_data(), source=f"case[{case.name}]", max_runs=max_runs
+            )
+        except CampaignError as exc:
+            raise RegressError(f"{path}: {exc}") from None
+        specs[case.name] = spec.model_dump()
+    return LoadedSuite(suite, path, specs)
+
+
+# ============================================================================ provenance
+def _git(*args: str) -> str | None:
+    try:
+        out = subprocess.run(
+            ["git", *args], cwd=ROOT, capture_output=True, text=True, timeout=10, check=True
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip()
+
+
+def provenance(*, executor: str, service: dict[str, Any] | None = None) -> dict[str, Any]:
+    """What produces results here: fleetsafe and SUMO versions, commit, assist settings."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    from service.assist_config import load_assist_settings
+
+    def ver(dist: str) -> str:
+        try:
+            return version(dist)
+        except PackageNotFoundError:
+            return "unknown"
+
+    status = _git("status", "--porcelain", "--untracked-files=no")
+    prov: dict[str, Any] = {
+        "fleetsafe": ver("fleetsafe"),
+        "sumo": ver("eclipse-sumo"),
+        "libsumo": ver("libsumo"),
+        "commit": _git("rev-parse", "HEAD") or "unknown",
+        "dirty": bool(status) if status is not None else None,
+        "python": platform.python_version(),
+        "platform": platform.platform(terse=True),
+        "executor": executor,
+        "assist": load_assist_settings().model_dump(),
+        "created_at": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+    }
+    if service is not None:
+        # Runs execute in the service: its versions (when it reports them) are what counts.
+        versions = service.get("versions") or {}
+        for k in ("fleetsafe", "sumo", "libsumo", "commit"):
+            prov[k] = versions.get(k, "unknown (service)")
+        prov["assist"] = versions.get("assist", "unknown (service)")
+        prov["dirty"] = versions.get("dirty")
+    return prov
+
+
+def same_producer(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    """Whether two provenance records describe the same clean code, SUMO and assist settings."""
+    keys = ("fleetsafe", "sumo", "libsumo", "commit", "assist")
+    if any(str(a.get(k, "unknown")).startswith("unknown") for k in keys):
+        return False
+    return all(a.get(k) == b.get(k) for k in keys) and a.get("dirty") is False is b.get("dirty")
+
+
+# ============================================================================ running
+ProgressFn = Callable[[int, int], None]
+"""progress(finished runs, total runs)."""
+
+
+@dataclass
+class CaseResult:
+    name: str
+    spec: dict[str, Any]
+    rows: list[dict[str, Any]]
+    failed: list[str] = field(default_factory=list)
+    """Runs that failed: "key: reason"."""
+
+
+def _strict_rows(payload_rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Rows exactly as JSON holds them (so in-process and HTTP results compare equal)."""
+    rows: list[dict[str, Any]] = json.loads(json.dumps(payload_rows, allow_nan=False))
+    return rows
+
+
+def run_local(
+    loaded: LoadedSuite,
+    cases: list[Case],
+    *,
+    workers: int | None = None,
+    dask: str | None = None,
+    data_dir: Path | None = None,
+    progress: ProgressFn | None = None,
+) -> list[CaseResult]:
+    """Run the cases through the store and dispatcher in this process (local pool or Dask)."""
+    from service.campaign import CampaignSpec, DaskExecutor, LocalExecutor
+    from service.runner import CampaignRunner, submit_campaign
+    from service.stats import campaign_statistics, results_json
+    from service.store import Store, StoreError
+    from service.telemetry import endpoint_owner
+
+    tmp = None
+    if data_dir is None:
+        tmp = tempfile.TemporaryDirectory(prefix="fleetsafe-regress-")
+        data_dir = Path(tmp.name)
+    try:
+        store = Store(data_dir)
+    except StoreError as exc:
+        raise RegressError(f"--data {data_dir}: {exc}") from None
+    try:
+        executor = DaskExecutor(dask) if dask else LocalExecutor(workers)
+    except Exception as exc:
+        store.close()
+        raise RegressError(f"--dask {dask}: cannot reach the Dask scheduler: {exc}") from None
+    hub = endpoint_owner()
+    runner = CampaignRunner(store=store, executor=executor, on_progress=hub.progress)
+    ids = {
+        c.name: submit_campaign(store, CampaignSpec.model_validate(loaded.specs[c.name]))
+        for c in cases
+    }
+    runner.start()
+    try:
+        while True:
+            counts = [store.get_campaign(cid)["counts"] for cid in ids.values()]  # type: ignore[index]
+            total = sum(c["total"] for c in counts)
+            finished = sum(c["done"] + c["failed"] for c in counts)
+            if progress:
+                progress(finished, total)
+            if finished == total:
+                break
+            time.sleep(0.25)
+        results = []
+        for c in cases:
+            cid = ids[c.name]
+            record = store.get_campaign(cid)
+            assert record is not None
+            table = campaign_statistics(
+                store.campaign_run_table(cid), store.campaign_event_table(cid)
+            )
+            failed_runs, _ = store.list_runs(cid, status="failed", limit=10_000)
+            failed = [f"{r['key']}: {r.get('error') or 'failed'}" for r in failed_runs]
+            rows = _strict_rows(results_json(record, table)["rows"])
+            results.append(CaseResult(c.name, loaded.specs[c.name], rows, failed))
+        return results
+    finally:
+        runner.stop()
+        executor.shutdown()
+        hub.close()
+        store.close()
+        if tmp is not None:
+            tmp.cleanup()
+
+
+def run_remote(
+    loaded: LoadedSuite,
+    cases: list[Case],
+    *,
+    url: str,
+    key: str | None,
+    progress: ProgressFn | None = None,
+    poll_s: float = 1.0,
+    timeout_s: float = 24 * 3600.0,
+) -> tuple[list[CaseResult], dict[str, Any]]:
+    """Submit the cases to a running service and collect their statistics over HTTP."""
+    import httpx
+
+    headers = {"Authorization": f"Bearer {key}"} if key else {}
+    base = url.rstrip("/")
+    try:
+        with httpx.Client(base_url=base, headers=headers, timeout=30.0) as client:
+            health = client.get("/health")
+            health.raise_for_status()
+            ids = {}
+            for c in cases:
+                r = client.post("/campaigns", json=loaded.specs[c.name])
+                if r.status_code != 202:
+                    raise RegressError(
+                        f"--url {url}: the service refused case {c.name} "
+                        f"(HTTP {r.status_code}): {_detail(r)}"
+                    )
+                ids[c.name] = r.json()["id"]
+            t0 = time.monotonic()
+            while True:
+                recs = {}
+                for name, cid in ids.items():
+                    r = client.get(f"/campaigns/{cid}")
+                    r.raise_for_status()
+                    recs[name] = r.json()
+                prog = [rec["progress"] for rec in recs.values()]
+                total = sum(p["total"] for p in prog)
+                finished = sum(p["done"] + p["failed"] for p in prog)
+                if progress:
+                    progress(finished, total)
+                if finished == total:
+                    break
+                if time.monotonic() - t0 > timeout_s:
+                    raise RegressError(f"--url {url}: the suite did not finish in {timeout_s:g} s")
+                time.sleep(poll_s)
+            results = []
+            for c in cases:
+                cid = ids[c.name]
+                r = client.get(f"/campaigns/{cid}/results", params={"format": "json"})
+                r.raise_for_status()
+                rows = _strict_rows(r.json()["rows"])
+                failed: list[str] = []
+                if recs[c.name]["progress"]["failed"]:
+                    runs = client.get(
+                        f"/campaigns/{cid}/runs", params={"status": "failed", "limit": 1000}
+                    )
+                    if runs.status_code == 200:
+                        body = runs.json()
+                        items = body.get("items", body) if isinstance(body, dict) else body
+                        failed = [f"{x.get('key')}: {x.get('error')}" for x in items]
+                    if not failed:
+                        failed = [f"{recs[c.name]['progress']['failed']} run(s) failed"]
+                results.append(CaseResult(c.name, loaded.specs[c.name], rows, failed))
+            return results, health.json()
+    except httpx.HTTPError as exc:
+        raise RegressError(f"--url {url}: cannot use the service: {exc}") from None
+
+
+def _detail(r: Any) -> str:
+    try:
+        body = r.json()
+    except ValueError:
+        return str(r.text)[:300]
+    return str(body.get("detail", body))[:300] if isinstance(body, dict) else str(body)[:300]
+
+
+# ============================================================================ baseline
+def read_baseline(path: Path, *, missing_ok: bool = False) -> dict[str, Any] | None:
+    """The baseline at ``path``; RegressError (exit 2) if missing or corrupt."""
+    if not path.exists():
+        if missing_ok:
+            return None
+        raise RegressError(
+            f"baseline {path} does not exist; create it with --update-baseline "
+            "(it records the results of this code as the reference)"
+        )
+    try:
+        data = json.loads(path.read_text())
+    except OSError as exc:
+        raise RegressError(f"baseline {path}: cannot read it: {exc.strerror}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise RegressError(
+            f"baseline {path} is corrupt (not valid JSON: {exc}); restore it from version "
+            "control or recreate it with --update-baseline after removing it"
+        ) from None
+    problems = []
+    if not isinstance(data, dict) or data.get("format") != BASELINE_FORMAT:
+        problems.append(f"format is not {BASELINE_FORMAT!r}")
+    elif data.get("version") != BASELINE_VERSION:
+        problems.append(f"version {data.get('version')!r} is not {BASELINE_VERSION}")
+    elif not isinstance(data.get("cases"), dict):
+        problems.append("it has no 'cases' object")
+    else:
+        for name, case in data["cases"].items():
+            if not (
+                isinstance(case, dict)
+                and isinstance(case.get("spec"), dict)
+                and isinstance(case.get("rows"), list)
+                and all(isinstance(r, dict) for r in case["rows"])
+                and isinstance(case.get("produced_by"), dict)
+            ):
+                problems.append(f"case {name!r} lacks spec, rows or produced_by")
+    if problems:
+        raise RegressError(
+            f"baseline {path} is corrupt ({'; '.join(problems)}); restore it from version "
+            "control or recreate it with --update-baseline after removing it"
+        )
+    return data
+
+
+def check_baseline_cases(baseline: dict[str, Any], loaded: LoadedSuite, cases: list[Case]) -> None:
+    """Every selected case is in the baseline, made for the same campaign definition."""
+    problems = []
+    for c in cases:
+        entry = baseline["cases"].get(c.name)
+        if entry is None:
+            problems.append(f"case {c.name} has no baseline")
+        elif entry["spec"] != loaded.specs[c.name]:
+            diff = sorted(
+                k
+                for k in set(entry["spec"]) | set(loaded.specs[c.name])
+                if entry["spec"].get(k) != loaded.specs[c.name].get(k)
+            )
+            problems.append(
+                f"case {c.name} was baselined with a different definition ({', '.join(diff)})"
+            )
+    if problems:
+        raise RegressError(
+            "; ".join(problems) + "; run with --update-baseline to record the current definition"
+        )
+
+
+def write_baseline(
+    path: Path,
+    existing: dict[str, Any] | None,
+    suite: Suite,
+    results: list[CaseResult],
+    prov: dict[str, Any],
+) -> None:
+    """Write (atomically) the baseline with these cases' results; other cases are kept."""
+    cases = dict(existing["cases"]) if existing else {}
+    for r in results:
+        cases[r.name] = {"spec": r.spec, "produced_by": prov, "rows": r.rows}
+    data = {
+        "format": BASELINE_FORMAT,
+        "version": BASELINE_VERSION,
+        "suite": suite.name,
+        "produced_by": prov,
+        "cases": {k: cases[k] for k in sorted(cases)},
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(json.dumps(data, indent=1, allow_nan=False) + "\n")
+    os.replace(tmp, path)
+
+
+def results_document(
+    suite: Suite, results: list[CaseResult], prov: dict[str, Any]
+) -> dict[str, Any]:
+    """This night's results in the baseline's format (usable as a baseline or with --results)."""
+    return {
+        "format": BASELINE_FORMAT,
+        "version": BASELINE_VERSION,
+        "suite": suite.name,
+        "produced_by": prov,
+        "cases": {
+            r.name: {"spec": r.spec, "produced_by": prov, "rows": r.rows, "failed": r.failed}
+            for r in results
+        },
+    }
+
+
+# ============================================================================ comparison
+def group_key(row: dict[str, Any]) -> tuple[str, float, float]:
+    return (str(row["variant"]), float(row["mu"]), float(row["penetration_rate"]))
+
+
+def group_label(key: tuple[str, float, float]) -> str:
+    return f"{key[0]} mu={key[1]:g} p={key[2]:g}"
+
+
+@dataclass
+class MetricResult:
+    case: str
+    group: str
+    metric: str
+    baseline: float | None
+    current: float | None
+    verdict: Verdict
+    test: str
+    """How it was judged, e.g. "two-proportion p=0.003" or "|diff| 0.02 <= 0.05"."""
+
+
+@dataclass
+class ExactDiff:
+    case: str
+    group: str
+    metric: str
+    baseline: Any
+    current: Any
+
+
+@dataclass
+class CaseComparison:
+    name: str
+    metrics: list[MetricResult]
+    exact: list[ExactDiff]
+    missing_groups: list[str]
+    """Groups of the baseline absent from the current results (runs lost)."""
+    new_groups: list[str]
+    baseline_rows: list[dict[str, Any]]
+    current_rows: list[dict[str, Any]]
+
+    @property
+    def regressed(self) -> list[MetricResult]:
+        return [m for m in self.metrics if m.verdict == "regressed"]
+
+    @property
+    def improved(self) -> list[MetricResult]:
+        return [m for m in self.metrics if m.verdict == "improved"]
+
+
+def _num(v: Any) -> float | None:
+    if v is None or isinstance(v, bool):
+        return None
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return None
+    return f if math.isfinite(f) else None
+
+
+def _direction(diff: float, tol: Tolerance) -> Verdict:
+    worse = diff > 0 if tol.better == "lower" else diff < 0
+    return "regressed" if worse else "improved"
+
+
+def _pvalue(fn: Callable[..., Any], *args: float) -> float:
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        p = float(fn(*args, method="score").pvalue)
+    return p if math.isfinite(p) else 1.0
+
+
+def judge_metric(
+    metric: str, base: dict[str, Any], cur: dict[str, Any], tol: Tolerance
+) -> tuple[Verdict, str, float | None, float | None]:
+    """Classify one metric of one group: (verdict, how, baseline value, current value)."""
+    from statsmodels.stats.proportion import test_proportions_2indep
+    from statsmodels.stats.rates import test_poisson_2indep
+
+    from service.stats import wilson_interval
+
+    kind = METRIC_KINDS[metric]
+    b, c = _num(base.get(metric)), _num(cur.get(metric))
+    if kind == "proportion":
+        nb, nc = int(base.get("hazards") or 0), int(cur.get("hazards") or 0)
+        if nb == 0 or nc == 0:
+            return "unchanged", "no hazards in one of the groups: not comparable", b, c
+        kb = min(int(base.get("collisions") or 0), nb)
+        kc = min(int(cur.get("collisions") or 0), nc)
+        pb, pc = kb / nb, kc / nc
+        diff = pc - pb
+        if tol.method == "interval-overlap":
+            lo_b, hi_b = (float(x) for x in wilson_interval(kb, nb))
+            lo_c, hi_c = (float(x) for x in wilson_interval(kc, nc))
+            changed = (lo_c > hi_b or hi_c < lo_b) and abs(diff) >= tol.min_difference
+            how = (
+                f"Wilson 95 % [{lo_b:.3f}, {hi_b:.3f}] vs [{lo_c:.3f}, {hi_c:.3f}] "
+                f"({kb}/{nb} vs {kc}/{nc})"
+            )
+        else:
+            p = 1.0 if (kb == kc and nb == nc) else _pvalue(test_proportions_2indep, kc, nc, kb, nb)
+            changed = p < tol.alpha and abs(diff) >= tol.min_difference
+            how = f"two-proportion score test p={p:.3g} ({kb}/{nb} vs {kc}/{nc})"
+        return (_direction(diff, tol) if changed else "unchanged"), how, pb, pc
+    if kind == "rate":
+        nb, nc = int(base.get("hazards") or 0), int(cur.get("hazards") or 0)
+        if nb == 0 or nc == 0 or b is None or c is None:
+            return "unchanged", "no hazards in one of the groups: not comparable", b, c
+        yb, yc = round(b * nb), round(c * nc)
+        p = 1.0 if (yb == yc and nb == nc) else _pvalue(test_poisson_2indep, yc, nc, yb, nb)
+        diff = c - b
+        changed = p < tol.alpha and abs(diff) >= tol.min_difference
+        how = f"Poisson rate score test p={p:.3g} ({yb}/{nb} vs {yc}/{nc} per hazard)"
+        return (_direction(diff, tol) if changed else "unchanged"), how, b, c
+    if b is None or c is None:
+        same = b is None and c is None
+        return "unchanged", ("both undefined" if same else "undefined in one: not compared"), b, c
+    diff = c - b
+    changed = abs(diff) > tol.tolerance
+    how = f"|diff| {abs(diff):.4g} {'>' if changed else '<='} tolerance {tol.tolerance:g}"
+    return (_direction(diff, tol) if changed else "unchanged"), how, b, c
+
+
+def compare_case(
+    name: str,
+    base_rows: list[dict[str, Any]],
+    cur_rows: list[dict[str, Any]],
+    tolerances: dict[str, Tolerance],
+) -> CaseComparison:
+    """Exact and statistical comparison of one case's rows."""
+    base = {group_key(r): r for r in base_rows}
+    cur = {group_key(r): r for r in cur_rows}
+    exact: list[ExactDiff] = []
+    metrics: list[MetricResult] = []
+    for key in sorted(set(base) & set(cur)):
+        b, c = base[key], cur[key]
+        label = group_label(key)
+        for col in sorted(set(b) | set(c)):
+            if b.get(col) != c.get(col):
+                exact.append(ExactDiff(name, label, col, b.get(col), c.get(col)))
+        for metric, tol in tolerances.items():
+            verdict, how, bv, cv = judge_metric(metric, b, c, tol)
+            metrics.append(MetricResult(name, label, metric, bv, cv, verdict, how))
+    return CaseComparison(
+        name=name,
+        metrics=metrics,
+        exact=exact,
+        missing_groups=[group_label(k) for k in sorted(set(base) - set(cur))],
+        new_groups=[group_label(k) for k in sorted(set(cur) - set(base))],
+        baseline_rows=base_rows,
+        current_rows=cur_rows,
+    )
+
+
+@dataclass
+class Outcome:
+    comparisons: list[CaseComparison]
+    baseline_prov: dict[str, Any]
+    current_prov: dict[str, Any]
+    deterministic_expected: bool
+    """Same clean commit, SUMO and assist settings: the exact check must pass."""
+
+    @property
+    def nondeterministic(self) -> bool:
+        return self.deterministic_expected and any(
+            c.exact or c.missing_groups or c.new_groups for c in self.comparisons
+        )
+
+    @property
+    def regressed(self) -> bool:
+        return self.nondeterministic or any(
+            c.regressed or c.missing_groups for c in self.comparisons
+        )
+
+    @property
+    def exit_code(self) -> int:
+        return EXIT_REGRESSED if self.regressed else EXIT_OK
+
+
+def compare(
+    loaded: LoadedSuite,
+    cases: list[Case],
+    baseline: dict[str, Any],
+    results: list[CaseResult],
+    prov: dict[str, Any],
+) -> Outcome:
+    by_name = {r.name: r for r in results}
+    comps = [
+        compare_case(
+            c.name,
+            baseline["cases"][c.name]["rows"],
+            by_name[c.name].rows,
+            loaded.suite.tolerances_for(c),
+        )
+        for c in cases
+    ]
+    base_provs = [baseline["cases"][c.name]["produced_by"] for c in cases]
+    same = all(same_producer(bp, prov) for bp in base_provs)
+    return Outcome(comps, base_provs[0] if base_provs else {}, prov, same)
+
+
+# ============================================================================ reports
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def markdown_report(outcome: Outcome, suite: Suite, *, quick: bool) -> str:
+    lines = [f"# Regression: {suite.name}{' (quick)' if quick else ''}", ""]
+    n_reg = sum(len(c.regressed) for c in outcome.comparisons)
+    n_imp = sum(len(c.improved) for c in outcome.comparisons)
+    n_exact = sum(len(c.exact) for c in outcome.comparisons)
+    verdict = "REGRESSED" if outcome.regressed else "OK"
+    lines += [
+        f"**{verdict}**: {n_reg} metric(s) regressed, {n_imp} improved; exact check: "
+        + ("identical to the baseline" if n_exact == 0 else f"{n_exact} value(s) differ")
+        + (
+            " (same code, SUMO and assist settings as the baseline: a determinism failure)"
+            if outcome.nondeterministic
+            else ""
+        ),
+        "",
+        "| | baseline | current |",
+        "|---|---|---|",
+    ]
+    for k in ("fleetsafe", "sumo", "commit", "dirty", "assist", "executor", "created_at"):
+        b, c = outcome.baseline_prov.get(k), outcome.current_prov.get(k)
+        lines.append(f"| {k} | {_fmt(b)} | {_fmt(c)} |")
+    for comp in outcome.comparisons:
+        lines += ["", f"## {comp.name}", ""]
+        if comp.missing_groups:
+            lines.append(f"Missing groups (no finished runs): {', '.join(comp.missing_groups)}")
+        if comp.new_groups:
+            lines.append(f"Groups without a baseline: {', '.join(comp.new_groups)}")
+        lines += [
+            "| group | metric | baseline | current | change | verdict | test |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for m in comp.metrics:
+            change = (
+                f"{m.current - m.baseline:+.4g}"
+                if m.current is not None and m.baseline is not None
+                else "-"
+            )
+            mark = {"regressed": "**regressed**", "improved": "improved"}.get(m.verdict, m.verdict)
+            lines.append(
+                f"| {m.group} | {m.metric} | {_fmt(m.baseline)} | {_fmt(m.current)} | {change} "
+                f"| {mark} | {m.test} |"
+            )
+        if comp.exact:
+            lines += ["", f"Exact differences ({len(comp.exact)}):", ""]
+            lines += ["| group | column | baseline | current |", "|---|---|---|---|"]
+            lines += [
+                f"| {d.group} | {d.metric} | {_fmt(d.baseline)} | {_fmt(d.current)} |"
+                for d in comp.exact
+            ]
+        else:
+            lines += ["", "Exact check: identical to the baseline."]
+    return "\n".join(lines) + "\n"
+
+
+def junit_report(outcome: Outcome, suite: Suite, path: Path) -> None:
+    from junitparser import Failure, JUnitXml, TestCase, TestSuite
+
+    xml = JUnitXml(f"fleetsafe-regress-{suite.name}")
+    for comp in outcome.comparisons:
+        ts = TestSuite(comp.name)
+        for k in ("fleetsafe", "sumo", "commit"):
+            ts.add_property(f"current.{k}", str(outcome.current_prov.get(k)))
+            ts.add_property(f"baseline.{k}", str(outcome.baseline_prov.get(k)))
+        exact = TestCase("exact", classname=f"{suite.name}.{comp.name}")
+        if comp.exact and outcome.deterministic_expected:
+            exact.result = [Failure(f"{len(comp.exact)} value(s) differ with the same code")]
+        exact.system_out = (
+            "\n".join(f"{d.group} {d.metric}: {d.baseline!r} -> {d.current!r}" for d in comp.exact)
+            or "identical"
+        )
+        ts.add_testcase(exact)
+        for g in comp.missing_groups:
+            tc = TestCase(f"{g} present", classname=f"{suite.name}.{comp.name}")
+            tc.result = [Failure(f"group {g} has no finished runs")]
+            ts.add_testcase(tc)
+        for m in comp.metrics:
+            tc = TestCase(f"{m.group} {m.metric}", classname=f"{suite.name}.{comp.name}")
+            if m.verdict == "regressed":
+                tc.result = [
+                    Failure(f"regressed: {_fmt(m.baseline)} -> {_fmt(m.current)} ({m.test})")
+                ]
+            tc.system_out = f"{m.verdict}: {_fmt(m.baseline)} -> {_fmt(m.current)} ({m.test})"
+            ts.add_testcase(tc)
+        xml.add_testsuite(ts)
+    xml.write(str(path), pretty=True)
+
+
+def plot_case(comp: CaseComparison, path: Path) -> None:
+    """Collision rate (with Wilson intervals) against penetration rate, baseline vs current."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = sorted(
+        {(str(r["variant"]), float(r["mu"])) for r in comp.current_rows + comp.baseline_rows}
+    )
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
+    for label, rows, style in (
+        ("baseline", comp.baseline_rows, "--"),
+        ("current", comp.current_rows, "-"),
+    ):
+        for variant, mu in keys:
+            sel = sorted(
+                (r for r in rows if r["variant"] == variant and float(r["mu"]) == mu),
+                key=lambda r: float(r["penetration_rate"]),
+            )
+            xs = [float(r["penetration_rate"]) for r in sel]
+            ys = [_num(r.get("collision_rate")) for r in sel]
+            lo = [_num(r.get("collision_rate_ci_low")) for r in sel]
+            hi = [_num(r.get("collision_rate_ci_high")) for r in sel]
+            pts = [
+                (x, y, lo_, hi_)
+                for x, y, lo_, hi_ in zip(xs, ys, lo, hi, strict=True)
+                if y is not None
+            ]
+            if not pts:
+                continue
+            x_, y_, l_, h_ = zip(*pts, strict=True)
+            err = [
+                [y - (lo_ if lo_ is not None else y) for y, lo_ in zip(y_, l_, strict=True)],
+                [(hi_ if hi_ is not None else y) - y for y, hi_ in zip(y_, h_, strict=True)],
+            ]
+            ax.errorbar(
+                x_,
+                y_,
+                yerr=err,
+                fmt="o" + style,
+                capsize=3,
+                label=f"{label}: {variant}, mu {mu:g}",
+            )
+    ax.set_xlabel("penetration rate [-]")
+    ax.set_ylabel("collisions per hazard [1/event]")
+    ax.set_title(f"{comp.name}: collision rate, baseline vs current (95 % Wilson)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def history_record(
+    outcome: Outcome | None,
+    results: list[CaseResult],
+    prov: dict[str, Any],
+    *,
+    suite: Suite,
+    quick: bool,
+) -> dict[str, Any]:
+    metrics: dict[str, dict[str, dict[str, Any]]] = {}
+    for r in results:
+        metrics[r.name] = {
+            group_label(group_key(row)): {
+                k: row.get(k) for k in ("collisions", "hazards", *METRIC_KINDS) if k in row
+            }
+            for row in r.rows
+        }
+    return {
+        "time": prov.get("created_at"),
+        "suite": suite.name,
+        "quick": quick,
+        "commit": prov.get("commit"),
+        "fleetsafe": prov.get("fleetsafe"),
+        "sumo": prov.get("sumo"),
+        "verdict": None if outcome is None else ("regressed" if outcome.regressed else "ok"),
+        "metrics": metrics,
+    }
+
+
+def append_history(path: Path, record: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("a") as f:
+        f.write(json.dumps(record, allow_nan=False) + "\n")
+
+
+def read_history(path: Path) -> list[dict[str, Any]]:
+    if not path.exists():
+        raise RegressError(f"history file {path} does not exist (regress --report writes one)")
+    records = []
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise RegressError(f"{path}:{n}: not a JSON line ({exc})") from None
+        if not isinstance(rec, dict) or not isinstance(rec.get("metrics"), dict):
+            raise RegressError(f"{path}:{n}: not a history record (no 'metrics')")
+        records.append(rec)
+    if not records:
+        raise RegressError(f"history file {path} has no records")
+    return records
+
+
+def plot_history(
+    records: list[dict[str, Any]], out: Path, *, metrics: Iterable[str] | None = None
+) -> list[Path]:
+    """One PNG per case: each metric's trend over nights, one line per group."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    wanted = list(metrics or ("collision_rate", "auto_activations_per_hazard", "utilisation_p95"))
+    out.mkdir(parents=True, exist_ok=True)
+    cases = sorted({c for rec in records for c in rec["metrics"]})
+    paths = []
+    for case in cases:
+        fig, axes = plt.subplots(
+            len(wanted), 1, figsize=(7.0, 2.4 * len(wanted)), dpi=110, sharex=True, squeeze=False
+        )
+        groups = sorted({g for rec in records for g in rec["metrics"].get(case, {})})
+        for ax, metric in zip(axes[:, 0], wanted, strict=True):
+            for g in groups:
+                xs, ys = [], []
+                for i, rec in enumerate(records):
+                    v = _num(rec["metrics"].get(case, {}).get(g, {}).get(metric))
+                    if v is not None:
+                        xs.append(i)
+                        ys.append(v)
+                if xs:
+                    ax.plot(xs, ys, "o-", label=g, markersize=3)
+            ax.set_ylabel(metric, fontsize=8)
+            ax.grid(alpha=0.3)
+        axes[0, 0].set_title(f"{case}: trend over nights")
+        axes[0, 0].legend(fontsize=6, ncol=2)
+        labels = [
+            f"{str(rec.get('time', ''))[:10]}\n{str(rec.get('commit', ''))[:7]}" for rec in records
+        ]
+        axes[-1, 0].set_xticks(range(len(records)), labels, fontsize=6, rotation=0)
+        axes[-1, 0].set_xlabel("night (date, commit)")
+        fig.tight_layout()
+        p = out / f"history-{case}.png"
+        fig.savefig(p)
+        plt.close(fig)
+        paths.append(p)
+    return paths
+
+
+def write_report(
+    report: Path,
+    outcome: Outcome | None,
+    suite: Suite,
+    results: list[CaseResult],
+    prov: dict[str, Any],
+    *,
+    quick: bool,
+) -> None:
+    report.mkdir(parents=True, exist_ok=True)
+    doc = results_document(suite, results, prov)
+    (report / "results.json").write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    if outcome is not None:
+        (report / "summary.md").write_text(markdown_report(outcome, suite, quick=quick))
+        junit_report(outcome, suite, report / "junit.xml")
+        (report / "comparison.json").write_text(
+            json.dumps(
+                {
+                    "verdict": "regressed" if outcome.regressed else "ok",
+                    "exit_code": outcome.exit_code,
+                    "nondeterministic": outcome.nondeterministic,
+                    "cases": {
+                        c.name: {
+                            "metrics": [m.__dict__ for m in c.metrics],
+                            "exact": [d.__dict__ for d in c.exact],
+                            "missing_groups": c.missing_groups,
+                            "new_groups": c.new_groups,
+                        }
+                        for c in outcome.comparisons
+                    },
+                },
+                indent=1,
+                default=str,
+            )
+            + "\n"
+        )
+        for comp in outcome.comparisons:
+            plot_case(comp, report / f"{comp.name}.png")
+
+
+# ============================================================================ command line
 def add_parser(sub: Any) -> None:
     """Register `fleetsafe regress` on the top-level subparsers."""
-    p = sub.add_parser("regress", help="re-run a regression suite against a baseline")
+    p = sub.add_parser(
+        "regress",
+        help="re-run a regression suite against a baseline (exit 0 ok, 1 regressed, 2 error)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=(
+            "Run the cases of a regression SUITE (TOML) through the campaign machinery and compare "
+            "them with a BASELINE (JSON): an exact check (identical results with the same code, "
+            "SUMO and seeds; any difference listed metric by metric) and a statistical check "
+            "(collision rates by a two-proportion test, activations per hazard by a Poisson rate "
+            "test, utilisation and workload quantiles by a tolerance), each metric classified "
+            "improved / unchanged / regressed against the suite's tolerances.\n\n"
+            "Exit code: 0 nothing regressed, 1 something regressed, 2 the suite could not run.\n\n"
+            "  fleetsafe regress regression/nightly.toml --baseline "
+            "regression/baselines/nightly.json --quick --report out/regress\n"
+            "  fleetsafe regress history out/nightly/history.jsonl --out out/nightly/history"
+        ),
+    )
+    p.add_argument("suite", help="suite file (.toml), or the word 'history' (see below)")
+    p.add_argument("history_file", nargs="?", type=Path, help=argparse.SUPPRESS)
+    p.add_argument("--baseline", type=Path, help="baseline JSON (required unless 'history')")
+    p.add_argument("--quick", action="store_true", help="only the cases marked quick = true")
+    p.add_argument(
+        "--case",
+        action="append",
+        default=None,
+        metavar="NAME",
+        help="only this case (repeatable; combines with --quick)",
+    )
+    p.add_argument(
+        "--update-baseline",
+        action="store_true",
+        help="rewrite the baseline with these results (selected cases), recording what produced "
+        "them; exit 0",
+    )
+    p.add_argument(
+        "--report",
+        type=Path,
+        default=None,
+        help="write results.json, summary.md, junit.xml, comparison.json, one PNG per case, and "
+        "append to history.jsonl in this folder",
+    )
+    p.add_argument(
+        "--history", type=Path, default=None, help="history file (default REPORT/history.jsonl)"
+    )
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--url", default=None, help="run on a running service (http://HOST:PORT)")
+    where.add_argument("--dask", default=None, metavar="ADDR", help="run on a Dask scheduler")
+    where.add_argument(
+        "--results",
+        type=Path,
+        default=None,
+        help="judge saved results (a report's results.json) instead of running the suite",
+    )
+    p.add_argument("--key", default=None, help="API key for --url (or FLEETSAFE_API_KEY)")
+    p.add_argument("--workers", type=int, default=None, help="local worker processes")
+    p.add_argument("--data", type=Path, default=None, help="store folder (default: temporary)")
+    p.add_argument("--out", type=Path, default=None, help="history: folder of the trend plots")
+    p.add_argument("--metric", action="append", default=None, help="history: metric(s) to plot")
     p.set_defaults(func=_cmd_regress)
 
 
+def _err(msg: str) -> int:
+    print(f"fleetsafe regress: error: {msg}", file=sys.stderr)
+    return EXIT_CANNOT_RUN
+
+
+def _cmd_history(args: argparse.Namespace) -> int:
+    if args.history_file is None:
+        return _err("usage: fleetsafe regress history HISTORY.jsonl [--out DIR] [--metric M]")
+    try:
+        records = read_history(args.history_file)
+        unknown = sorted(set(args.metric or ()) - set(METRIC_KINDS) - {"collisions", "hazards"})
+        if unknown:
+            raise RegressError(
+                f"--metric: unknown {', '.join(unknown)}; known: {', '.join(sorted(METRIC_KINDS))}"
+            )
+        out = args.out or args.history_file.parent / "history"
+        paths = plot_history(records, out, metrics=args.metric)
+    except RegressError as exc:
+        return _err(str(exc))
+    print(f"{len(records)} night(s); trend plots: " + ", ".join(str(p) for p in paths))
+    return EXIT_OK
+
+
+def _load_results(path: Path, cases: list[Case], loaded: LoadedSuite) -> list[CaseResult]:
+    doc = read_baseline(path)
+    assert doc is not None
+    check_baseline_cases(doc, loaded, cases)
+    return [
+        CaseResult(
+            c.name,
+            doc["cases"][c.name]["spec"],
+            doc["cases"][c.name]["rows"],
+            list(doc["cases"][c.name].get("failed", [])),
+        )
+        for c in cases
+    ]
+
+
 def _cmd_regress(args: argparse.Namespace) -> int:
-    raise NotImplementedError
+    if args.suite == "history":
+        return _cmd_history(args)
+    if args.history_file is not None:
+        return _err(f"unexpected argument {args.history_file}")
+    if args.baseline is None:
+        return _err("--baseline FILE is required (the reference results to compare with)")
+    if args.workers is not None and not 1 <= args.workers <= 256:
+        return _err(f"--workers must be in [1, 256], got {args.workers}")
+    from service.assist_config import AssistSettingsError, load_assist_settings
+
+    try:
+        load_assist_settings()
+        loaded = load_suite(Path(args.suite))
+        cases = loaded.suite.selected(args.quick)
+        if args.case:
+            known = {c.name for c in cases}
+            unknown = sorted(set(args.case) - known)
+            if unknown:
+                raise RegressError(
+                    f"--case: no case {', '.join(unknown)} in the selection; cases: "
+                    + ", ".join(sorted(known))
+                )
+            cases = [c for c in cases if c.name in set(args.case)]
+        if not cases:
+            raise RegressError(f"{args.suite}: no case is marked quick = true")
+        baseline = read_baseline(args.baseline, missing_ok=args.update_baseline)
+        if baseline is not None and not args.update_baseline:
+            check_baseline_cases(baseline, loaded, cases)
+    except (RegressError, AssistSettingsError) as exc:
+        return _err(str(exc))
+
+    n_runs = sum(len(_grid(loaded.specs[c.name])) for c in cases)
+    print(
+        f"regress {loaded.suite.name}{' --quick' if args.quick else ''}: {len(cases)} case(s), "
+        f"{n_runs} run(s)",
+        file=sys.stderr,
+    )
+    try:
+        if args.results is not None:
+            results = _load_results(args.results, cases, loaded)
+            prov = read_baseline(args.results)["produced_by"]  # type: ignore[index]
+        else:
+            results, prov = _execute(args, loaded, cases, n_runs)
+    except RegressError as exc:
+        return _err(str(exc))
+    failed = [f"{r.name}: {f}" for r in results for f in r.failed]
+    if failed:
+        shown = "; ".join(failed[:5]) + (f"; ... ({len(failed)} in all)" if len(failed) > 5 else "")
+        return _err(f"{len(failed)} run(s) failed, the suite is incomplete: {shown}")
+
+    if args.update_baseline:
+        write_baseline(args.baseline, baseline, loaded.suite, results, prov)
+        if args.report:
+            write_report(args.report, None, loaded.suite, results, prov, quick=args.quick)
+        print(
+            f"baseline {args.baseline} updated: {len(results)} case(s) from commit "
+            f"{str(prov.get('commit'))[:12]} (fleetsafe {prov.get('fleetsafe')}, SUMO "
+            f"{prov.get('sumo')})"
+        )
+        return EXIT_OK
+
+    assert baseline is not None
+    outcome = compare(loaded, cases, baseline, results, prov)
+    if args.report:
+        write_report(args.report, outcome, loaded.suite, results, prov, quick=args.quick)
+        history = args.history or args.report / "history.jsonl"
+        append_history(
+            history, history_record(outcome, results, prov, suite=loaded.suite, quick=args.quick)
+        )
+    elif args.history:
+        append_history(
+            args.history,
+            history_record(outcome, results, prov, suite=loaded.suite, quick=args.quick),
+        )
+    _print_outcome(outcome)
+    if args.report:
+        print(f"report in {args.report} (summary.md, junit.xml, PNGs, history)", file=sys.stderr)
+    return outcome.exit_code
+
+
+def _grid(spec: dict[str, Any]) -> list[Any]:
+    from service.campaign import CampaignSpec, expand
+
+    return expand(CampaignSpec.model_validate(spec))
+
+
+def _execute(
+    args: argparse.Namespace, loaded: LoadedSuite, cases: list[Case], n_runs: int
+) -> tuple[list[CaseResult], dict[str, Any]]:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    with Progress(
+        "[progress.description]{task.description}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        disable=not sys.stderr.isatty(),
+        transient=True,
+    ) as bar:
+        task = bar.add_task(f"regress {loaded.suite.name}", total=n_runs)
+
+        def show(done: int, total: int) -> None:
+            bar.update(task, total=total, completed=done)
+
+        if args.url:
+            key = args.key or os.environ.get("FLEETSAFE_API_KEY")
+            results, health = run_remote(loaded, cases, url=args.url, key=key, progress=show)
+            return results, provenance(executor=f"service {args.url}", service=health)
+        results = run_local(
+            loaded, cases, workers=args.workers, dask=args.dask, data_dir=args.data, progress=show
+        )
+        executor = f"dask {args.dask}" if args.dask else "local"
+        return results, provenance(executor=executor)
+
+
+def _print_outcome(outcome: Outcome) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console(width=None if sys.stdout.isatty() else 160)
+    for comp in outcome.comparisons:
+        t = Table(title=f"{comp.name}", title_justify="left")
+        for col in ("group", "metric", "baseline", "current", "verdict"):
+            t.add_column(col)
+        for m in comp.metrics:
+            style = {"regressed": "bold red", "improved": "green"}.get(m.verdict, "")
+            t.add_row(m.group, m.metric, _fmt(m.baseline), _fmt(m.current), m.verdict, style=style)
+        console.print(t)
+        if comp.exact:
+            console.print(f"exact check: {len(comp.exact)} value(s) differ from the baseline")
+            for d in comp.exact[:20]:
+                console.print(f"  {d.group} {d.metric}: {_fmt(d.baseline)} -> {_fmt(d.current)}")
+        else:
+            console.print("exact check: identical to the baseline")
+        for g in comp.missing_groups:
+            console.print(f"[bold red]missing group {g} (no finished runs)[/]")
+    verdict = "REGRESSED" if outcome.regressed else "OK"
+    if outcome.nondeterministic:
+        verdict += " (results differ although code, SUMO and assist settings are the baseline's)"
+    console.print(f"[bold]{verdict}[/]")
