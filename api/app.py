@@ -3,28 +3,42 @@
 Long-running work follows the usual pattern: `POST /campaigns` answers 202 Accepted with a
 `Location`; poll `GET /campaigns/{id}`; results at `/campaigns/{id}/results` (JSON, CSV,
 Parquet) and `/campaigns/{id}/plots/collision_rate.png`. Errors are application/problem+json
-(RFC 9457) naming the offending field. Writes need an API key (`Authorization: Bearer KEY`).
+(RFC 9457) naming the offending field, and the OpenAPI schema (`/openapi.json`) describes every
+answer, errors included (a property-based test fuzzes the API against it).
+
+Access: `Authorization: Bearer KEY` with a key of scope read, submit or admin
+(`service/keys.py`, `fleetsafe keys ...`): no key or an unknown one -> 401, a key whose scope is
+too low -> 403. Submitting and cancelling need submit; the key listing needs admin; reads need
+read when FLEETSAFE_READS_NEED_KEY is set. `GET /health` is always open.
+
+Operations: `GET /metrics` (Prometheus text), JSON log lines with campaign and run ids
+(`service/logs.py`), request bodies limited to FLEETSAFE_MAX_BODY_BYTES (chunked ones too),
+CORS closed unless FLEETSAFE_CORS_ORIGINS names origins, and on SIGTERM running runs get
+FLEETSAFE_SHUTDOWN_GRACE_S to finish before they are put back in the queue. No endpoint reads or
+serves a file whose path comes from a request.
 
 Run it with `fleetsafe serve` or `uvicorn --factory api.app:create_app`.
 """
 
 from __future__ import annotations
 
-import hashlib
-import hmac
+import asyncio
 import io
-import secrets
+import logging
 import sys
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Awaitable, Callable, MutableMapping
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from fastapi import Depends, FastAPI, Header, HTTPException, Query, Request
+from fastapi import Depends, FastAPI, HTTPException, Query, Request
+from fastapi import Path as PathParam
 from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.utils import get_openapi
 from fastapi.responses import JSONResponse, Response
-from pydantic import BaseModel
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from pydantic import BaseModel, Field, create_model
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from service.campaign import (
@@ -34,55 +48,81 @@ from service.campaign import (
     LocalExecutor,
     parse_campaign,
 )
+from service.keys import KeyRecord, KeysError, KeyStore, allows
+from service.logs import configure_logging
+from service.metrics import CONTENT_TYPE as METRICS_CONTENT_TYPE
+from service.metrics import ServiceMetrics
 from service.runner import CampaignRunner, submit_campaign
-from service.settings import Settings, load_settings
+from service.settings import Settings, SettingsError, load_settings
+from service.store import Store, StoreError
 
 PROBLEM = "application/problem+json"
-KEYS_FILE = "api_keys.sha256"
+CAMPAIGN_ID = r"^[0-9a-f]{32}$"
+"""Campaign ids are 32 lowercase hex digits (anything else is refused with 422)."""
+EXIT_BAD_SETTINGS = 2
+EXIT_DATA_DIR = 73
+"""Exit code when the data directory cannot be used at start (sysexits EX_CANTCREAT)."""
+
+log = logging.getLogger("fleetsafe.api")
+
+Status = Literal["queued", "running", "done", "failed", "cancelled"]
 
 
-def _hash(key: str) -> str:
-    return hashlib.sha256(key.encode()).hexdigest()
+class StartupError(RuntimeError):
+    """The service cannot start; the message says why and what to do."""
 
 
-def _load_key_hashes(settings: Settings) -> list[str]:
-    """Hashes of the accepted keys; with none configured, create one and print it once."""
-    hashes = [_hash(k) for k in settings.key_list()]
-    path = Path(settings.data_dir) / KEYS_FILE
-    if path.exists():
-        hashes += [ln.strip() for ln in path.read_text().splitlines() if ln.strip()]
-    if not hashes:
-        key = secrets.token_urlsafe(32)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(_hash(key) + "\n")
-        path.chmod(0o600)
-        print(
-            f"fleetsafe: created an API key (shown only now; its hash is in {path}):\n  {key}",
-            file=sys.stderr,
-            flush=True,
-        )
-        hashes = [_hash(key)]
-    return hashes
+# ---------------------------------------------------------------------------------- schemas
+class ProblemField(BaseModel):
+    field: str
+    message: str = ""
 
 
-def problem(status: int, title: str, detail: str, **extra: Any) -> JSONResponse:
+class Problem(BaseModel):
+    """An RFC 9457 problem (application/problem+json)."""
+
+    type: str = "about:blank"
+    title: str
+    status: int
+    detail: str
+    errors: list[ProblemField] | None = None
+
+
+def problem(
+    status: int,
+    title: str,
+    detail: str,
+    *,
+    errors: list[dict[str, str]] | None = None,
+    headers: dict[str, str] | None = None,
+) -> JSONResponse:
     """An RFC 9457 problem response."""
-    body = {"type": "about:blank", "title": title, "status": status, "detail": detail, **extra}
-    return JSONResponse(body, status_code=status, media_type=PROBLEM)
+    body: dict[str, Any] = {"type": "about:blank", "title": title, "status": status}
+    body["detail"] = detail
+    if errors is not None:
+        body["errors"] = [
+            {"field": e.get("field", ""), "message": e.get("message", "")} for e in errors
+        ]
+    return JSONResponse(body, status_code=status, media_type=PROBLEM, headers=headers)
 
 
-class CampaignCreate(CampaignSpec):
-    """Body of POST /campaigns: the campaign spec."""
+class Progress(BaseModel):
+    queued: int
+    running: int
+    done: int
+    failed: int
+    cancelled: int
+    total: int
 
 
 class CampaignPublic(BaseModel):
     id: str
     name: str
-    status: str
+    status: Status
     spec: dict[str, Any]
     created_at: str
     updated_at: str
-    progress: dict[str, int]
+    progress: Progress
     eta_s: float | None = None
 
 
@@ -93,38 +133,134 @@ class CampaignList(BaseModel):
     offset: int
 
 
+class RunPublic(BaseModel):
+    id: int
+    campaign_id: str
+    key: str
+    spec: dict[str, Any]
+    status: Status
+    attempts: int
+    error: str | None
+    started_at: str | None
+    finished_at: str | None
+    summary: dict[str, Any] | None
+
+
+class RunList(BaseModel):
+    items: list[RunPublic]
+    total: int
+    limit: int
+    offset: int
+
+
+class ResultsPublic(BaseModel):
+    """Statistics, one row per scenario x variant x mu x penetration (README lists the keys)."""
+
+    campaign: dict[str, Any]
+    rows: list[dict[str, Any]]
+    columns: dict[str, str]
+
+
+class ScenarioPublic(BaseModel):
+    name: str
+    network: str
+    description: str
+
+
+class Health(BaseModel):
+    status: Literal["ok"]
+    uptime_s: float
+    workers: int
+    running_runs: int
+    dispatch: bool
+
+
+class KeyPublic(BaseModel):
+    id: str
+    name: str
+    scope: Literal["read", "submit", "admin"]
+    created_at: str
+    revoked_at: str | None
+    source: Literal["file", "env"]
+
+
+# ------------------------------------------------------------------------------------ state
 class State:
     """What the lifespan builds and the routers use."""
 
     def __init__(self, settings: Settings) -> None:
-        from service.store import Store
-
         self.settings = settings
         self.store = Store(settings.data_dir)
-        self.store.requeue_interrupted()
-        self.key_hashes = _load_key_hashes(settings)
-        from service.telemetry import endpoint_owner
+        self.keys = KeyStore(settings.data_dir, settings.key_list())
+        self.metrics = ServiceMetrics(self.store.status_counts)
+        self.executor: LocalExecutor | DaskExecutor | None = None
+        self.runner: CampaignRunner | None = None
+        self.hub: Any = None
+        if settings.dispatch:
+            n = self.store.requeue_interrupted()
+            if n:
+                log.warning("re-queued %d run(s) left running by an earlier stop", n)
+            from service.telemetry import endpoint_owner
 
-        # This process owns the Zenoh endpoint; its worker processes publish through it.
-        self.hub = endpoint_owner()
-        self.executor = (
-            DaskExecutor(settings.dask_address)
-            if settings.dask_address
-            else LocalExecutor(settings.workers)
-        )
-        self.runner = CampaignRunner(
-            store=self.store,
-            executor=self.executor,
-            max_attempts=settings.max_attempts,
-            on_progress=self.hub.progress,
-        )
+            # This process owns the Zenoh endpoint; its worker processes publish through it.
+            self.hub = endpoint_owner()
+            self.executor = (
+                DaskExecutor(settings.dask_address)
+                if settings.dask_address
+                else LocalExecutor(settings.workers)
+            )
+            self.runner = CampaignRunner(
+                store=self.store,
+                executor=self.executor,
+                max_attempts=settings.max_attempts,
+                on_progress=self.hub.progress,
+                on_run_end=self.metrics.run_ended,
+            )
         self.started = time.monotonic()
 
+    @property
+    def workers(self) -> int:
+        return self.executor.workers if self.executor is not None else 0
+
     def close(self) -> None:
-        self.runner.stop()
-        self.executor.shutdown()
-        self.hub.close()
+        """Graceful stop: running runs finish within the grace or go back in the queue."""
+        if self.runner is not None:
+            self.runner.stop(grace_s=self.settings.shutdown_grace_s)
+        if self.executor is not None:
+            self.executor.shutdown()
+        if self.hub is not None:
+            self.hub.close()
         self.store.close()
+        log.info("service stopped")
+
+
+def preflight(settings: Settings) -> str | None:
+    """Check that the service can start (data directory, store, keys); StartupError if not.
+
+    Creates the store and, with no key configured anywhere, an admin key, which it returns
+    (to be shown once).
+    """
+    try:
+        Store(settings.data_dir).close()
+        return KeyStore(settings.data_dir, settings.key_list()).ensure_one()
+    except StoreError as exc:
+        raise StartupError(str(exc)) from None
+    except KeysError as exc:
+        raise StartupError(str(exc)) from None
+    except OSError as exc:
+        raise StartupError(
+            f"cannot write the API keys in {settings.data_dir} ({exc.strerror or exc}): set "
+            "FLEETSAFE_DATA_DIR to a writable folder"
+        ) from None
+
+
+def announce_key(settings: Settings, key: str) -> None:
+    print(
+        "fleetsafe: created an API key of scope admin (shown only now; its hash is in "
+        f"{Path(settings.data_dir) / 'api_keys.json'}):\n  {key}",
+        file=sys.stderr,
+        flush=True,
+    )
 
 
 def get_state(request: Request) -> State:
@@ -133,34 +269,49 @@ def get_state(request: Request) -> State:
 
 
 StateDep = Annotated[State, Depends(get_state)]
+_bearer = HTTPBearer(auto_error=False, description="an API key (`fleetsafe keys create`)")
+BearerDep = Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
 
 
-def _check_key(state: State, authorization: str | None) -> None:
-    if not authorization or not authorization.startswith("Bearer "):
-        raise HTTPException(401, "an API key is needed: send 'Authorization: Bearer KEY'")
-    given = _hash(authorization.removeprefix("Bearer ").strip())
-    if not any(hmac.compare_digest(given, h) for h in state.key_hashes):
-        raise HTTPException(403, "the API key is not accepted")
+def _authenticate(state: State, creds: HTTPAuthorizationCredentials | None) -> KeyRecord:
+    challenge = {"WWW-Authenticate": "Bearer"}
+    if creds is None or not creds.credentials:
+        raise HTTPException(
+            401, "an API key is needed: send 'Authorization: Bearer KEY'", headers=challenge
+        )
+    rec = state.keys.verify(creds.credentials)
+    if rec is None:
+        log.warning("request with an unknown or revoked API key")
+        raise HTTPException(401, "the API key is unknown or revoked", headers=challenge)
+    return rec
 
 
-def require_write(state: StateDep, authorization: Annotated[str | None, Header()] = None) -> None:
-    _check_key(state, authorization)
+def need(scope: Literal["read", "submit", "admin"]) -> Callable[..., KeyRecord | None]:
+    """A dependency requiring a key of at least ``scope`` (read: only if reads need a key)."""
 
+    def check(state: StateDep, creds: BearerDep) -> KeyRecord | None:
+        if scope == "read" and not state.settings.reads_need_key:
+            return None
+        rec = _authenticate(state, creds)
+        if not allows(rec.scope, scope):
+            log.warning("API key %s of scope %s refused for %s", rec.id, rec.scope, scope)
+            raise HTTPException(
+                403, f"this needs a key of scope {scope} or higher; the key {rec.id} is {rec.scope}"
+            )
+        return rec
 
-def require_read(state: StateDep, authorization: Annotated[str | None, Header()] = None) -> None:
-    if state.settings.reads_need_key:
-        _check_key(state, authorization)
+    return check
 
 
 def _public(state: State, c: dict[str, Any]) -> CampaignPublic:
     counts = c["counts"]
     eta = None
-    if counts["done"] and (counts["queued"] or counts["running"]):
+    if state.workers and counts["done"] and (counts["queued"] or counts["running"]):
         runs, _ = state.store.list_runs(c["id"], status="done", limit=1000)
         durations = [r["summary"].get("wall_time_s", 0.0) for r in runs if r.get("summary")]
         if durations:
             per_run = sum(durations) / len(durations)
-            eta = per_run * (counts["queued"] + counts["running"]) / state.executor.workers
+            eta = per_run * (counts["queued"] + counts["running"]) / state.workers
     return CampaignPublic(
         id=c["id"],
         name=c["name"],
@@ -168,7 +319,7 @@ def _public(state: State, c: dict[str, Any]) -> CampaignPublic:
         spec=c["spec"],
         created_at=c["created_at"],
         updated_at=c["updated_at"],
-        progress=counts,
+        progress=Progress(**counts),
         eta_s=eta,
     )
 
@@ -176,67 +327,310 @@ def _public(state: State, c: dict[str, Any]) -> CampaignPublic:
 def _campaign_or_404(state: State, campaign_id: str) -> dict[str, Any]:
     c = state.store.get_campaign(campaign_id)
     if c is None:
-        raise HTTPException(404, f"no campaign with id {campaign_id!r}")
+        raise HTTPException(404, f"campaign_id: no campaign with id {campaign_id!r}")
     return c
 
 
+# ------------------------------------------------------------------------------- middleware
+Scope = MutableMapping[str, Any]
+Receive = Callable[[], Awaitable[MutableMapping[str, Any]]]
+Send = Callable[[MutableMapping[str, Any]], Awaitable[None]]
+ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
+
+
+async def _send_problem(send: Send, status: int, title: str, detail: str) -> None:
+    resp = problem(status, title, detail)
+    await send({"type": "http.response.start", "status": status, "headers": resp.raw_headers})
+    await send({"type": "http.response.body", "body": resp.body})
+
+
+class BodyLimit:
+    """Refuse request bodies over ``limit`` bytes with 413, announced or chunked."""
+
+    def __init__(self, app: ASGIApp, limit: int) -> None:
+        self.app = app
+        self.limit = limit
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        headers = dict(scope["headers"])
+        too_big = f"request bodies are limited to {self.limit} bytes (FLEETSAFE_MAX_BODY_BYTES)"
+        length = headers.get(b"content-length")
+        if length is not None:
+            if not length.strip().isdigit():
+                return await _send_problem(
+                    send, 400, "Bad Request", "content-length must be a non-negative integer"
+                )
+            if int(length) > self.limit:
+                return await _send_problem(send, 413, "Payload Too Large", too_big)
+            return await self.app(scope, receive, send)
+        if b"transfer-encoding" not in headers:
+            return await self.app(scope, receive, send)
+        chunks: list[bytes] = []
+        size = 0
+        while True:  # a chunked body: read it (up to the limit) before the app sees it
+            msg = await receive()
+            if msg["type"] == "http.disconnect":
+                return None
+            chunk = msg.get("body", b"")
+            size += len(chunk)
+            if size > self.limit:
+                return await _send_problem(send, 413, "Payload Too Large", too_big)
+            chunks.append(chunk)
+            if not msg.get("more_body", False):
+                break
+        body = b"".join(chunks)
+        done = False
+
+        async def replay() -> MutableMapping[str, Any]:
+            nonlocal done
+            if not done:
+                done = True
+                return {"type": "http.request", "body": body, "more_body": False}
+            return await receive()
+
+        return await self.app(scope, replay, send)
+
+
+class Instrument:
+    """Request metrics (route template, never the raw path) and the API's response headers."""
+
+    def __init__(self, app: ASGIApp, metrics: Callable[[], ServiceMetrics | None]) -> None:
+        self.app = app
+        self.metrics = metrics
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        t0 = time.perf_counter()
+        status = 500
+
+        async def send_wrapped(msg: MutableMapping[str, Any]) -> None:
+            nonlocal status
+            if msg["type"] == "http.response.start":
+                status = msg["status"]
+                headers = list(msg.get("headers", []))
+                headers.append((b"x-content-type-options", b"nosniff"))
+                headers.append((b"cache-control", b"no-store"))
+                msg["headers"] = headers
+            await send(msg)
+
+        try:
+            await self.app(scope, receive, send_wrapped)
+        finally:
+            m = self.metrics()
+            if m is not None:
+                route = scope.get("route")
+                name = getattr(route, "path", None) or "unmatched"
+                m.request(scope.get("method", ""), name, status, time.perf_counter() - t0)
+
+
+# ------------------------------------------------------------------------------ the schema
+def _problem_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    what = {
+        400: "Malformed request",
+        401: "No API key, or an unknown or revoked one",
+        403: "The API key's scope is too low",
+        404: "No such campaign",
+        409: "Not possible in the campaign's current state",
+        413: "Request body too large",
+        422: "Invalid input (the problem names the field)",
+    }
+    return {c: {"model": Problem, "description": what[c]} for c in codes}
+
+
+COMMON = (400, 413, 422)
+READ = (*COMMON, 401, 403)
+
+
+def _openapi(app: FastAPI) -> Callable[[], dict[str, Any]]:
+    """The schema, with every error answer as application/problem+json."""
+
+    def build() -> dict[str, Any]:
+        if app.openapi_schema:
+            return app.openapi_schema
+        schema = get_openapi(
+            title=app.title, version=app.version, summary=app.summary, routes=app.routes
+        )
+        ref = {"$ref": "#/components/schemas/Problem"}
+        for ops in schema.get("paths", {}).values():
+            for op in ops.values():
+                for code, resp in op.get("responses", {}).items():
+                    if code.isdigit() and int(code) >= 400:
+                        resp["content"] = {PROBLEM: {"schema": ref}}
+        comps = schema.get("components", {}).get("schemas", {})
+        comps.pop("HTTPValidationError", None)
+        comps.pop("ValidationError", None)
+        app.openapi_schema = schema
+        return schema
+
+    return build
+
+
+def _campaign_create_model() -> type[CampaignSpec]:
+    """The body of POST /campaigns: the campaign spec, the scenario one of the built-ins (a
+    scenario is never read from a path given in a request)."""
+    from service.scenario import builtin_names
+
+    names = tuple(builtin_names())
+    model: type[CampaignSpec] = create_model(
+        "CampaignCreate",
+        __base__=CampaignSpec,
+        scenario=(Literal[names], Field(description="a built-in scenario (GET /scenarios)")),  # type: ignore[valid-type]
+    )
+    return model
+
+
+CampaignCreate = _campaign_create_model()
+CampaignId = Annotated[str, PathParam(pattern=CAMPAIGN_ID, description="32 hex digits")]
+
+
+# -------------------------------------------------------------------------------- the app
 def create_app(settings: Settings | None = None) -> FastAPI:
-    """The application; settings default to the environment (FLEETSAFE_*)."""
+    """The application; settings default to the environment (FLEETSAFE_*).
+
+    Without ``settings`` (as `uvicorn --factory api.app:create_app` calls it), bad settings or
+    an unusable data directory print one clear line and exit (codes 2 and 73) instead of a
+    traceback; with them, `StartupError` / `SettingsError` are raised.
+    """
+    if settings is None:
+        try:
+            settings = load_settings()
+            key = preflight(settings)
+        except SettingsError as exc:
+            print(f"fleetsafe: error: {exc}", file=sys.stderr, flush=True)
+            raise SystemExit(EXIT_BAD_SETTINGS) from None
+        except StartupError as exc:
+            print(f"fleetsafe: error: {exc}", file=sys.stderr, flush=True)
+            raise SystemExit(EXIT_DATA_DIR) from None
+    else:
+        key = preflight(settings)
+    if key:
+        announce_key(settings, key)
+    configure_logging(settings.log_format, settings.log_level)
+    cfg = settings
+    holder: dict[str, State] = {}
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        state = State(settings or load_settings())
+        state = State(cfg)
+        holder["state"] = state
         app.state.fleetsafe = state
-        state.runner.start()
+        if state.runner is not None:
+            state.runner.start()
+        log.info(
+            "service started",
+            extra={
+                "data_dir": str(cfg.data_dir),
+                "workers": state.workers,
+                "dispatch": cfg.dispatch,
+            },
+        )
         try:
             yield
         finally:
-            state.close()
+            log.info("service stopping", extra={"grace_s": cfg.shutdown_grace_s})
+            await asyncio.to_thread(state.close)
 
     app = FastAPI(
         title="fleetsafe",
-        version="0.1.0",
+        version="0.2.0",
         summary="Traffic-level safety evaluation of a collision-avoidance assist in SUMO",
         lifespan=lifespan,
     )
+    app.openapi = _openapi(app)  # type: ignore[method-assign]
+    origins = settings.origin_list()
+    if origins:
+        from fastapi.middleware.cors import CORSMiddleware
 
-    @app.middleware("http")
-    async def limit_body(request: Request, call_next: Any) -> Any:
-        limit = request.app.state.fleetsafe.settings.max_body_bytes
-        length = request.headers.get("content-length")
-        if length is not None and length.isdigit() and int(length) > limit:
-            return problem(413, "Payload Too Large", f"request bodies are limited to {limit} bytes")
-        return await call_next(request)
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=origins,
+            allow_methods=["GET", "POST"],
+            allow_headers=["Authorization", "Content-Type"],
+            expose_headers=["Location"],
+        )
+    app.add_middleware(BodyLimit, limit=settings.max_body_bytes)
+    app.add_middleware(
+        Instrument, metrics=lambda: holder["state"].metrics if "state" in holder else None
+    )
 
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
-        titles = {401: "Unauthorized", 403: "Forbidden", 404: "Not Found", 409: "Conflict"}
-        return problem(exc.status_code, titles.get(exc.status_code, "Error"), str(exc.detail))
+        titles = {
+            401: "Unauthorized",
+            403: "Forbidden",
+            404: "Not Found",
+            405: "Method Not Allowed",
+            409: "Conflict",
+        }
+        return problem(
+            exc.status_code,
+            titles.get(exc.status_code, "Error"),
+            str(exc.detail),
+            headers=dict(exc.headers or {}),
+        )
 
     @app.exception_handler(RequestValidationError)
     async def validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
-        errors = [
-            {"field": ".".join(str(p) for p in e["loc"] if p != "body"), "message": e["msg"]}
-            for e in exc.errors()
-        ]
+        errors = []
+        for e in exc.errors():
+            loc = [str(p) for p in e["loc"]]
+            if e.get("type") == "json_invalid" or loc in (["body"], ["body", "0"]):
+                field = "body"
+            else:
+                field = ".".join(p for p in loc if p not in ("body", "query", "path"))
+            errors.append({"field": field or "body", "message": str(e["msg"])})
         detail = "; ".join(f"{e['field']}: {e['message']}" for e in errors)
         return problem(422, "Invalid request", detail, errors=errors)
 
-    @app.get("/health")
-    def health(state: StateDep) -> dict[str, Any]:
-        return {
-            "status": "ok",
-            "uptime_s": round(time.monotonic() - state.started, 3),
-            "workers": state.executor.workers,
-            "running_runs": state.runner.inflight,
-        }
+    @app.exception_handler(StoreError)
+    async def store_error(request: Request, exc: StoreError) -> JSONResponse:
+        log.error("store error: %s", exc)
+        return problem(503, "Service Unavailable", str(exc))
 
-    @app.get("/scenarios", dependencies=[Depends(require_read)])
-    def scenarios() -> list[dict[str, Any]]:
+    @app.get("/health", response_model=Health, tags=["operations"])
+    def health(state: StateDep) -> Health:
+        """Liveness and readiness (always open)."""
+        return Health(
+            status="ok",
+            uptime_s=round(time.monotonic() - state.started, 3),
+            workers=state.workers,
+            running_runs=state.runner.inflight if state.runner else 0,
+            dispatch=state.runner is not None,
+        )
+
+    @app.get(
+        "/metrics",
+        response_class=Response,
+        responses={
+            200: {
+                "content": {METRICS_CONTENT_TYPE: {"schema": {"type": "string"}}},
+                "description": "Prometheus text format",
+            },
+            **_problem_responses(*READ),
+        },
+        dependencies=[Depends(need("read"))],
+        tags=["operations"],
+    )
+    def metrics(state: StateDep) -> Response:
+        """Prometheus metrics: runs by status, campaigns, run durations, request latencies."""
+        state.metrics.inflight.set(state.runner.inflight if state.runner else 0)
+        return Response(state.metrics.render(), media_type=METRICS_CONTENT_TYPE)
+
+    @app.get(
+        "/scenarios",
+        response_model=list[ScenarioPublic],
+        responses=_problem_responses(*READ),
+        dependencies=[Depends(need("read"))],
+    )
+    def scenarios() -> list[ScenarioPublic]:
+        """The built-in scenarios campaigns may use."""
         from service.scenario import list_scenarios
 
         return [
-            {"name": s.name, "network": s.network, "description": s.description}
+            ScenarioPublic(name=s.name, network=s.network, description=s.description)
             for s in list_scenarios()
         ]
 
@@ -244,31 +638,66 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         "/campaigns",
         status_code=202,
         response_model=CampaignPublic,
-        dependencies=[Depends(require_write)],
+        responses={
+            202: {
+                "description": "Accepted: the campaign is queued",
+                "headers": {
+                    "Location": {"schema": {"type": "string"}, "description": "the campaign's URL"}
+                },
+            },
+            **_problem_responses(*READ),
+        },
     )
-    def create_campaign(body: CampaignCreate, state: StateDep) -> Response:
+    def create_campaign(
+        body: CampaignCreate,  # type: ignore[valid-type]
+        state: StateDep,
+        key: Annotated[KeyRecord | None, Depends(need("submit"))],
+    ) -> Response:
+        """Submit a campaign (scope submit)."""
         try:
             spec = parse_campaign(
-                body.model_dump(), source="body", max_runs=state.settings.max_runs
+                body.model_dump(),  # type: ignore[attr-defined]
+                source="body",
+                max_runs=state.settings.max_runs,
             )
         except CampaignError as exc:
-            return problem(422, "Invalid campaign", str(exc), errors=[{"field": exc.field}])
+            return problem(
+                422,
+                "Invalid campaign",
+                str(exc),
+                errors=[{"field": exc.field or "body", "message": str(exc)}],
+            )
         cid = submit_campaign(state.store, spec)
-        state.runner.wake()
+        if state.runner is not None:
+            state.runner.wake()
         c = _campaign_or_404(state, cid)
+        log.info(
+            "campaign submitted",
+            extra={
+                "campaign_id": cid,
+                "runs": c["counts"]["total"],
+                "key_id": key.id if key else None,
+            },
+        )
         return JSONResponse(
             _public(state, c).model_dump(),
             status_code=202,
             headers={"Location": f"/campaigns/{cid}"},
         )
 
-    @app.get("/campaigns", response_model=CampaignList, dependencies=[Depends(require_read)])
+    @app.get(
+        "/campaigns",
+        response_model=CampaignList,
+        responses=_problem_responses(*READ),
+        dependencies=[Depends(need("read"))],
+    )
     def list_campaigns(
         state: StateDep,
-        status: Literal["queued", "running", "done", "failed", "cancelled"] | None = None,
+        status: Status | None = None,
         limit: Annotated[int, Query(ge=1, le=500)] = 50,
-        offset: Annotated[int, Query(ge=0)] = 0,
+        offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
     ) -> CampaignList:
+        """Campaigns, newest first, one page."""
         items, total = state.store.list_campaigns(status=status, limit=limit, offset=offset)
         return CampaignList(
             items=[_public(state, c) for c in items], total=total, limit=limit, offset=offset
@@ -277,22 +706,32 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @app.get(
         "/campaigns/{campaign_id}",
         response_model=CampaignPublic,
-        dependencies=[Depends(require_read)],
+        responses=_problem_responses(*READ, 404),
+        dependencies=[Depends(need("read"))],
     )
-    def get_campaign(campaign_id: str, state: StateDep) -> CampaignPublic:
+    def get_campaign(campaign_id: CampaignId, state: StateDep) -> CampaignPublic:
+        """A campaign: spec, status, progress counts and ETA [s]."""
         return _public(state, _campaign_or_404(state, campaign_id))
 
-    @app.get("/campaigns/{campaign_id}/runs", dependencies=[Depends(require_read)])
+    @app.get(
+        "/campaigns/{campaign_id}/runs",
+        response_model=RunList,
+        responses=_problem_responses(*READ, 404),
+        dependencies=[Depends(need("read"))],
+    )
     def list_runs(
-        campaign_id: str,
+        campaign_id: CampaignId,
         state: StateDep,
-        status: Literal["queued", "running", "done", "failed", "cancelled"] | None = None,
+        status: Status | None = None,
         limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-        offset: Annotated[int, Query(ge=0)] = 0,
-    ) -> dict[str, Any]:
+        offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
+    ) -> RunList:
+        """A campaign's runs in id order, one page."""
         _campaign_or_404(state, campaign_id)
         runs, total = state.store.list_runs(campaign_id, status=status, limit=limit, offset=offset)
-        return {"items": runs, "total": total, "limit": limit, "offset": offset}
+        return RunList(
+            items=[RunPublic(**r) for r in runs], total=total, limit=limit, offset=offset
+        )
 
     def _table(state: State, campaign_id: str) -> Any:
         from service.stats import campaign_statistics
@@ -302,12 +741,29 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             state.store.campaign_event_table(campaign_id),
         )
 
-    @app.get("/campaigns/{campaign_id}/results", dependencies=[Depends(require_read)])
+    @app.get(
+        "/campaigns/{campaign_id}/results",
+        response_model=ResultsPublic,
+        responses={
+            200: {
+                "description": "Statistics as JSON, CSV or Parquet (`format`)",
+                "content": {
+                    "text/csv": {"schema": {"type": "string"}},
+                    "application/vnd.apache.parquet": {
+                        "schema": {"type": "string", "format": "binary"}
+                    },
+                },
+            },
+            **_problem_responses(*READ, 404),
+        },
+        dependencies=[Depends(need("read"))],
+    )
     def results(
-        campaign_id: str,
+        campaign_id: CampaignId,
         state: StateDep,
         format: Literal["json", "csv", "parquet"] = "json",
     ) -> Response:
+        """The campaign's statistics so far (finished runs)."""
         from service.stats import results_json
 
         c = _campaign_or_404(state, campaign_id)
@@ -320,8 +776,20 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             return Response(buf.getvalue(), media_type="application/vnd.apache.parquet")
         return JSONResponse(results_json(c, table))
 
-    @app.get("/campaigns/{campaign_id}/plots/{name}.png", dependencies=[Depends(require_read)])
-    def plot(campaign_id: str, name: Literal["collision_rate"], state: StateDep) -> Response:
+    @app.get(
+        "/campaigns/{campaign_id}/plots/{name}.png",
+        response_class=Response,
+        responses={
+            200: {
+                "content": {"image/png": {"schema": {"type": "string", "format": "binary"}}},
+                "description": "The plot",
+            },
+            **_problem_responses(*READ, 404, 409),
+        },
+        dependencies=[Depends(need("read"))],
+    )
+    def plot(campaign_id: CampaignId, name: Literal["collision_rate"], state: StateDep) -> Response:
+        """A plot of the statistics (no file name comes from input)."""
         import tempfile
 
         from service.plots import campaign_figure
@@ -330,18 +798,38 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         table = _table(state, campaign_id)
         if not len(table):
             raise HTTPException(409, "the campaign has no finished runs to plot yet")
-        with tempfile.TemporaryDirectory() as tmp:
+        with tempfile.TemporaryDirectory() as tmp:  # a fixed name in a private folder
             path = campaign_figure(table, Path(tmp) / "plot.png", title=c["name"])
             return Response(path.read_bytes(), media_type="image/png")
 
     @app.post(
         "/campaigns/{campaign_id}/cancel",
         response_model=CampaignPublic,
-        dependencies=[Depends(require_write)],
+        responses=_problem_responses(*READ, 404),
     )
-    def cancel(campaign_id: str, state: StateDep) -> CampaignPublic:
+    def cancel(
+        campaign_id: CampaignId,
+        state: StateDep,
+        key: Annotated[KeyRecord | None, Depends(need("submit"))],
+    ) -> CampaignPublic:
+        """Cancel a campaign (scope submit): queued runs never start, running ones stop."""
         _campaign_or_404(state, campaign_id)
-        state.store.cancel_campaign(campaign_id)
+        if state.store.cancel_campaign(campaign_id):
+            log.info(
+                "campaign cancelled",
+                extra={"campaign_id": campaign_id, "key_id": key.id if key else None},
+            )
         return _public(state, _campaign_or_404(state, campaign_id))
+
+    @app.get(
+        "/keys",
+        response_model=list[KeyPublic],
+        responses=_problem_responses(*READ),
+        dependencies=[Depends(need("admin"))],
+        tags=["operations"],
+    )
+    def keys(state: StateDep) -> list[KeyPublic]:
+        """The API keys (scope admin): ids, names, scopes, times; never a key or its hash."""
+        return [KeyPublic(**r.public()) for r in state.keys.records()]
 
     return app

@@ -13,6 +13,8 @@ from assist.constants import DEFAULT_CAP_MPS2, DEFAULT_DELAY_S
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
+EXIT_DATA_DIR = 73
+"""The data directory cannot be used (read-only, disk full, not a directory)."""
 
 
 def _float_in(name: str, low: float, high: float, *, low_open: bool = False):  # type: ignore[no-untyped-def]
@@ -320,7 +322,7 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
 def _cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
-    from api.app import create_app
+    from api.app import EXIT_DATA_DIR, StartupError, create_app
     from service.settings import SettingsError, load_settings
 
     try:
@@ -328,7 +330,62 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     except SettingsError as exc:
         print(f"fleetsafe serve: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level="info")
+    try:
+        app = create_app(settings)
+    except StartupError as exc:
+        print(f"fleetsafe serve: error: {exc}", file=sys.stderr)
+        return EXIT_DATA_DIR
+    # logging is configured by create_app (FLEETSAFE_LOG_FORMAT): uvicorn must not redo it
+    uvicorn.run(app, host=args.host, port=args.port, log_config=None)
+    return EXIT_OK
+
+
+def _keys_dir(args: argparse.Namespace) -> tuple[Path, list[str]]:
+    from service.settings import load_settings
+
+    settings = load_settings(data_dir=args.data)
+    return Path(settings.data_dir), settings.key_list()
+
+
+def _cmd_keys(args: argparse.Namespace) -> int:
+    from service.keys import KeysError, KeyStore
+    from service.settings import SettingsError
+
+    try:
+        data, env = _keys_dir(args)
+        keys = KeyStore(data, env)
+        if args.keys_command == "create":
+            key, rec = keys.create(scope=args.scope, name=args.name)
+            if args.json:
+                print(json.dumps({**rec.public(), "key": key}))
+            else:
+                print(key)
+                print(
+                    f"key {rec.id} ({rec.scope}{', ' + rec.name if rec.name else ''}) created in "
+                    f"{keys.path}; the key is shown only now",
+                    file=sys.stderr,
+                )
+        elif args.keys_command == "list":
+            rows = [r.public() for r in keys.records()]
+            if args.json:
+                print(json.dumps(rows, indent=2))
+            elif rows:
+                _print_table(f"API keys ({keys.path})", rows)
+            else:
+                print(f"no API keys in {keys.path} or FLEETSAFE_API_KEYS", file=sys.stderr)
+        else:
+            rec = keys.revoke(args.id)
+            print(f"key {rec.id} revoked at {rec.revoked_at}", file=sys.stderr)
+    except (KeysError, SettingsError) as exc:
+        print(f"fleetsafe keys: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except OSError as exc:
+        print(
+            f"fleetsafe keys: error: cannot write the keys in {args.data or 'the data folder'} "
+            f"({exc.strerror or exc}): use a writable FLEETSAFE_DATA_DIR / --data",
+            file=sys.stderr,
+        )
+        return EXIT_DATA_DIR
     return EXIT_OK
 
 
@@ -627,6 +684,28 @@ def build_parser() -> argparse.ArgumentParser:
     )
     serve.add_argument("--dask", default=None, metavar="ADDR", help="Dask scheduler address")
     serve.set_defaults(func=_cmd_serve)
+
+    keys = sub.add_parser(
+        "keys",
+        help="API keys of the service: create, list, revoke (in the data folder)",
+        description=(
+            "API keys with a scope: read (GET endpoints, where reads need a key), submit (also "
+            "submit and cancel campaigns), admin (everything). Only their SHA-256 is stored, in "
+            "DATA/api_keys.json; a key is shown once, at creation. A running service sees the "
+            "changes at its next request."
+        ),
+    )
+    keys_sub = keys.add_subparsers(dest="keys_command", required=True, metavar="ACTION")
+    kc = keys_sub.add_parser("create", help="create a key and print it (only this once)")
+    kc.add_argument("--scope", choices=["read", "submit", "admin"], required=True)
+    kc.add_argument("--name", default="", help="what the key is for (shown in listings)")
+    kl = keys_sub.add_parser("list", help="list the keys (ids, names, scopes; never the keys)")
+    kr = keys_sub.add_parser("revoke", help="revoke a key by id (it stops working at once)")
+    kr.add_argument("id", help="key id (from `fleetsafe keys list`)")
+    for p in (kc, kl, kr):
+        p.add_argument("--data", type=Path, default=None, help="data folder (FLEETSAFE_DATA_DIR)")
+        p.add_argument("--json", action="store_true", help="print JSON")
+        p.set_defaults(func=_cmd_keys)
 
     w = sub.add_parser(
         "watch",

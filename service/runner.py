@@ -5,10 +5,20 @@ claimed atomically from the store, executed by the executor (a local pool or Das
 results committed atomically; a run that fails is re-queued until ``max_attempts``, then marked
 failed with its reason. After a crash, `Store.requeue_interrupted` puts runs that were running
 back in the queue; a run already committed is never committed twice.
+
+A graceful stop (`CampaignRunner.stop` with ``grace_s``, what the service does on SIGTERM) stops
+claiming, lets the running runs finish for up to ``grace_s`` and puts those still running back
+in the queue without counting the attempt (`Store.requeue_runs`); their processes are then
+killed by the executor's shutdown and their failures ignored.
+
+Every run's start and end is logged (logger "fleetsafe.runner") with ``campaign_id``,
+``run_id``, ``run_key``, ``attempt``, and at the end ``outcome`` (done, failed, retried,
+interrupted) and ``duration_s``; ``on_run_end(outcome, duration_s)`` feeds the metrics.
 """
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Callable
@@ -16,7 +26,9 @@ from concurrent.futures import Future
 from typing import Any
 
 from service.campaign import CampaignSpec, Executor, expand
-from service.store import Store
+from service.store import Store, StoreError
+
+log = logging.getLogger("fleetsafe.runner")
 
 MAX_ATTEMPTS = 3
 """Attempts per run before it is marked failed."""
@@ -39,14 +51,19 @@ class CampaignRunner:
         max_attempts: int = MAX_ATTEMPTS,
         poll_s: float = 0.2,
         on_progress: Callable[[str, dict[str, int]], None] | None = None,
+        on_run_end: Callable[[str, float], None] | None = None,
     ) -> None:
         self.on_progress = on_progress
+        self.on_run_end = on_run_end
         self.store = store
         self.executor = executor
         self.max_attempts = max_attempts
         self.poll_s = poll_s
         self._inflight: dict[int, Future[dict[str, Any]]] = {}
         self._specs: dict[int, tuple[str, dict[str, Any]]] = {}
+        self._started: dict[int, float] = {}
+        self._abandoned: set[int] = set()
+        self._idle = threading.Condition(threading.Lock())
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._wake = threading.Event()
@@ -60,12 +77,38 @@ class CampaignRunner:
             )
             self._thread.start()
 
-    def stop(self) -> None:
+    def stop(self, *, grace_s: float = 0.0) -> list[int]:
+        """Stop dispatching; wait up to ``grace_s`` [s] for the running runs to finish, then put
+        those still running back in the queue (attempt not counted). Returns their ids.
+
+        With ``grace_s`` 0 (the default) nothing is waited for and nothing is requeued here
+        (`Store.requeue_interrupted` at the next start does it).
+        """
         self._stop.set()
         self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout=10)
             self._thread = None
+        if grace_s <= 0:
+            return []
+        deadline = time.monotonic() + grace_s
+        with self._idle:
+            while self.inflight and time.monotonic() < deadline:
+                self._idle.wait(min(0.1, max(0.0, deadline - time.monotonic())))
+        with self._lock:
+            left = sorted(self._inflight)
+            self._abandoned.update(left)
+        if left:
+            n = self.store.requeue_runs(left, reason="re-queued: the service shut down")
+            log.warning(
+                "shutdown: %d running run(s) re-queued after a grace of %g s",
+                n,
+                grace_s,
+                extra={"run_ids": left},
+            )
+        else:
+            log.info("shutdown: no run was left running")
+        return left
 
     def wake(self) -> None:
         """New work was queued: dispatch now rather than at the next poll."""
@@ -87,7 +130,20 @@ class CampaignRunner:
             self._wake.wait(self.poll_s)
             self._wake.clear()
 
+    @staticmethod
+    def _ctx(run: dict[str, Any], **more: Any) -> dict[str, Any]:
+        return {
+            "campaign_id": run["campaign_id"],
+            "run_id": run["id"],
+            "run_key": run["key"],
+            "attempt": run["attempts"],
+            **more,
+        }
+
     def _launch(self, run: dict[str, Any]) -> None:
+        log.info("run started", extra=self._ctx(run))
+        with self._lock:
+            self._started[run["id"]] = time.monotonic()
         fut = self.executor.submit(run["spec"], run["campaign_id"])
         with self._lock:
             self._inflight[run["id"]] = fut
@@ -96,23 +152,80 @@ class CampaignRunner:
 
     def _finished(self, run: dict[str, Any], fut: Future[dict[str, Any]]) -> None:
         with self._lock:
-            self._inflight.pop(run["id"], None)
-            self._specs.pop(run["id"], None)
+            duration_s = time.monotonic() - self._started.pop(run["id"], time.monotonic())
+            abandoned = run["id"] in self._abandoned
         try:
-            result = fut.result()
-        except Exception as exc:
-            reason = str(exc) or type(exc).__name__
-            self.store.fail_run(run["id"], error=reason, retry=run["attempts"] < self.max_attempts)
-        else:
-            self.store.finish_run(run["id"], summary=result["summary"], events=result["events"])
+            outcome = self._record(run, fut, abandoned=abandoned, duration_s=duration_s)
+        finally:  # only now: a graceful stop waits for the result to be committed
+            with self._lock:
+                self._inflight.pop(run["id"], None)
+                self._specs.pop(run["id"], None)
+            with self._idle:
+                self._idle.notify_all()
+        if self.on_run_end is not None:
+            try:
+                self.on_run_end(outcome, duration_s)
+            except Exception:  # metrics are best effort
+                pass
+        if abandoned:
+            return
         if self.on_progress is not None:
             c = self.store.get_campaign(run["campaign_id"])
             if c is not None:
+                if c["status"] in ("done", "failed") and not (
+                    c["counts"]["queued"] or c["counts"]["running"]
+                ):
+                    log.info(
+                        "campaign finished",
+                        extra={"campaign_id": c["id"], "status": c["status"], **c["counts"]},
+                    )
                 try:
                     self.on_progress(c["id"], dict(c["counts"]))
                 except Exception:  # progress is best effort: it never stops the campaign
                     pass
         self._wake.set()
+
+    def _record(
+        self,
+        run: dict[str, Any],
+        fut: Future[dict[str, Any]],
+        *,
+        abandoned: bool,
+        duration_s: float,
+    ) -> str:
+        """Commit a run's result or failure; return the outcome."""
+        try:
+            result = fut.result()
+        except Exception as exc:
+            if abandoned:  # stopped by a graceful shutdown: already back in the queue
+                log.info("run interrupted", extra=self._ctx(run, outcome="interrupted"))
+                return "interrupted"
+            reason = str(exc) or type(exc).__name__
+            retry = run["attempts"] < self.max_attempts
+            outcome = "retried" if retry else "failed"
+            self.store.fail_run(run["id"], error=reason, retry=retry)
+            log.warning(
+                "run failed",
+                extra=self._ctx(
+                    run, outcome=outcome, duration_s=round(duration_s, 3), error=reason
+                ),
+            )
+            return outcome
+        try:
+            fresh = self.store.finish_run(
+                run["id"], summary=result["summary"], events=result["events"]
+            )
+        except StoreError as exc:
+            if not abandoned:
+                raise
+            # finished just as the service stopped: the run is queued again and will rerun
+            log.warning("run result not stored at shutdown", extra=self._ctx(run, error=str(exc)))
+            return "interrupted"
+        log.info(
+            "run done",
+            extra=self._ctx(run, outcome="done", duration_s=round(duration_s, 3), stored=fresh),
+        )
+        return "done"
 
     def _stop_cancelled(self) -> None:
         """Kill the running runs of campaigns that were cancelled (they stop promptly)."""

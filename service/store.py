@@ -33,6 +33,7 @@ do (unwritable directory, disk full, corrupt file, newer schema, database busy).
 
 from __future__ import annotations
 
+import errno
 import functools
 import json
 import os
@@ -60,6 +61,8 @@ __all__ = [
 ]
 
 DB_FILENAME = "fleetsafe.sqlite3"
+MIN_FREE_BYTES = 16 * 2**20
+"""Free space a data directory needs when a store opens [bytes]."""
 BUSY_TIMEOUT_S = 30.0
 """How long a connection waits for another one's write lock before giving up [s]."""
 
@@ -259,12 +262,27 @@ class Store:
         if not d.is_dir():
             raise StoreError(f"data directory {d} is not a directory: {_FIX_DIR}")
         try:  # a real write: os.access is wrong for root and for read-only mounts
-            with tempfile.TemporaryFile(dir=d, prefix=".fleetsafe-probe-"):
-                pass
+            with tempfile.TemporaryFile(dir=d, prefix=".fleetsafe-probe-") as probe:
+                probe.write(b"\0" * 4096)
+                probe.flush()
+                os.fsync(probe.fileno())
         except OSError as exc:
+            if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+                raise StoreError(
+                    f"disk full: cannot write in data directory {d} ({exc.strerror}): free "
+                    f"space on that disk or {_FIX_DIR} elsewhere"
+                ) from exc
             raise StoreError(
                 f"data directory {d} is not writable ({exc.strerror or exc}): {_FIX_DIR}"
             ) from exc
+        st = os.statvfs(d)
+        free = st.f_bavail * st.f_frsize
+        if free < MIN_FREE_BYTES:
+            raise StoreError(
+                f"disk full: only {free / 2**20:.1f} MiB free for data directory {d} (at least "
+                f"{MIN_FREE_BYTES // 2**20} MiB needed): free space on that disk or {_FIX_DIR} "
+                "elsewhere"
+            )
         if self.path.exists() and not self.path.is_file():
             raise StoreError(f"{self.path} exists but is not a file: move it away or {_FIX_DIR}")
 
@@ -733,6 +751,54 @@ class Store:
             for cid in cancelled:
                 self._complete_if_finished(c, cid, now)
         return int(n)
+
+    @_guarded
+    def requeue_runs(self, run_ids: Sequence[int], *, reason: str) -> int:
+        """Put these runs, if still "running", back in the queue without counting the attempt.
+
+        For a graceful shutdown: the runs were stopped by the service, not failed, so their
+        attempt counter goes back by one and ``reason`` is recorded as their last error. Runs of
+        cancelled campaigns become "cancelled". Returns how many runs were requeued.
+        """
+        now = _now()
+        n = 0
+        with self._tx() as c:
+            for rid in run_ids:
+                row = c.execute(
+                    "SELECT r.status, r.campaign_id, k.status FROM runs r "
+                    "JOIN campaigns k ON k.id = r.campaign_id WHERE r.id = ?",
+                    (int(rid),),
+                ).fetchone()
+                if row is None or row[0] != "running":
+                    continue
+                if row[2] == "cancelled":
+                    c.execute(
+                        "UPDATE runs SET status = 'cancelled', finished_at = ? WHERE id = ?",
+                        (now, int(rid)),
+                    )
+                    self._complete_if_finished(c, row[1], now)
+                    continue
+                c.execute(
+                    "UPDATE runs SET status = 'queued', started_at = NULL, error = ?, "
+                    "attempts = MAX(attempts - 1, 0) WHERE id = ?",
+                    (reason, int(rid)),
+                )
+                n += 1
+        return n
+
+    @_guarded
+    def status_counts(self) -> dict[str, dict[str, int]]:
+        """{"runs": {status: n}, "campaigns": {status: n}} over the whole store (every status)."""
+        out = {
+            "runs": dict.fromkeys(RUN_STATUSES, 0),
+            "campaigns": dict.fromkeys(CAMPAIGN_STATUSES, 0),
+        }
+        with self._tx(immediate=False) as c:
+            for status, n in c.execute("SELECT status, COUNT(*) FROM runs GROUP BY status"):
+                out["runs"][status] = int(n)
+            for status, n in c.execute("SELECT status, COUNT(*) FROM campaigns GROUP BY status"):
+                out["campaigns"][status] = int(n)
+        return out
 
     # ------------------------------------------------------------------- tables
     @_guarded

@@ -182,9 +182,9 @@ def test_writes_need_a_valid_key_and_unknown_ids_are_404(server):
     wrong = {"Authorization": "Bearer nope"}
     assert (
         httpx.post(f"{server.url}/campaigns", json=SMALL, headers=wrong, timeout=10).status_code
-        == 403
+        == 401
     )
-    r = httpx.get(f"{server.url}/campaigns/doesnotexist", timeout=10)
+    r = httpx.get(f"{server.url}/campaigns/{'0' * 32}", timeout=10)
     assert r.status_code == 404 and r.headers["content-type"].startswith("application/problem+json")
     bad = httpx.post(
         f"{server.url}/campaigns",
@@ -297,8 +297,9 @@ def test_a_key_is_created_at_first_start_and_only_its_hash_is_kept(tmp_path):
         lines = [ln.strip() for ln in text.splitlines()]
         key = lines[lines.index(next(ln for ln in lines if "created an API key" in ln)) + 1]
         assert len(key) >= 32
-        stored = (tmp_path / "data" / "api_keys.sha256").read_text()
+        stored = (tmp_path / "data" / "api_keys.json").read_text()
         assert key not in stored
+        assert json.loads(stored)["keys"][0]["scope"] == "admin"
         r = httpx.post(f"{s.url}/campaigns", json=SMALL, headers={"Authorization": f"Bearer {key}"})
         assert r.status_code == 202
         httpx.post(
