@@ -14,6 +14,7 @@ import os
 import subprocess
 import sys
 import threading
+import time
 import tomllib
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -191,10 +192,32 @@ def expand(spec: CampaignSpec) -> list[RunSpec]:
 
 
 # --------------------------------------------------------------------------- one run
-def execute_run(spec: dict[str, Any], *, campaign: str = "local") -> dict[str, Any]:
+class _StepHook:
+    """The run's telemetry with a callback at every simulation step (`TrafficRun` asks the
+    telemetry ``wants_step`` once per step); everything else goes to the telemetry."""
+
+    def __init__(self, tel: Any, on_step: Callable[[int], None]) -> None:
+        self._tel = tel
+        self._on_step = on_step
+
+    def wants_step(self, step_index: int, any_intervening: bool = False) -> bool:
+        self._on_step(step_index)
+        return bool(self._tel.wants_step(step_index, any_intervening))
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._tel, name)
+
+
+def execute_run(
+    spec: dict[str, Any],
+    *,
+    campaign: str = "local",
+    on_step: Callable[[int], None] | None = None,
+) -> dict[str, Any]:
     """Run one RunSpec in this process; return {"summary": ..., "events": [...]} (JSON-able).
 
-    ``campaign`` names the campaign the run belongs to ("local" outside one).
+    ``campaign`` names the campaign the run belongs to ("local" outside one). ``on_step`` is
+    called with the step index at every simulation step (the worker's fault-injection hook).
 
     This is what the child process executes; everything it returns is plain data.
     """
@@ -228,7 +251,7 @@ def execute_run(spec: dict[str, Any], *, campaign: str = "local") -> dict[str, A
                 pattern=pattern,
                 **run_config_overrides(),  # FLEETSAFE_ASSIST_* of this process
             ),
-            tel,
+            tel if on_step is None else _StepHook(tel, on_step),
         )
     finally:
         tel.close()
@@ -268,7 +291,7 @@ def run_in_child(
     if on_start is not None:
         on_start(proc)
     try:
-        job = {"spec": spec, "campaign": campaign}
+        job = {"spec": spec, "campaign": campaign, "parent": os.getpid()}
         stdout, stderr = proc.communicate(json.dumps(job), timeout=timeout_s)
     except subprocess.TimeoutExpired:
         proc.kill()
@@ -353,40 +376,83 @@ class LocalExecutor:
 
 
 class DaskExecutor:
-    """A Dask distributed cluster (`dask scheduler` + `dask worker`) at an address."""
+    """A Dask distributed cluster (`dask scheduler` + `dask worker`) at an address.
+
+    Each run is one task (``pure=False``: never merged with an equal one) that starts the
+    run's child process on a worker. A worker that dies (``kill -9``, a lost machine) takes its
+    running tasks with it; the scheduler reschedules them on the workers left (the child
+    process dies with its worker, see `service.worker`), so the run completes once, with the
+    result it would have had. A task whose workers died ``distributed.scheduler.allowed-failures``
+    times (default 3) fails with KilledWorker, which the dispatcher counts as a failed attempt.
+    A future is released as soon as its result is taken, so the cluster keeps no finished
+    result (a lost worker makes the scheduler recompute only what is still wanted).
+
+    ``workers`` follows the cluster as workers join and leave (`dask worker` processes started
+    or stopped, `docker compose up --scale worker=N`), refreshed at most every
+    ``WORKERS_REFRESH_S``.
+    """
+
+    WORKERS_REFRESH_S = 2.0
+    """Longest age of the cached worker count [s]."""
 
     def __init__(self, address: str) -> None:
         from distributed import Client
 
         self._client = Client(address, timeout=30)
-        info = self._client.scheduler_info()
-        self._workers = max(1, sum(w.get("nthreads", 1) for w in info["workers"].values()))
         self._futures: dict[str, Any] = {}
         self._lock = threading.Lock()
+        self._workers = 1
+        self._workers_at = -float("inf")
+        self._refresh_workers()
+
+    def _refresh_workers(self) -> None:
+        try:
+            info = self._client.scheduler_info(n_workers=-1)
+        except Exception:  # scheduler unreachable for now: keep the last count
+            return
+        threads = sum(int(w.get("nthreads", 1)) for w in info.get("workers", {}).values())
+        self._workers = max(1, threads)
+        self._workers_at = time.monotonic()
 
     @property
     def workers(self) -> int:
+        """Worker threads of the cluster (at least 1): how many runs can be in flight."""
+        if time.monotonic() - self._workers_at > self.WORKERS_REFRESH_S:
+            self._refresh_workers()
         return self._workers
+
+    @staticmethod
+    def _key(spec: dict[str, Any], campaign: str) -> str:
+        return json.dumps([campaign, spec], sort_keys=True)
 
     def submit(self, spec: dict[str, Any], campaign: str = "local") -> Future[dict[str, Any]]:
         fut: Future[dict[str, Any]] = Future()
+        key = self._key(spec, campaign)
         dfut = self._client.submit(run_in_child, spec, campaign=campaign, pure=False)
+        with self._lock:
+            self._futures[key] = dfut
 
         def done(d: Any) -> None:
             try:
-                fut.set_result(d.result())
+                result = d.result()
             except BaseException as exc:
                 fut.set_exception(exc)
+            else:
+                fut.set_result(result)
+            finally:
+                with self._lock:
+                    if self._futures.get(key) is d:
+                        del self._futures[key]
+                d.release()
 
         dfut.add_done_callback(done)
-        with self._lock:
-            self._futures[json.dumps(spec, sort_keys=True)] = dfut
         return fut
 
     def cancel(self, spec: dict[str, Any]) -> None:
         with self._lock:
-            dfut = self._futures.pop(json.dumps(spec, sort_keys=True), None)
-        if dfut is not None:
+            keys = [k for k in self._futures if json.loads(k)[1] == spec]
+            dfuts = [self._futures.pop(k) for k in keys]
+        for dfut in dfuts:
             dfut.cancel()
 
     def shutdown(self) -> None:

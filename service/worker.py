@@ -1,22 +1,166 @@
 """Child-process entry point of one run.
 
-`python -m service.worker` reads {"spec": RunSpec, "campaign": id} as JSON on stdin and writes
-{"summary": ..., "events": [...]} as JSON on stdout (libsumo holds one simulation per process,
-so every run gets a fresh one). Errors go to stderr with exit code 1.
+`python -m service.worker` reads {"spec": RunSpec, "campaign": id, "parent": pid} as JSON on
+stdin and writes {"summary": ..., "events": [...]} as JSON on stdout (libsumo holds one
+simulation per process, so every run gets a fresh one). Errors go to stderr with exit code 1.
+
+The process dies with the process that started it (Linux: ``PR_SET_PDEATHSIG``; a run whose
+parent is already gone does not start): a Dask worker or a service killed with ``kill -9``
+leaves no orphaned simulation behind to publish telemetry for a run that is rescheduled.
+
+Fault injection (a test hook; no effect unless set): the environment of the worker process
+(inherited from the service or the Dask worker that starts it) may name runs that die inside
+the simulation, as a SUMO crash would:
+
+- ``FLEETSAFE_FAULT_RUN``: a glob (`fnmatch`) of run keys (`RunSpec.key`, e.g.
+  ``motorway-hazards/p0.5/mu0.8/auto/s2``; ``*/s2`` matches seed 2 of any grid point); unset:
+  no fault.
+- ``FLEETSAFE_FAULT_KIND``: ``exit`` (``os._exit(70)``, the default) or ``segv`` (the process
+  kills itself with SIGSEGV, as a crash in libsumo would end it).
+- ``FLEETSAFE_FAULT_AT_STEP``: the simulation step (0.1 s each) at which it dies (default 10).
+- ``FLEETSAFE_FAULT_PROBABILITY`` and ``FLEETSAFE_FAULT_SEED``: a matching run attempt dies
+  with this probability (default 1), drawn from a generator seeded by (seed, run key, attempt
+  number): the same settings hit the same attempts.
+- ``FLEETSAFE_FAULT_TIMES`` with ``FLEETSAFE_FAULT_STATE_DIR``: only the first N attempts of
+  each matching run are considered (later attempts run normally); attempts are counted by
+  files created in that folder, so it must be shared by every process that runs attempts
+  (processes on one machine).
 """
 
 from __future__ import annotations
 
+import ctypes
+import fnmatch
+import hashlib
 import json
+import os
+import signal
 import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import Field, ValidationError
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+FAULT_EXIT_CODE = 70
+"""Exit status of a worker process that ``FLEETSAFE_FAULT_KIND=exit`` ends (EX_SOFTWARE)."""
+_PR_SET_PDEATHSIG = 1
+
+
+class FaultSettings(BaseSettings):
+    """The fault-injection test hook (FLEETSAFE_FAULT_*; see the module docstring)."""
+
+    model_config = SettingsConfigDict(env_prefix="FLEETSAFE_FAULT_", extra="ignore", frozen=True)
+
+    run: str | None = None
+    """Glob of the run keys hit; unset or empty: no fault."""
+    kind: Literal["exit", "segv"] = "exit"
+    """How the process dies: ``os._exit(70)`` or SIGSEGV."""
+    at_step: Annotated[int, Field(ge=0, le=10_000_000)] = 10
+    """Simulation step (0.1 s each) at which it dies [steps]."""
+    probability: Annotated[float, Field(ge=0.0, le=1.0)] = 1.0
+    """Probability that a matching attempt dies [0..1]."""
+    seed: Annotated[int, Field(ge=0)] = 0
+    """Seed of the draw."""
+    times: Annotated[int, Field(ge=1, le=1000)] | None = None
+    """Only the first N attempts of a matching run are considered (needs ``state_dir``)."""
+    state_dir: Path | None = None
+    """Folder counting the attempts of matching runs (shared by the processes that run them)."""
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A planned death of this process at a simulation step."""
+
+    kind: Literal["exit", "segv"]
+    at_step: int
+
+    def on_step(self, step_index: int) -> None:
+        """Called at every simulation step; ends the process at ``at_step``."""
+        if step_index < self.at_step:
+            return
+        print(
+            f"fault injection: the worker process dies ({self.kind}) at step {step_index}",
+            file=sys.stderr,
+            flush=True,
+        )
+        if self.kind == "segv":
+            signal.signal(signal.SIGSEGV, signal.SIG_DFL)
+            os.kill(os.getpid(), signal.SIGSEGV)
+        os._exit(FAULT_EXIT_CODE)
+
+
+def _attempt_number(state_dir: Path, key: str) -> int:
+    """This attempt's number (0, 1, ...) for the run ``key``, claimed atomically in the folder."""
+    state_dir.mkdir(parents=True, exist_ok=True)
+    stem = hashlib.sha256(key.encode()).hexdigest()[:32]
+    n = 0
+    while True:
+        try:
+            fd = os.open(state_dir / f"{stem}.{n}", os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            n += 1
+            continue
+        os.write(fd, key.encode())
+        os.close(fd)
+        return n
+
+
+def plan_fault(key: str, settings: FaultSettings | None = None) -> Fault | None:
+    """The fault this attempt of the run ``key`` meets, or None (the usual case)."""
+    s = settings or FaultSettings()
+    if not s.run or not fnmatch.fnmatchcase(key, s.run):
+        return None
+    if s.times is not None and s.state_dir is None:
+        raise ValueError("FLEETSAFE_FAULT_TIMES needs FLEETSAFE_FAULT_STATE_DIR (a folder)")
+    attempt = _attempt_number(s.state_dir, key) if s.state_dir is not None else 0
+    if s.times is not None and attempt >= s.times:
+        return None
+    if s.probability < 1.0:
+        import numpy as np
+
+        digest = hashlib.sha256(f"{s.seed}\0{key}\0{attempt}".encode()).digest()
+        draw = np.random.default_rng(int.from_bytes(digest[:8], "little")).random()
+        if draw >= s.probability:
+            return None
+    return Fault(kind=s.kind, at_step=s.at_step)
+
+
+def die_with_parent() -> None:
+    """Ask the kernel to kill this process when its parent dies (Linux; elsewhere nothing)."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
 
 
 def main() -> int:
-    from service.campaign import execute_run
+    die_with_parent()
+    from service.campaign import RunSpec, execute_run
 
     try:
         job = json.loads(sys.stdin.read())
-        out = execute_run(job["spec"], campaign=job.get("campaign", "local"))
+        parent = job.get("parent")
+        if parent is not None and os.getppid() != int(parent):
+            print("run failed: the process that started the run is gone", file=sys.stderr)
+            return 1
+        key = RunSpec.model_validate(job["spec"]).key()
+        try:
+            settings = FaultSettings()
+        except ValidationError as exc:
+            msgs = "; ".join(
+                "FLEETSAFE_FAULT_" + "_".join(str(p) for p in e["loc"]).upper() + f": {e['msg']}"
+                for e in exc.errors()
+            )
+            raise ValueError(f"invalid fault-injection settings: {msgs}") from None
+        fault = plan_fault(key, settings)
+        on_step: Callable[[int], None] | None = fault.on_step if fault else None
+        out = execute_run(job["spec"], campaign=job.get("campaign", "local"), on_step=on_step)
     except Exception as exc:
         print(f"run failed: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1
