@@ -38,7 +38,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import JSONResponse, Response
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
-from pydantic import BaseModel, Field, create_model
+from pydantic import BaseModel, ConfigDict, Field, create_model
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from service.campaign import (
@@ -473,10 +473,14 @@ def _campaign_create_model() -> type[CampaignSpec]:
     scenario is never read from a path given in a request)."""
     from service.scenario import builtin_names
 
+    class StrictSpec(CampaignSpec):
+        # JSON types as declared: "0.8" is not a number, true is not a seed count
+        model_config = ConfigDict(frozen=True, extra="forbid", strict=True)
+
     names = tuple(builtin_names())
     model: type[CampaignSpec] = create_model(
         "CampaignCreate",
-        __base__=CampaignSpec,
+        __base__=StrictSpec,
         scenario=(Literal[names], Field(description="a built-in scenario (GET /scenarios)")),  # type: ignore[valid-type]
     )
     return model
@@ -565,10 +569,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             405: "Method Not Allowed",
             409: "Conflict",
         }
+        detail = str(exc.detail)
+        if exc.status_code == 404 and "route" not in request.scope:
+            detail = "no endpoint at this path (the API is described at /docs)"
         return problem(
             exc.status_code,
             titles.get(exc.status_code, "Error"),
-            str(exc.detail),
+            detail,
             headers=dict(exc.headers or {}),
         )
 
