@@ -853,7 +853,9 @@ def junit_report(outcome: Outcome, suite: Suite, path: Path) -> None:
                 ]
             tc.system_out = f"{m.verdict}: {_fmt(m.baseline)} -> {_fmt(m.current)} ({m.test})"
             ts.add_testcase(tc)
+        ts.update_statistics()
         xml.add_testsuite(ts)
+    xml.update_statistics()
     xml.write(str(path), pretty=True)
 
 
@@ -1217,14 +1219,10 @@ def _cmd_regress(args: argparse.Namespace) -> int:
     outcome = compare(loaded, cases, baseline, results, prov)
     if args.report:
         write_report(args.report, outcome, loaded.suite, results, prov, quick=args.quick)
-        history = args.history or args.report / "history.jsonl"
+    history = args.history or (args.report / "history.jsonl" if args.report else None)
+    if history is not None and args.results is None:  # re-judged results are not a new night
         append_history(
             history, history_record(outcome, results, prov, suite=loaded.suite, quick=args.quick)
-        )
-    elif args.history:
-        append_history(
-            args.history,
-            history_record(outcome, results, prov, suite=loaded.suite, quick=args.quick),
         )
     _print_outcome(outcome)
     if args.report:

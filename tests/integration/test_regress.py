@@ -1,0 +1,268 @@
+"""`fleetsafe regress` for real: the quick selection of the nightly suite in SUMO.
+
+One baseline is made by this code (module fixture); the same code passes against it exactly,
+a deliberately degraded assist (automatic avoidance off through FLEETSAFE_ASSIST_AUTO_AVOIDANCE)
+is reported as regressed with exit code 1, a deliberately improved one (against a baseline made
+with the report's zero LACA margin, which side-swipes at 50 km/h) as improved with exit code 0,
+and the same suite over HTTP and on a Dask cluster gives the identical results.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+import xml.etree.ElementTree as ET
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+
+pytestmark = [pytest.mark.sumo, pytest.mark.slow]
+
+ROOT = Path(__file__).resolve().parents[2]
+SUITE = ROOT / "regression" / "nightly.toml"
+
+
+def regress(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    e = dict(os.environ, FLEETSAFE_TELEMETRY="off")
+    for k in list(e):
+        if k.startswith("FLEETSAFE_ASSIST_"):
+            del e[k]
+    e.update(env or {})
+    return subprocess.run(
+        [sys.executable, "-m", "service.cli", "regress", *args],
+        cwd=ROOT,
+        env=e,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+
+
+@pytest.fixture(scope="module")
+def made(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """A baseline of the quick selection made by this code, and its report."""
+    d = tmp_path_factory.mktemp("regress")
+    base, report = d / "baseline.json", d / "r0"
+    r = regress(str(SUITE), "--quick", "--baseline", str(base), "--update-baseline",
+                "--report", str(report), "--workers", "2")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    return {"dir": d, "baseline": base, "report": report}
+
+
+def comparison(report: Path) -> dict:
+    return json.loads((report / "comparison.json").read_text())
+
+
+def verdicts(report: Path, metric: str) -> dict[str, str]:
+    return {
+        f"{case}/{m['group']}": m["verdict"]
+        for case, c in comparison(report)["cases"].items()
+        for m in c["metrics"]
+        if m["metric"] == metric
+    }
+
+
+def test_the_baseline_records_what_produced_it(made: dict[str, Path]) -> None:
+    b = json.loads(made["baseline"].read_text())
+    assert b["format"] == "fleetsafe-regression-baseline"
+    assert set(b["cases"]) == {"ds1-auto", "motorway-quick"}
+    prov = b["cases"]["ds1-auto"]["produced_by"]
+    assert prov["sumo"].startswith("1.28") and prov["fleetsafe"]
+    assert len(prov["commit"]) == 40
+    assert prov["assist"] == {
+        "auto_avoidance": True,
+        "activation_factor": 0.95,
+        "lateral_margin_m": 0.3,
+    }
+    rows = b["cases"]["ds1-auto"]["rows"]
+    assert rows and all(r["hazards"] == 96 for r in rows)  # 24 drivers x 4 patterns
+
+
+def test_the_same_code_passes_with_identical_results(made: dict[str, Path]) -> None:
+    report = made["dir"] / "r1"
+    r = regress(str(SUITE), "--quick", "--baseline", str(made["baseline"]),
+                "--report", str(report), "--workers", "2")  # fmt: skip
+    assert r.returncode == 0, r.stdout + r.stderr
+    comp = comparison(report)
+    assert comp["verdict"] == "ok"
+    for case in comp["cases"].values():
+        assert case["exact"] == [] and case["missing_groups"] == []
+        assert {m["verdict"] for m in case["metrics"]} == {"unchanged"}
+    assert "identical to the baseline" in (report / "summary.md").read_text()
+    junit = ET.parse(report / "junit.xml").getroot()
+    assert int(junit.get("failures", "-1")) == 0 and int(junit.get("tests", "0")) > 10
+    assert (report / "ds1-auto.png").stat().st_size > 5000
+    # Its results are the baseline's rows, value for value.
+    res = json.loads((report / "results.json").read_text())
+    base = json.loads(made["baseline"].read_text())
+    for name in ("ds1-auto", "motorway-quick"):
+        assert res["cases"][name]["rows"] == base["cases"][name]["rows"]
+
+
+def test_a_degraded_assist_is_reported_as_regressed(made: dict[str, Path]) -> None:
+    report = made["dir"] / "degraded"
+    r = regress(str(SUITE), "--quick", "--baseline", str(made["baseline"]),
+                "--report", str(report), "--workers", "2",
+                env={"FLEETSAFE_ASSIST_AUTO_AVOIDANCE": "false"})  # fmt: skip
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "REGRESSED" in r.stdout
+    v = verdicts(report, "collision_rate")
+    assert v["ds1-auto/auto mu=0.6 p=1"] == "regressed"
+    # With nobody equipped the assist has no effect: that group is identical.
+    assert v["motorway-quick/guided mu=0.8 p=0"] == "unchanged"
+    exact_groups = {d["group"] for d in comparison(report)["cases"]["motorway-quick"]["exact"]}
+    assert "guided mu=0.8 p=0" not in exact_groups
+    junit = ET.parse(report / "junit.xml").getroot()
+    failed = [tc.get("name") for tc in junit.iter("testcase") if tc.find("failure") is not None]
+    assert "auto mu=0.6 p=1 collision_rate" in failed
+    md = (report / "summary.md").read_text()
+    assert "**regressed**" in md and "FLEETSAFE" not in md
+    history = (report / "history.jsonl").read_text().splitlines()
+    assert json.loads(history[-1])["verdict"] == "regressed"
+    # The trend plot reads that history.
+    h = subprocess.run(
+        [sys.executable, "-m", "service.cli", "regress", "history", str(report / "history.jsonl"),
+         "--out", str(report / "trend")],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert h.returncode == 0, h.stderr
+    assert (report / "trend" / "history-ds1-auto.png").stat().st_size > 5000
+
+
+def test_an_improved_assist_is_reported_as_improved_not_as_a_failure(
+    made: dict[str, Path],
+) -> None:
+    # A baseline made with the report's exact LACA target (no margin beyond w/2) ...
+    worse = made["dir"] / "margin0.json"
+    r = regress(str(SUITE), "--quick", "--case", "ds1-auto", "--baseline", str(worse),
+                "--update-baseline", "--workers", "2",
+                env={"FLEETSAFE_ASSIST_LATERAL_MARGIN_M": "0"})  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    # ... against which this code's results (the fixture's) are better.
+    report = made["dir"] / "improved"
+    saved = made["report"] / "results.json"
+    r = regress(str(SUITE), "--quick", "--case", "ds1-auto", "--baseline", str(worse),
+                "--results", str(saved), "--report", str(report))  # fmt: skip
+    assert r.returncode == 0, r.stdout + r.stderr
+    v = verdicts(report, "collision_rate")
+    assert v == {"ds1-auto/auto mu=0.6 p=1": "improved"}
+    assert comparison(report)["cases"]["ds1-auto"]["exact"]  # the values did change
+    assert not (report / "history.jsonl").exists()  # re-judged results are not a night
+
+
+def test_missing_or_corrupt_baselines_exit_2_and_change_nothing(
+    made: dict[str, Path], tmp_path: Path
+) -> None:
+    r = regress(str(SUITE), "--quick", "--baseline", str(tmp_path / "nope.json"))
+    assert r.returncode == 2 and "does not exist" in r.stderr and "--update-baseline" in r.stderr
+    bad = tmp_path / "bad.json"
+    text = made["baseline"].read_text()[:200]
+    bad.write_text(text)
+    r = regress(str(SUITE), "--quick", "--baseline", str(bad), "--update-baseline")
+    assert r.returncode == 2 and "corrupt" in r.stderr
+    assert bad.read_text() == text
+    assert "Traceback" not in r.stderr
+
+
+def test_a_changed_case_definition_needs_a_new_baseline(
+    made: dict[str, Path], tmp_path: Path
+) -> None:
+    suite = tmp_path / "suite.toml"
+    suite.write_text(SUITE.read_text().replace("seeds = [1, 2]\n", "seeds = [1, 2, 3]\n", 1))
+    r = regress(str(suite), "--quick", "--baseline", str(made["baseline"]))
+    assert r.returncode == 2
+    assert "motorway-quick was baselined with a different definition (seeds)" in r.stderr
+
+
+def test_bad_arguments_exit_2_naming_them(made: dict[str, Path]) -> None:
+    r = regress(str(SUITE), "--quick", "--case", "nope", "--baseline", str(made["baseline"]))
+    assert r.returncode == 2 and "--case: no case nope" in r.stderr
+    r = regress(str(SUITE), "--quick", "--baseline", str(made["baseline"]),
+                env={"FLEETSAFE_ASSIST_ACTIVATION_FACTOR": "7"})  # fmt: skip
+    assert r.returncode == 2 and "FLEETSAFE_ASSIST_ACTIVATION_FACTOR" in r.stderr
+    r = regress(str(SUITE), "--quick", "--baseline", str(made["baseline"]),
+                "--url", "http://127.0.0.1:9")  # fmt: skip
+    assert r.returncode == 2 and "--url http://127.0.0.1:9" in r.stderr
+
+
+# --------------------------------------------------------------------------- other executors
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture
+def service(tmp_path: Path) -> Iterator[str]:
+    port = free_port()
+    env = dict(os.environ, FLEETSAFE_DATA_DIR=str(tmp_path / "svc"), FLEETSAFE_WORKERS="2",
+               FLEETSAFE_API_KEYS="regress-key", FLEETSAFE_TELEMETRY="off")  # fmt: skip
+    cmd = [sys.executable, "-m", "service.cli", "serve", "--port", str(port)]
+    log = open(tmp_path / "server.log", "wb")
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=log)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                if httpx.get(url + "/health", timeout=1).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            assert time.monotonic() < deadline, (tmp_path / "server.log").read_text()
+            time.sleep(0.2)
+        yield url
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        log.close()
+
+
+def test_over_http_the_suite_gives_the_baseline_exactly(
+    made: dict[str, Path], service: str, tmp_path: Path
+) -> None:
+    report = tmp_path / "http"
+    r = regress(str(SUITE), "--quick", "--case", "ds1-auto", "--baseline", str(made["baseline"]),
+                "--url", service, "--key", "regress-key", "--report", str(report))  # fmt: skip
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert comparison(report)["cases"]["ds1-auto"]["exact"] == []
+
+
+def test_on_a_dask_cluster_the_suite_gives_the_baseline_exactly(
+    made: dict[str, Path], tmp_path: Path
+) -> None:
+    port = free_port()
+    addr = f"tcp://127.0.0.1:{port}"
+    env = dict(os.environ, FLEETSAFE_TELEMETRY="off")
+    sched = subprocess.Popen(
+        [sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1", "--port", str(port),
+         "--no-dashboard"],
+        cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    worker = subprocess.Popen(
+        [sys.executable, "-m", "dask", "worker", addr, "--nthreads", "2", "--no-dashboard"],
+        cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        report = tmp_path / "dask"
+        r = regress(str(SUITE), "--quick", "--case", "ds1-auto",
+                    "--baseline", str(made["baseline"]), "--dask", addr,
+                    "--report", str(report))  # fmt: skip
+        assert r.returncode == 0, r.stdout + r.stderr
+        assert comparison(report)["cases"]["ds1-auto"]["exact"] == []
+    finally:
+        for p in (worker, sched):
+            p.terminate()
+            try:
+                p.wait(20)
+            except subprocess.TimeoutExpired:
+                p.kill()
