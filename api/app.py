@@ -37,6 +37,7 @@ from fastapi import Path as PathParam
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import JSONResponse, Response
+from fastapi.routing import APIRoute
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel, ConfigDict, Field, create_model
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -300,6 +301,7 @@ def need(scope: Literal["read", "submit", "admin"]) -> Callable[..., KeyRecord |
             )
         return rec
 
+    check.scope = scope  # type: ignore[attr-defined]  # read back by the schema builder
     return check
 
 
@@ -444,8 +446,17 @@ COMMON = (400, 413, 422)
 READ = (*COMMON, 401, 403)
 
 
-def _openapi(app: FastAPI) -> Callable[[], dict[str, Any]]:
-    """The schema, with every error answer as application/problem+json."""
+def _route_scope(route: APIRoute) -> str | None:
+    for dep in route.dependant.dependencies:
+        scope = getattr(dep.call, "scope", None)
+        if scope is not None:
+            return str(scope)
+    return None
+
+
+def _openapi(app: FastAPI, settings: Settings) -> Callable[[], dict[str, Any]]:
+    """The schema, with every error answer as application/problem+json and each operation's
+    key scope (``x-scope``); open reads (the default) declare no security."""
 
     def build() -> dict[str, Any]:
         if app.openapi_schema:
@@ -459,6 +470,20 @@ def _openapi(app: FastAPI) -> Callable[[], dict[str, Any]]:
                 for code, resp in op.get("responses", {}).items():
                     if code.isdigit() and int(code) >= 400:
                         resp["content"] = {PROBLEM: {"schema": ref}}
+        for route in app.routes:
+            if not isinstance(route, APIRoute):
+                continue
+            scope = _route_scope(route)
+            for method in route.methods:
+                op = schema["paths"][route.path_format].get(method.lower())
+                if op is None:
+                    continue
+                if scope is None or (scope == "read" and not settings.reads_need_key):
+                    op.pop("security", None)
+                    for code in ("401", "403"):
+                        op["responses"].pop(code, None)
+                if scope is not None:
+                    op["x-scope"] = scope
         comps = schema.get("components", {}).get("schemas", {})
         comps.pop("HTTPValidationError", None)
         comps.pop("ValidationError", None)
@@ -543,7 +568,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         summary="Traffic-level safety evaluation of a collision-avoidance assist in SUMO",
         lifespan=lifespan,
     )
-    app.openapi = _openapi(app)  # type: ignore[method-assign]
+    app.openapi = _openapi(app, settings)  # type: ignore[method-assign]
     origins = settings.origin_list()
     if origins:
         from fastapi.middleware.cors import CORSMiddleware
