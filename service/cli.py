@@ -263,7 +263,7 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
         store = Store(args.data)
     except StoreError as exc:
         print(f"fleetsafe campaign run: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return EXIT_DATA_DIR
     from service.telemetry import endpoint_owner
 
     hub = endpoint_owner()  # this process owns the Zenoh endpoint; workers publish through it
