@@ -72,12 +72,19 @@ services:
       FLEETSAFE_MAX_RUNS: "10000"
       FLEETSAFE_MAX_BODY_BYTES: "1000000"
       FLEETSAFE_MAX_ATTEMPTS: "3"
+      FLEETSAFE_CORS_ORIGINS: ${FLEETSAFE_CORS_ORIGINS:-}
+      # On SIGTERM (docker compose stop) running runs get this long, then go back in the
+      # queue; kept below stop_grace_period, after which Docker kills the container.
+      FLEETSAFE_SHUTDOWN_GRACE_S: "20"
+      FLEETSAFE_LOG_FORMAT: json
+      FLEETSAFE_LOG_LEVEL: INFO
       # Campaign progress goes through the router (the service joins it as a client).
       FLEETSAFE_TELEMETRY: "on"
       FLEETSAFE_ZENOH_MODE: client
       FLEETSAFE_ZENOH_CONNECT: tcp/zenohd:7447
     ports:
       - "8000:8000"
+    stop_grace_period: 30s
     volumes:
       - fleetsafe-data:/data
     depends_on:

@@ -279,6 +279,9 @@ def run_in_child(
     root = str(Path(__file__).resolve().parent.parent)
     env = dict(os.environ)
     env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+    # A fixed string-hash seed: iteration over sets of vehicle ids follows the hash, and float
+    # sums in that order would otherwise differ in the last bit from one process to the next.
+    env["PYTHONHASHSEED"] = "0"
     proc = subprocess.Popen(
         [sys.executable, "-m", "service.worker"],
         stdin=subprocess.PIPE,
