@@ -1,8 +1,13 @@
 """The one place that talks to SUMO (libsumo): start, read state as arrays, apply commands.
 
 The rest of fleetsafe speaks snake_case numpy arrays; TraCI's camelCase API is wrapped here.
-Reading uses variable subscriptions made once per vehicle at departure, so a step costs one
-`getAllSubscriptionResults` call plus one list comprehension per variable.
+Reading calls libsumo's getters directly over the sorted vehicle ids (a C-level map per
+variable, no Python frame per vehicle) and reads only what a step needs: speed, lane position
+and lane for every vehicle, acceleration for the vehicles asked for, the geometry only when
+asked; static dimensions once at departure. Measured on the reference motorway this is about
+half the cost of subscribing the same variables (subscriptions also build a dict per vehicle
+per step). Through TraCI (sumo-gui) every call is a socket round trip, so there every variable
+is subscribed once per vehicle at departure instead.
 
 Positions are SUMO's: the front-bumper centre of each vehicle (fleetsafe's ego reference point),
 x east, y north; SUMO angles are compass degrees (0 = north, clockwise).
@@ -10,15 +15,13 @@ x east, y north; SUMO angles are compass degrees (0 = north, clockwise).
 
 from __future__ import annotations
 
+import bisect
 import functools
 import os
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-_VARS: tuple[int, ...] = ()
 
 
 class SumoError(RuntimeError):
@@ -85,31 +88,176 @@ def sumo_binary(gui: bool = False) -> str:
     return str(path)
 
 
-@dataclass
 class VehicleArrays:
-    """State of every vehicle in the simulation after a step, one entry per vehicle."""
+    """State of every vehicle in the simulation after a step, one entry per vehicle (ids sorted).
 
-    ids: list[str]
-    x_m: np.ndarray
-    """Front-bumper centre x [m]."""
-    y_m: np.ndarray
-    angle_deg: np.ndarray
-    """SUMO compass angle [deg] (0 = north, 90 = east)."""
-    speed_mps: np.ndarray
-    accel_mps2: np.ndarray
-    lane_id: list[str]
-    lane_pos_m: np.ndarray
-    length_m: np.ndarray
-    width_m: np.ndarray
+    Ids, speeds, lane positions, lanes and the static dimensions are read with the step;
+    accelerations and the geometry (x, y, angle) on first use, for the rows asked for (most
+    steps need accelerations only for monitored vehicles and their leaders, and geometry only
+    while a hazard event is active). Lazy values are read in the same step: `SumoSim` loads
+    everything still missing before it removes a vehicle or steps on.
+    """
+
+    def __init__(
+        self,
+        *,
+        ids: list[str],
+        slot: np.ndarray,
+        speed_mps: np.ndarray,
+        lane_pos_m: np.ndarray,
+        lane_code: np.ndarray,
+        lane_names: np.ndarray,
+        lane_internal: np.ndarray,
+        length_m: np.ndarray,
+        width_m: np.ndarray,
+        reader: _LazyReader | None = None,
+        accel_mps2: np.ndarray | None = None,
+        xy_m: np.ndarray | None = None,
+        angle_deg: np.ndarray | None = None,
+    ) -> None:
+        self.ids = ids
+        self.slot = slot
+        """Each vehicle's `SumoSim.slot` (for callers' static per-vehicle arrays)."""
+        self.speed_mps = speed_mps
+        """Speed [m/s] (>= 0)."""
+        self.lane_pos_m = lane_pos_m
+        """Position of the front bumper along the lane [m]."""
+        self.lane_code = lane_code
+        """Lane of each vehicle as an index into ``lane_names`` (same code, same lane)."""
+        self._lane_names = lane_names
+        self._lane_internal = lane_internal
+        self.length_m = length_m
+        self.width_m = width_m
+        self._reader = reader
+        n = len(ids)
+        self._accel = np.zeros(n) if accel_mps2 is None else accel_mps2
+        self._accel_known = np.full(n, accel_mps2 is not None)
+        self._xy = xy_m
+        self._angle = angle_deg
+        self._lane_id: list[str] | None = None
 
     @property
     def n(self) -> int:
         return len(self.ids)
 
+    # ------------------------------------------------------------------ lanes
+    @property
+    def lane_id(self) -> list[str]:
+        """SUMO lane id of every vehicle (``""`` when it is on no lane)."""
+        if self._lane_id is None:
+            self._lane_id = self._lane_names[self.lane_code].tolist()
+        return self._lane_id
+
+    def lane_of(self, i: int) -> str:
+        """SUMO lane id of the vehicle in row ``i``."""
+        return str(self._lane_names[self.lane_code[i]])
+
+    @property
+    def internal(self) -> np.ndarray:
+        """Whether each vehicle is on a junction-internal lane (id starting with ':')."""
+        return np.asarray(self._lane_internal[self.lane_code], dtype=np.bool_)
+
+    # ------------------------------------------------------------------ acceleration
+    def accel_at(self, rows: np.ndarray) -> np.ndarray:
+        """Acceleration [m/s^2] of the vehicles in ``rows`` (0 where SUMO has none yet)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        missing = rows[~self._accel_known[rows]]
+        if missing.size:
+            missing = np.unique(missing)
+            self._accel[missing] = self._reader_now().accel([self.ids[i] for i in missing.tolist()])
+            self._accel_known[missing] = True
+        return self._accel[rows]
+
+    @property
+    def accel_mps2(self) -> np.ndarray:
+        """Acceleration [m/s^2] of every vehicle (0 where SUMO has none yet)."""
+        if not self._accel_known.all():
+            self.accel_at(np.flatnonzero(~self._accel_known))
+        return self._accel
+
+    # ------------------------------------------------------------------ geometry
+    def _reader_now(self) -> _LazyReader:
+        if self._reader is None:
+            raise RuntimeError("these vehicle arrays are from an earlier step; read them again")
+        return self._reader
+
+    def _geometry(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._xy is None or self._angle is None:
+            self._xy, self._angle = self._reader_now().geometry(self.ids)
+        return self._xy, self._angle
+
+    @property
+    def geometry_loaded(self) -> bool:
+        return self._xy is not None
+
+    @property
+    def x_m(self) -> np.ndarray:
+        """Front-bumper centre x [m]."""
+        return self._geometry()[0][:, 0]
+
+    @property
+    def y_m(self) -> np.ndarray:
+        """Front-bumper centre y [m]."""
+        return self._geometry()[0][:, 1]
+
+    @property
+    def angle_deg(self) -> np.ndarray:
+        """SUMO compass angle [deg] (0 = north, 90 = east)."""
+        return self._geometry()[1]
+
+    def xy_at(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Front-bumper centres (x, y) [m] of the vehicles in ``rows`` only (all of them when
+        the geometry is loaded already)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        if self._xy is None:
+            xy, _ = self._reader_now().geometry([self.ids[i] for i in rows.tolist()], angles=False)
+            return xy[:, 0], xy[:, 1]
+        return self._xy[rows, 0], self._xy[rows, 1]
+
+    def load_all(self) -> None:
+        """Read every lazy value now (before the simulation changes)."""
+        if self.n:
+            self.accel_mps2  # noqa: B018
+            self._geometry()
+
     def heading(self) -> tuple[np.ndarray, np.ndarray]:
         """Unit heading vectors (hx, hy) from the SUMO angles."""
         a = np.radians(self.angle_deg)
         return np.sin(a), np.cos(a)
+
+
+class _LazyReader:
+    """Per-vehicle libsumo getters over lists of ids, into arrays (C-level map, no Python
+    frame per vehicle: the SWIG functions are called directly)."""
+
+    def __init__(self, ls: Any) -> None:
+        raw = getattr(ls, "_libsumo", None)
+
+        def getter(domain: str, name: str) -> Any:
+            fn = getattr(raw, f"{domain}_{name}", None) if raw is not None else None
+            return fn if fn is not None else getattr(getattr(ls, domain), name)
+
+        self.speed = getter("vehicle", "getSpeed")
+        self.lane_position = getter("vehicle", "getLanePosition")
+        self.lane_id = getter("vehicle", "getLaneID")
+        self.acceleration = getter("vehicle", "getAcceleration")
+        self.position = getter("vehicle", "getPosition")
+        self.angle = getter("vehicle", "getAngle")
+        self.lane_vehicles = getter("lane", "getLastStepVehicleIDs")
+
+    def floats(self, fn: Any, ids: list[str]) -> np.ndarray:
+        return np.fromiter(map(fn, ids), dtype=np.float64, count=len(ids))
+
+    def accel(self, ids: list[str]) -> np.ndarray:
+        a = self.floats(self.acceleration, ids)
+        # SUMO reports -2^30 for values it does not have (e.g. a vehicle's first step).
+        return np.where(a < -1e6, 0.0, a)
+
+    def geometry(self, ids: list[str], *, angles: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        n = len(ids)
+        xy = np.array(list(map(self.position, ids)), dtype=np.float64).reshape(n, 2)
+        ang = self.floats(self.angle, ids) if angles else np.zeros(0)
+        return xy, ang
 
 
 class SumoSim:
@@ -130,14 +278,16 @@ class SumoSim:
         preflight(net_file, route_file)
         ls = _backend(gui or traci)
         c = ls.constants
-        global _VARS
-        _VARS = (
+        # Through TraCI (a socket per call) state is read by variable subscriptions; libsumo
+        # calls are cheap enough to read each variable only for the vehicles that need it.
+        self._subscribed = bool(gui or traci)
+        self._vars = (
+            c.VAR_SPEED,
+            c.VAR_LANEPOSITION,
+            c.VAR_LANE_ID,
+            c.VAR_ACCELERATION,
             c.VAR_POSITION,
             c.VAR_ANGLE,
-            c.VAR_SPEED,
-            c.VAR_ACCELERATION,
-            c.VAR_LANE_ID,
-            c.VAR_LANEPOSITION,
         )
         cmd = [
             sumo_binary(gui),
@@ -176,28 +326,49 @@ class SumoSim:
         except Exception as exc:  # libsumo raises TraCIException / FatalTraCIError
             raise SumoError(f"SUMO did not start: {exc}") from exc
         self._ls = ls
+        self._get = _LazyReader(ls)
         self.step_length_s = step_length_s
         self._lane_counts: dict[str, int] = {}
         self._sumo_pairs: set[tuple[str, str]] = set()
         self.departed: list[str] = []
-        self._dims: dict[str, tuple[float, float]] = {}
         """Vehicles that entered the network in the last step."""
+        # Static per vehicle, read once at departure: a slot per vehicle into these arrays.
+        self._slot: dict[str, int] = {}
+        self._length_m = np.zeros(1024)
+        self._width_m = np.zeros(1024)
+        # Lane table: a code per lane id (the last entry, "", is "on no lane").
+        names = [str(x) for x in ls.lane.getIDList()] if not self._subscribed else []
+        self._lane_names: list[str] = [*names, ""]
+        self._listed = len(names)
+        """Lanes whose vehicle lists `_lane_codes` may read (the table's first entries)."""
+        self._empty = len(names)
+        """Code of "on no lane"."""
+        self._lane_code: dict[str, int] = {n: i for i, n in enumerate(self._lane_names)}
+        self._lane_names_arr = np.array(self._lane_names, dtype=object)
+        self._lane_internal = np.array([n.startswith(":") for n in self._lane_names])
+        self._last: VehicleArrays | None = None
+        self._alive: list[str] = []
+        """Vehicles departed and neither arrived nor removed, sorted (what subscriptions would
+        report: a vehicle SUMO has taken off its lanes, e.g. after a failed moveToXY, is still
+        there with SUMO's invalid values, unlike in getIDList)."""
         self.sumo_collisions: list[dict[str, Any]] = []
         self.closed = False
 
     # ----------------------------------------------------------------------- stepping
     def step(self) -> None:
-        """Advance one step; subscribe new vehicles; collect SUMO's own collision reports."""
+        """Advance one step; note new vehicles; collect SUMO's own collision reports."""
         ls = self._ls
+        self._expire()
         try:
             ls.simulationStep()
         except Exception as exc:
             raise SumoError(f"SUMO failed during the run: {exc}") from exc
         self.departed = list(ls.simulation.getDepartedIDList())
-        for vid in self.departed:
-            ls.vehicle.subscribe(vid, _VARS)
-            # Static per vehicle: read once, not subscribed every step.
-            self._dims[vid] = (ls.vehicle.getLength(vid), ls.vehicle.getWidth(vid))
+        if self.departed:
+            self._register(self.departed)
+        if not self._subscribed:
+            for vid in ls.simulation.getArrivedIDList():
+                self._forget(vid)
         for col in ls.simulation.getCollisions():
             pair = (col.collider, col.victim)
             if pair not in self._sumo_pairs and pair[::-1] not in self._sumo_pairs:
@@ -211,6 +382,40 @@ class SumoSim:
                     }
                 )
 
+    def _register(self, vids: list[str]) -> None:
+        """Slots and static dimensions of newly departed vehicles (read once, not per step)."""
+        ls = self._ls
+        first = len(self._slot)
+        need = first + len(vids)
+        if need > self._length_m.size:
+            size = max(need, 2 * self._length_m.size)
+            self._length_m = np.resize(self._length_m, size)
+            self._width_m = np.resize(self._width_m, size)
+        for k, vid in enumerate(vids):
+            if self._subscribed:
+                ls.vehicle.subscribe(vid, self._vars)
+            else:
+                bisect.insort(self._alive, vid)
+            slot = self._slot.setdefault(vid, first + k)
+            self._length_m[slot] = ls.vehicle.getLength(vid)
+            self._width_m[slot] = ls.vehicle.getWidth(vid)
+
+    def _forget(self, vid: str) -> None:
+        i = bisect.bisect_left(self._alive, vid)
+        if i < len(self._alive) and self._alive[i] == vid:
+            del self._alive[i]
+
+    def _expire(self) -> None:
+        """The last arrays' lazy values can no longer be read once the simulation moves on."""
+        if self._last is not None:
+            self._last._reader = None
+            self._last = None
+
+    def slot(self, vid: str) -> int:
+        """A vehicle's slot: a small integer, fixed from its departure on (index for static
+        per-vehicle arrays kept by callers)."""
+        return self._slot[vid]
+
     @property
     def time_s(self) -> float:
         return float(self._ls.simulation.getTime())
@@ -220,27 +425,81 @@ class SumoSim:
         return int(self._ls.simulation.getMinExpectedNumber())
 
     def read(self) -> VehicleArrays:
-        """State of all vehicles as arrays (one comprehension per variable)."""
+        """State of all vehicles as arrays (ids sorted); see `VehicleArrays` for what is lazy."""
+        if self._subscribed:
+            arr = self._read_subscribed()
+        else:
+            g = self._get
+            ids = list(self._alive)
+            n = len(ids)
+            slots = np.fromiter(map(self._slot.__getitem__, ids), dtype=np.int64, count=n)
+            arr = VehicleArrays(
+                ids=ids,
+                slot=slots,
+                speed_mps=np.maximum(g.floats(g.speed, ids), 0.0),
+                lane_pos_m=g.floats(g.lane_position, ids),
+                lane_code=self._lane_codes(ids),
+                lane_names=self._lane_names_arr,
+                lane_internal=self._lane_internal,
+                length_m=self._length_m[slots],
+                width_m=self._width_m[slots],
+                reader=g,
+            )
+        self._last = arr
+        return arr
+
+    def _lane_codes(self, ids: list[str]) -> np.ndarray:
+        """Lane code of every vehicle: from the lanes' vehicle lists when there are fewer lanes
+        than vehicles, else from each vehicle's lane id (both give the same codes)."""
+        g, n = self._get, len(ids)
+        empty = self._empty
+        if 2 * self._listed < n:
+            code = np.full(n, empty, dtype=np.int64)
+            row = dict(zip(ids, range(n), strict=True))
+            for k in range(self._listed):
+                on = g.lane_vehicles(self._lane_names[k])
+                if on:
+                    code[list(map(row.__getitem__, on))] = k
+            off = np.flatnonzero(code == empty)
+            if off.size:  # on no lane, or on a lane the table does not know yet
+                code[off] = list(map(self._code, map(g.lane_id, [ids[i] for i in off])))
+            return code
+        return np.fromiter(map(self._code, map(g.lane_id, ids)), dtype=np.int64, count=n)
+
+    def _code(self, lane_id: str) -> int:
+        c = self._lane_code.get(lane_id)
+        if c is None:
+            c = self._lane_code[lane_id] = len(self._lane_names)
+            self._lane_names.append(lane_id)
+            self._lane_names_arr = np.array(self._lane_names, dtype=object)
+            self._lane_internal = np.array([n.startswith(":") for n in self._lane_names])
+        return c
+
+    def _read_subscribed(self) -> VehicleArrays:
         c = self._ls.constants
         res = self._ls.vehicle.getAllSubscriptionResults()
         ids = list(res.keys())
         vals = list(res.values())
+        n = len(ids)
+        slots = np.fromiter(map(self._slot.__getitem__, ids), dtype=np.int64, count=n)
         pos = np.array([v[c.VAR_POSITION] for v in vals], dtype=np.float64).reshape(-1, 2)
-        dims = np.array([self._dims[vid] for vid in ids], dtype=np.float64).reshape(-1, 2)
-        # SUMO reports -2^30 for values it does not have (e.g. a vehicle's first step).
         speed = np.array([v[c.VAR_SPEED] for v in vals], dtype=np.float64)
         accel = np.array([v[c.VAR_ACCELERATION] for v in vals], dtype=np.float64)
+        lane = np.fromiter((self._code(v[c.VAR_LANE_ID]) for v in vals), np.int64, count=n)
         return VehicleArrays(
             ids=ids,
-            x_m=pos[:, 0].copy(),
-            y_m=pos[:, 1].copy(),
-            angle_deg=np.array([v[c.VAR_ANGLE] for v in vals], dtype=np.float64),
+            slot=slots,
             speed_mps=np.maximum(speed, 0.0),
-            accel_mps2=np.where(accel < -1e6, 0.0, accel),
-            lane_id=[v[c.VAR_LANE_ID] for v in vals],
             lane_pos_m=np.array([v[c.VAR_LANEPOSITION] for v in vals], dtype=np.float64),
-            length_m=dims[:, 0].copy(),
-            width_m=dims[:, 1].copy(),
+            lane_code=lane,
+            lane_names=self._lane_names_arr,
+            lane_internal=self._lane_internal,
+            length_m=self._length_m[slots],
+            width_m=self._width_m[slots],
+            # SUMO reports -2^30 for values it does not have (e.g. a vehicle's first step).
+            accel_mps2=np.where(accel < -1e6, 0.0, accel),
+            xy_m=pos,
+            angle_deg=np.array([v[c.VAR_ANGLE] for v in vals], dtype=np.float64),
         )
 
     # ----------------------------------------------------------------------- static data
@@ -333,8 +592,12 @@ class SumoSim:
 
     def remove(self, vid: str) -> None:
         """Take a vehicle off the road (after a collision has been recorded)."""
+        if self._last is not None:
+            self._last.load_all()  # what this step's arrays have not read yet, while it is there
         try:
-            self._ls.vehicle.unsubscribe(vid)
+            self._forget(vid)
+            if self._subscribed:
+                self._ls.vehicle.unsubscribe(vid)
             self._ls.vehicle.remove(vid, self._ls.constants.REMOVE_VAPORIZED)
         except Exception:
             pass

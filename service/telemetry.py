@@ -613,19 +613,52 @@ class RunTelemetry:
         except Exception:
             return False
 
-    def step(self, t_s: float, step_index: int, v: Mapping[str, Any]) -> None:
+    def needs_threat(self, step_index: int) -> bool:
+        """Whether the policy looks at the threat indices of every vehicle at ``step_index``
+        (a k-th step, or everything): on other steps only vehicles in an intervention are
+        published and the caller need not compute the others' indices."""
+        return not self._closed and self.policy.periodic(step_index)
+
+    def select(
+        self,
+        step_index: int,
+        equipped: np.ndarray,
+        odca: np.ndarray,
+        ttc: np.ndarray,
+        intervening: np.ndarray,
+    ) -> np.ndarray:
+        """Indices of the vehicles the policy publishes at ``step_index`` (see
+        `PublishPolicy.select`): a caller may build ``v`` for those rows only and pass
+        ``selected=True`` to `step`."""
+        return np.flatnonzero(self.policy.select(step_index, equipped, odca, ttc, intervening))
+
+    def step(
+        self,
+        t_s: float,
+        step_index: int,
+        v: Mapping[str, Any],
+        *,
+        n_vehicles: int | None = None,
+        selected: bool = False,
+    ) -> None:
         """Apply the policy and publish this step's batch and per-vehicle samples; update the
-        latest-sample map. ``v`` holds one entry per vehicle (see the module docstring)."""
+        latest-sample map. ``v`` holds one entry per vehicle (see the module docstring); with
+        ``selected=True`` it holds the rows `select` chose, all published, and ``n_vehicles``
+        is the step's number of vehicles (the batch's ``n_vehicles``)."""
         if self._closed:
             return
         self._last_t_s = float(t_s)
         n = len(v["vehicle"])
-        equipped = np.asarray(v["equipped"], dtype=np.bool_)
         intervening = v.get("intervening")
         if intervening is None:
             intervening = np.zeros(n, dtype=np.bool_)
-        sel = self.policy.select(step_index, equipped, v["odca"], v["ttc_s"], intervening)
-        idx = np.flatnonzero(sel)
+        if selected:
+            idx = np.arange(n)
+            n = n if n_vehicles is None else int(n_vehicles)
+        else:
+            equipped = np.asarray(v["equipped"], dtype=np.bool_)
+            sel = self.policy.select(step_index, equipped, v["odca"], v["ttc_s"], intervening)
+            idx = np.flatnonzero(sel)
         if idx.size == 0 and not self.policy.periodic(step_index):
             return
         t_tok = _ENC(round(float(t_s), 6)) if math.isfinite(t_s) else "null"
@@ -759,10 +792,33 @@ class NullTelemetry:
         """Never."""
         return False
 
+    def needs_threat(self, step_index: int) -> bool:
+        """Never."""
+        return False
+
+    def select(
+        self,
+        step_index: int,
+        equipped: np.ndarray,
+        odca: np.ndarray,
+        ttc: np.ndarray,
+        intervening: np.ndarray,
+    ) -> np.ndarray:
+        """Nothing."""
+        return np.zeros(0, dtype=np.int64)
+
     def matched(self) -> bool:
         return False
 
-    def step(self, t_s: float, step_index: int, v: Mapping[str, Any]) -> None:
+    def step(
+        self,
+        t_s: float,
+        step_index: int,
+        v: Mapping[str, Any],
+        *,
+        n_vehicles: int | None = None,
+        selected: bool = False,
+    ) -> None:
         """Nothing."""
 
     def event(self, kind: str, payload: Mapping[str, Any]) -> None:

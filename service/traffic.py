@@ -58,7 +58,8 @@ from assist.guidance import (
     guidance_active,
     guidance_torque,
 )
-from assist.threat import ThreatParams, compute_threat
+from assist.kinematics import contact_time
+from assist.threat import ThreatParams, compute_threat, dca, ttc
 from assist.vehicle import (
     BicycleState,
     VehicleParams,
@@ -79,6 +80,10 @@ ADJACENT_BEHIND_M = 10.0
 """How far behind the ego's rear a vehicle in the target lane still blocks that side [m]."""
 STOPPED_MPS = 0.1
 """Speed below which a vehicle counts as stopped [m/s]."""
+MONITOR_BATCH_ROWS = 2048
+"""Monitoring (ODCA and TTC of every equipped vehicle) is computed over several steps at once,
+up to this many (ego, leader) rows: numpy's per-call cost dominates at a few hundred rows, and
+the run's statistics (a maximum and a histogram) do not depend on the grouping."""
 TRAFFIC_LATERAL_MARGIN_M = 0.3
 """LACA clearance beyond w/2 in traffic runs [m]. The report's formula (margin 0) brings the
 front-end centres exactly w/2 apart as the ego's front passes the leader's rear: a graze, and
@@ -190,14 +195,30 @@ class _Event:
     collisions: int = 0
 
 
+class _Monitored:
+    """This step's monitored pairs: rows ``sel`` of the step's arrays and their leaders
+    ``ld``, the inputs of the indices and ODCA / TTC (the rest is computed for published rows
+    only)."""
+
+    def __init__(self, sel: np.ndarray, ld: np.ndarray, inputs: tuple[np.ndarray, ...]) -> None:
+        self.sel, self.ld, self.inputs = sel, ld, inputs
+        self.odca: np.ndarray | None = None
+        self.ttc: np.ndarray | None = None
+
+
 class TrafficRun:
-    """One run; call `run()` once. ``telemetry`` (service.telemetry.RunTelemetry or None)
-    receives per-step vehicle samples and run events."""
+    """One run; call `run()` once. ``telemetry`` (service.telemetry.RunTelemetry or
+    NullTelemetry, or None) receives per-step vehicle samples and run events; the run calls its
+    ``wants_step`` once per step, ``needs_threat`` and ``select`` on the steps it publishes."""
 
     def __init__(self, cfg: RunConfig, telemetry: Any = None) -> None:
         self.cfg = cfg
         self.tel = telemetry
-        self._mon: tuple[np.ndarray, Any, np.ndarray, np.ndarray] | None = None
+        self._mon: _Monitored | None = None
+        self._pending: list[tuple[np.ndarray, ...]] = []
+        self._pending_rows = 0
+        self._eq_slot = np.zeros(1024, dtype=np.bool_)
+        """Equipped flag by the adapter's vehicle slot (per-step lookups without a dict)."""
         self._last_ctl: dict[str, Any] | None = None
         s = cfg.scenario
         self.dt = s.step_length_s
@@ -286,6 +307,7 @@ class TrafficRun:
                 self.step_count += 1
                 if s.pair_study is not None and not self.events_active():
                     break
+            self._flush_monitor()
             self._end_all_events()
             # Consume pending moveToXY commands: libsumo keeps them across simulations.
             sim.step()
@@ -327,6 +349,16 @@ class TrafficRun:
         if new:
             draws = self.rng_equip.random(len(new)) < self.cfg.penetration_rate
             self.equipped.update(zip(new, draws.tolist(), strict=True))
+            slots = np.array([self.sim.slot(v) for v in new], dtype=np.int64)
+            if slots.max() >= self._eq_slot.size:
+                grown = np.zeros(max(2 * self._eq_slot.size, int(slots.max()) + 1), np.bool_)
+                grown[: self._eq_slot.size] = self._eq_slot
+                self._eq_slot = grown
+            self._eq_slot[slots] = draws
+
+    def _equipped_rows(self, arr: VehicleArrays) -> np.ndarray:
+        """Equipped flag of every vehicle of the step's arrays."""
+        return self._eq_slot[arr.slot]
 
     @staticmethod
     def _lane_leaders(arr: VehicleArrays) -> tuple[np.ndarray, np.ndarray]:
@@ -334,7 +366,7 @@ class TrafficRun:
         n = arr.n
         if n == 0:
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
-        _, code = np.unique(np.asarray(arr.lane_id, dtype=object), return_inverse=True)
+        code = arr.lane_code
         order = np.lexsort((arr.lane_pos_m, code))
         leader = np.full(n, -1, dtype=np.int64)
         same = code[order[1:]] == code[order[:-1]]
@@ -342,53 +374,91 @@ class TrafficRun:
         return order, leader
 
     def _monitor(self, arr: VehicleArrays, leader: np.ndarray) -> None:
-        """Threat indices of every equipped vehicle against its lane leader (statistics)."""
+        """Threat indices of every equipped vehicle against its lane leader (statistics).
+
+        The pairs are queued and ODCA / TTC computed for several steps at once (see
+        `MONITOR_BATCH_ROWS`); a step that publishes telemetry computes its own at once."""
         if arr.n == 0 or self.cfg.penetration_rate == 0.0:
             return
-        eq = np.fromiter(map(self.equipped.__getitem__, arr.ids), dtype=np.bool_, count=arr.n)
-        sel = np.flatnonzero(eq & (leader >= 0))
+        sel = np.flatnonzero(self._equipped_rows(arr) & (leader >= 0))
         if sel.size == 0:
             return
         ld = leader[sel]
         gap = arr.lane_pos_m[ld] - arr.length_m[ld] - arr.lane_pos_m[sel]
-        idx = compute_threat(
-            -gap,
-            0.0,  # SUMO-driven vehicles keep their lane centre
-            arr.speed_mps[sel],
-            arr.speed_mps[ld],
-            arr.accel_mps2[sel],
-            arr.accel_mps2[ld],
-            0.0,
-            0.0,
-            0.0,
-            arr.width_m[sel],
-            arr.width_m[ld],
-            self.cfg.threat,
+        acc = arr.accel_at(np.concatenate([sel, ld]))
+        k = sel.size
+        inputs = (gap, arr.speed_mps[sel], arr.speed_mps[ld], acc[:k], acc[k:])
+        self._pending.append(inputs)
+        self._pending_rows += k
+        tel = self.tel
+        if tel is not None and tel.needs_threat(self.step_count):
+            mon = self._mon = _Monitored(sel, ld, inputs)
+            odca, ttc_s = self._flush_monitor()
+            mon.odca, mon.ttc = odca[-k:], ttc_s[-k:]
+        elif self._pending_rows >= MONITOR_BATCH_ROWS:
+            self._flush_monitor()
+
+    def _flush_monitor(self) -> tuple[np.ndarray, np.ndarray]:
+        """ODCA and TTC of the queued pairs, folded into the run's statistics.
+
+        The same operations as `compute_threat` on the same rows (its contact time, its DCA
+        and TTC), so the values are the ones it would give, without the indices the
+        statistics do not use."""
+        if not self._pending:
+            return np.zeros(0), np.zeros(0)
+        parts = self._pending
+        if len(parts) == 1:
+            gap, vf, vp, af, ap = parts[0]
+        else:
+            gap, vf, vp, af, ap = (np.concatenate(c) for c in zip(*parts, strict=True))
+        self._pending = []
+        self._pending_rows = 0
+        p = self.cfg.threat
+        xr = -gap
+        t_c = contact_time(-xr, vf, af, vp, ap)
+        odca = dca(
+            xr, vf, vp, af, ap, delay_s=p.delay_brake_s, cap_mps2=p.cap_mps2, contact_time_s=t_c
         )
-        if self.tel is not None:
-            self._mon = (sel, idx, gap, ld)
+        ttc_s = ttc(xr, vf, vp)
         ok = gap > 0.0
         if ok.any():
-            self.stats["odca_max_mps2"] = max(
-                self.stats["odca_max_mps2"], float(idx.odca[ok].max())
-            )
-            ttc = idx.ttc[ok]
-            bins = np.minimum((np.minimum(ttc, 1e3) / 0.05).astype(np.int64), 200)
+            self.stats["odca_max_mps2"] = max(self.stats["odca_max_mps2"], float(odca[ok].max()))
+            bins = np.minimum((np.minimum(ttc_s[ok], 1e3) / 0.05).astype(np.int64), 200)
             self.ttc_hist += np.bincount(bins, minlength=201)
+        return odca, ttc_s
 
     def _publish(self, arr: VehicleArrays, t: float, index: dict[str, int] | None) -> None:
-        """One telemetry sample per vehicle: SUMO state, monitoring indices, event control."""
+        """Telemetry of the vehicles the policy selects: SUMO state, monitoring indices (all
+        of them computed here, for the selected rows only), event control."""
         n = arr.n
-        nan = np.full(n, np.nan)
+        tel = self.tel
+        equipped = self._equipped_rows(arr)
+        odca = np.full(n, np.nan)
+        ttc_all = np.full(n, np.nan)
+        mon = self._mon
+        if mon is not None and mon.odca is not None and mon.ttc is not None:
+            odca[mon.sel] = mon.odca
+            ttc_all[mon.sel] = mon.ttc
+        c = self._last_ctl
+        ctl_rows: list[int] = []
+        intervening = np.zeros(n, np.bool_)
+        if c is not None and index is not None:
+            ctl_rows = [index.get(vid, -1) for vid in c["vid"]]
+            intervening[[i for i in ctl_rows if i >= 0]] = True
+        rows = tel.select(self.step_count, equipped, odca, ttc_all, intervening)
+        m = rows.size
+        nan = np.full(m, np.nan)
+        x, y = arr.xy_at(rows)
+        accel = arr.accel_at(rows)
         v: dict[str, Any] = {
-            "vehicle": arr.ids,
-            "lane": arr.lane_id,
-            "x_m": arr.x_m,
-            "y_m": arr.y_m,
-            "speed_mps": arr.speed_mps,
-            "accel_mps2": arr.accel_mps2,
-            "equipped": np.fromiter(map(self.equipped.__getitem__, arr.ids), np.bool_, count=n),
-            "leader": [None] * n,
+            "vehicle": [arr.ids[i] for i in rows.tolist()],
+            "lane": [arr.lane_of(i) for i in rows.tolist()],
+            "x_m": x,
+            "y_m": y,
+            "speed_mps": arr.speed_mps[rows],
+            "accel_mps2": accel,
+            "equipped": equipped[rows],
+            "leader": [None] * m,
             "gap_m": nan.copy(),
             "ttc_s": nan.copy(),
             "dca": nan.copy(),
@@ -396,34 +466,44 @@ class TrafficRun:
             "pdca": nan.copy(),
             "laca_right": nan.copy(),
             "laca_left": nan.copy(),
-            "utilisation": np.abs(arr.accel_mps2) / (self.cfg.mu * G_MPS2),
-            "guidance_torque_nm": np.zeros(n),
-            "cooperation_state": np.zeros(n, np.int8),
-            "mode": ["manual"] * n,
-            "intervening": np.zeros(n, np.bool_),
+            "utilisation": np.abs(accel) / (self.cfg.mu * G_MPS2),
+            "guidance_torque_nm": np.zeros(m),
+            "cooperation_state": np.zeros(m, np.int8),
+            "mode": ["manual"] * m,
+            "intervening": intervening[rows],
         }
-        if self._mon is not None:
-            sel, idx, gap, ld = self._mon
-            for name in ("dca", "odca", "pdca", "laca_right", "laca_left", "ttc"):
-                v["ttc_s" if name == "ttc" else name][sel] = getattr(idx, name)
-            v["gap_m"][sel] = gap
-            leaders = np.full(n, None, dtype=object)
-            leaders[sel] = np.asarray(arr.ids, dtype=object)[ld]
-            v["leader"] = leaders.tolist()
-        c = self._last_ctl
-        if c is not None and index is not None:
-            rows = [index.get(vid, -1) for vid in c["vid"]]
-            for k, i in enumerate(rows):
-                if i < 0:
+        if mon is not None and m:
+            at = np.full(n, -1, dtype=np.int64)
+            at[mon.sel] = np.arange(mon.sel.size)
+            pos = at[rows]
+            out = np.flatnonzero(pos >= 0)  # published rows that are monitored
+            if out.size:
+                j = pos[out]
+                gap, vf, vp, af, ap = (a[j] for a in mon.inputs)
+                idx = compute_threat(
+                    -gap, 0.0, vf, vp, af, ap, 0.0, 0.0, 0.0,
+                    arr.width_m[mon.sel[j]], arr.width_m[mon.ld[j]], self.cfg.threat,
+                )  # fmt: skip
+                for name in ("dca", "odca", "pdca", "laca_right", "laca_left", "ttc"):
+                    v["ttc_s" if name == "ttc" else name][out] = getattr(idx, name)
+                v["gap_m"][out] = gap
+                leaders = v["leader"]
+                for r, lj in zip(out.tolist(), mon.ld[j].tolist(), strict=True):
+                    leaders[r] = arr.ids[lj]
+        if c is not None and ctl_rows:
+            where = np.full(n, -1, dtype=np.int64)
+            where[rows] = np.arange(m)
+            for k, i in enumerate(ctl_rows):
+                if i < 0 or where[i] < 0:
                     continue
+                r = int(where[i])
                 for name in ("dca", "odca", "pdca", "laca_right", "laca_left", "ttc_s",
                              "gap_m", "utilisation", "guidance_torque_nm"):  # fmt: skip
-                    v[name][i] = c[name][k]
-                v["cooperation_state"][i] = c["cooperation_state"][k]
-                v["mode"][i] = c["mode"][k]
-                v["intervening"][i] = True
-                v["leader"][i] = c["leader"][k]
-        self.tel.step(t, self.step_count, v)
+                    v[name][r] = c[name][k]
+                v["cooperation_state"][r] = c["cooperation_state"][k]
+                v["mode"][r] = c["mode"][k]
+                v["leader"][r] = c["leader"][k]
+        tel.step(t, self.step_count, v, n_vehicles=n, selected=True)
 
     def _event(self, kind: str, payload: dict[str, Any]) -> None:
         if self.tel is not None:
@@ -451,7 +531,7 @@ class TrafficRun:
         follower[leader[has]] = np.flatnonzero(has)
         ctl = self._ctl_set()
         controlled = np.fromiter(map(ctl.__contains__, arr.ids), np.bool_, count=n)
-        internal = np.fromiter((ln.startswith(":") for ln in arr.lane_id), np.bool_, count=n)
+        internal = arr.internal
         f_ok = follower >= 0
         gap = np.full(n, np.inf)
         fi = follower[f_ok]
@@ -563,7 +643,7 @@ class TrafficRun:
             "duration": np.full(k, duration),
             "lat_amp": np.full(k, lat_amp * lat_phase_sign),
             "lat_period": np.full(k, lat_period),
-            "lane_w": np.array([self.sim.lane_width(arr.lane_id[i]) for i in members]),
+            "lane_w": np.array([self.sim.lane_width(arr.lane_of(i)) for i in members]),
             "b_x_cg_m": s_front - dcg * np.cos(psi),
             "b_y_cg_m": d_front - dcg * np.sin(psi),
             "b_psi_rad": psi,
@@ -710,7 +790,7 @@ class TrafficRun:
         vf_model = st.vx_mps * np.cos(st.psi_rad)
         vp = np.where(lead_ctl >= 0, vf_model[lc], fr["v_long"][np.arange(k), li])
         vpy = np.where(lead_ctl >= 0, vlat[np.maximum(lead_ctl, 0)], fr["v_lat"][np.arange(k), li])
-        ap = np.where(lead_ctl >= 0, st.ax_mps2[np.maximum(lead_ctl, 0)], arr.accel_mps2[li])
+        ap = np.where(lead_ctl >= 0, st.ax_mps2[np.maximum(lead_ctl, 0)], arr.accel_at(li))
         ay_front = (vlat - c["vy_prev"]) / dt
         apy = np.where(lead_ctl >= 0, ay_front[np.maximum(lead_ctl, 0)], 0.0)
         vf = st.vx_mps * np.cos(st.psi_rad)
@@ -914,7 +994,7 @@ class TrafficRun:
         obstacle's rear.
         """
         k = len(c)
-        where = [self.sim.edge_and_lane(arr.ids[j], arr.lane_id[j]) for j in me]
+        where = [self.sim.edge_and_lane(arr.ids[j], arr.lane_of(j)) for j in me]
         lane_idx = np.array([lane for _, lane in where])
         n_lanes = np.array([self.sim.lane_count(edge) for edge, _ in where])
         ahead = np.where(has_leader, np.minimum(gap, 200.0), 50.0)
@@ -950,7 +1030,7 @@ class TrafficRun:
         failed: list[int] = []
         for i, vid in enumerate(c.vid):
             j = me[i]
-            edge, lane_now = self.sim.edge_and_lane(vid, arr.lane_id[j])
+            edge, lane_now = self.sim.edge_and_lane(vid, arr.lane_of(int(j)))
             n = self.sim.lane_count(edge)
             lane = int(np.clip(lane_now + shift[i], 0, n - 1))
             ok = self.sim.place(
@@ -997,7 +1077,7 @@ class TrafficRun:
             return
         ctl_pos = {v: i for i, v in enumerate(c.vid)}
         seen: set[frozenset[str]] = set()
-        gone: set[str] = set()
+        gone: dict[str, None] = {}  # insertion-ordered: rows in collision order, every process
         for i, j in zip(ki[hit], nj[hit], strict=True):
             va, vb = c.vid[int(i)], arr.ids[int(j)]
             pair = frozenset((va, vb))
@@ -1042,7 +1122,7 @@ class TrafficRun:
                 if p is not None:
                     c["m_collision"][p] = True
                     c["m_ctype"][p] = ctype
-                gone.add(v)
+                gone[v] = None
         keep = np.ones(len(c), dtype=np.bool_)
         for v in gone:
             p = ctl_pos.get(v)
