@@ -4,6 +4,7 @@ tests): retries, failure reasons, completion, cancellation."""
 from __future__ import annotations
 
 import threading
+import time
 from concurrent.futures import Future
 from typing import Any
 
@@ -96,3 +97,32 @@ def test_cancelling_stops_running_runs_and_queues_nothing_more(tmp_path):
     assert len(ex.cancelled) == 2  # both running runs were told to stop
     assert len(ex.calls) == 2  # nothing else was started
     assert record["counts"]["done"] == 0 and record["status"] == "cancelled"
+
+
+def test_a_graceful_stop_stores_what_finishes_in_time_and_requeues_the_rest(tmp_path):
+    ex = FakeExecutor(hold=True)
+    store = Store(tmp_path)
+    ended: list[str] = []
+    runner = CampaignRunner(
+        store=store, executor=ex, poll_s=0.01, on_run_end=lambda outcome, s: ended.append(outcome)
+    )
+    cid = submit_campaign(store, parse_campaign(SPEC))
+    runner.start()
+    deadline = time.monotonic() + 10
+    while len(ex.pending) < 2:
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    # One run finishes during the grace, the other is still running when it ends.
+    threading.Timer(0.1, ex.pending[0].set_result,
+                    [{"summary": {"hazards": 1}, "events": [{"x": 1}]}]).start()  # fmt: skip
+    requeued = runner.stop(grace_s=0.5)
+    assert len(requeued) == 1
+    for fut in ex.pending[1:]:  # the executor's shutdown kills the process: it fails
+        fut.set_exception(RuntimeError("the worker process died (signal 9)"))
+    runs, _ = store.list_runs(cid)
+    by_id = {r["id"]: r for r in runs}
+    assert by_id[requeued[0]]["status"] == "queued" and by_id[requeued[0]]["attempts"] == 0
+    assert "shut down" in by_id[requeued[0]]["error"]
+    assert sum(r["status"] == "done" for r in runs) == 1
+    assert sum(r["status"] == "queued" for r in runs) == 3  # nothing failed, nothing lost
+    assert sorted(ended) == ["done", "interrupted"]
