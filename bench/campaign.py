@@ -1,0 +1,65 @@
+"""A campaign of runs with 1 and with 2 local workers: throughput and parallel efficiency.
+
+Each measurement is a real `fleetsafe campaign run SPEC.toml --workers N` (its own data folder,
+one child process per run, the default telemetry on a free loopback port)."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+from bench.common import figure, free_port, timed_run
+from bench.reference import MU, Reference
+
+
+def _spec(ref: Reference, runs: int, path: Path) -> Path:
+    s = ref.scenario
+    path.write_text(
+        "\n".join(
+            [
+                'name = "bench"',
+                f'scenario = "{s.name}"',
+                "penetration_rates = [0.25]",
+                f"mu = [{MU}]",
+                'variants = ["guided"]',
+                f"seeds = {runs}",
+                f"duration_s = {s.duration_s}",
+                f"hazard_rate_per_veh_h = {s.hazard.rate_per_veh_h}",
+                "",
+            ]
+        )
+    )
+    return path
+
+
+def measure_campaign(ref: Reference, tmp: Path, runs: int, repeat: int) -> dict[str, Any]:
+    spec = _spec(ref, runs, tmp / "bench-campaign.toml")
+    times: dict[int, list[float]] = {1: [], 2: []}
+    timeout = 120.0 + runs * (30.0 + 10.0 * ref.duration_s)
+    for rep in range(repeat):
+        for workers in (1, 2):
+            data = tmp / f"campaign-{workers}-{rep}"
+            env = dict(
+                os.environ,
+                FLEETSAFE_ZENOH_CONNECT=f"tcp/127.0.0.1:{free_port()}",
+                FLEETSAFE_DATA_DIR=str(data),
+            )
+            env.pop("FLEETSAFE_ZENOH_LISTEN", None)
+            cmd = [sys.executable, "-m", "service.cli", "campaign", "run", str(spec),
+                   "--workers", str(workers), "--data", str(data), "--out", str(data / "out"),
+                   "--json"]  # fmt: skip
+            times[workers].append(timed_run(cmd, env=env, timeout_s=timeout))
+    one, two = figure(times[1]), figure(times[2])
+    thr1 = runs / one["median"]
+    thr2 = runs / two["median"]
+    return {
+        "runs": runs,
+        "workers_1_s": one,
+        "workers_2_s": two,
+        "throughput_1_runs_per_min": 60.0 * thr1,
+        "throughput_2_runs_per_min": 60.0 * thr2,
+        "speedup_2_over_1": thr2 / thr1,
+        "parallel_efficiency": thr2 / (2.0 * thr1),
+    }

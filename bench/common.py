@@ -1,0 +1,76 @@
+"""Shared helpers: medians, free ports, the machine description, timing of subprocesses."""
+
+from __future__ import annotations
+
+import os
+import platform
+import socket
+import statistics
+import subprocess
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def median(values: Sequence[float]) -> float:
+    return float(statistics.median(values)) if values else float("nan")
+
+
+def figure(samples: Sequence[float], **extra: Any) -> dict[str, Any]:
+    """A timed figure: the median of the samples, the samples themselves, and extras."""
+    return {"median": median(samples), "samples": [round(float(s), 4) for s in samples], **extra}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def timed_run(cmd: list[str], *, env: dict[str, str] | None = None, timeout_s: float) -> float:
+    """Wall time [s] of a subprocess that must succeed."""
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout_s)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        tail = (proc.stderr or proc.stdout)[-2000:]
+        raise RuntimeError(f"{cmd[0]} failed with exit code {proc.returncode}: {tail}")
+    return wall
+
+
+def machine() -> dict[str, Any]:
+    """CPU model, core count, load average and software versions of this machine."""
+    model = platform.processor() or "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import numpy
+    import sumo
+
+    try:
+        load = list(os.getloadavg())
+    except OSError:
+        load = []
+    return {
+        "cpu_model": model,
+        "cores": os.cpu_count(),
+        "load_average_at_start": [round(x, 2) for x in load],
+        "python": platform.python_version(),
+        "numpy": numpy.__version__,
+        "sumo": getattr(sumo, "__version__", "unknown"),
+        "platform": platform.platform(),
+    }
+
+
+def load_average() -> list[float]:
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        return []

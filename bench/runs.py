@@ -1,0 +1,184 @@
+"""fleetsafe runs on the reference scenario: penetration x telemetry, one subscriber each time.
+
+The runs execute in one child process (`python -m bench.runs`, like a campaign's worker), in
+rounds: every configuration once per round, so that load from elsewhere on the machine spreads
+over all of them. This process owns the Zenoh endpoint (a router on a free loopback port, as
+`fleetsafe run` / `campaign run` do) and holds the one subscriber, which counts what arrives.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+import time
+from typing import Any
+
+from bench.common import ROOT, figure, free_port
+
+PENETRATIONS = (0.0, 0.1, 0.5, 1.0)
+TELEMETRY = ("off", "default", "everything")
+VARIANT = "guided"
+"""The whole assist: monitoring, automatic avoidance and haptic guidance."""
+
+
+class _Counter:
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.threat = 0
+        self.steps = 0
+
+    def __call__(self, sample: Any) -> None:
+        key = str(sample.key_expr)
+        with self.lock:
+            if key.endswith("/threat"):
+                self.threat += 1
+            elif key.endswith("/step"):
+                self.steps += 1
+
+    def take(self) -> tuple[int, int]:
+        with self.lock:
+            out = (self.threat, self.steps)
+            self.threat = self.steps = 0
+        return out
+
+
+def measure_runs(quick: bool, repeat: int) -> list[dict[str, Any]]:
+    """One figure per (penetration, telemetry): run wall time, samples published/received."""
+    from service.telemetry import TelemetrySettings, endpoint_owner
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    hub = endpoint_owner(TelemetrySettings(telemetry="on", zenoh_connect=endpoint))
+    counter = _Counter()
+    session = getattr(hub, "session", None)
+    if session is None:
+        raise RuntimeError(f"could not open the Zenoh endpoint {endpoint}")
+    sub = session.declare_subscriber("fleetsafe/bench/**", counter)
+    configs = [(p, t) for p in PENETRATIONS for t in TELEMETRY]
+    samples: dict[tuple[float, str], list[dict[str, Any]]] = {c: [] for c in configs}
+    job = {"quick": quick, "endpoint": endpoint}
+    child = subprocess.Popen(
+        [sys.executable, "-m", "bench.runs"],
+        cwd=ROOT,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert child.stdin is not None and child.stdout is not None
+    try:
+        child.stdin.write(json.dumps(job) + "\n")
+        for rep in range(repeat):
+            for p, t in configs:
+                counter.take()
+                child.stdin.write(json.dumps({"penetration": p, "telemetry": t, "rep": rep}) + "\n")
+                child.stdin.flush()
+                line = child.stdout.readline()
+                if not line:
+                    raise RuntimeError("the benchmark run process ended early")
+                res = json.loads(line)
+                time.sleep(0.3 if t != "off" else 0.0)  # samples still in flight
+                res["received_samples"], res["received_steps"] = counter.take()
+                samples[(p, t)].append(res)
+        child.stdin.write("{}\n")
+        child.stdin.flush()
+        child.wait(60)
+    finally:
+        if child.poll() is None:
+            child.kill()
+        sub.undeclare()
+        hub.close()
+    out = []
+    for (p, t), rs in samples.items():
+        out.append(
+            figure(
+                [r["wall_s"] for r in rs],
+                penetration=p,
+                telemetry=t,
+                variant=VARIANT,
+                hazards=rs[0]["hazards"],
+                collisions=rs[0]["collisions"],
+                vehicle_steps=rs[0]["vehicle_steps"],
+                published_samples=rs[0]["published_samples"],
+                received_samples=rs[0]["received_samples"],
+                telemetry_step_s=figure([r["telemetry_step_s"] for r in rs])["median"],
+            )
+        )
+    return out
+
+
+def _child() -> None:
+    """The run process: read the job, then one run per request line, one JSON line back."""
+    from bench.reference import MU, SEED, reference
+    from service.telemetry import TelemetrySettings, open_run_telemetry
+    from service.traffic import RunConfig, TrafficRun
+
+    job = json.loads(sys.stdin.readline())
+    ref = reference(job["quick"])
+    for line in sys.stdin:
+        req = json.loads(line)
+        if not req:
+            return
+        p, mode = float(req["penetration"]), str(req["telemetry"])
+        settings = TelemetrySettings(
+            telemetry="off" if mode == "off" else "on",
+            zenoh_connect=job["endpoint"],
+            everything=mode == "everything",
+        )
+        tel = open_run_telemetry(
+            campaign="bench", run=f"p{p:g}-{mode}-{req['rep']}", settings=settings
+        )
+        wait = getattr(tel, "wait_connected", None)
+        if wait is not None and not wait(10.0):
+            raise RuntimeError("the run's telemetry did not connect to the endpoint")
+        timed = _TimedTelemetry(tel)
+        cfg = RunConfig(
+            scenario=ref.scenario, penetration_rate=p, mu=MU, variant=VARIANT, seed=SEED
+        )
+        tr = TrafficRun(cfg, timed)
+        vehicle_steps = 0
+        step = tr._step
+
+        def counted(arr: Any, step: Any = step) -> None:
+            nonlocal vehicle_steps
+            vehicle_steps += arr.n
+            step(arr)
+
+        tr._step = counted  # type: ignore[method-assign]
+        t0 = time.perf_counter()
+        result = tr.run()
+        wall = time.perf_counter() - t0
+        tel.close()
+        print(
+            json.dumps(
+                {
+                    "wall_s": wall,
+                    "hazards": result.summary["hazards"],
+                    "collisions": result.summary["collisions"],
+                    "vehicle_steps": vehicle_steps,
+                    "published_samples": int(getattr(tel, "published_samples", 0)),
+                    "telemetry_step_s": timed.step_s,
+                }
+            ),
+            flush=True,
+        )
+
+
+class _TimedTelemetry:
+    """The run's telemetry, with the time spent in its ``step`` (encoding and publishing)."""
+
+    def __init__(self, tel: Any) -> None:
+        self._tel = tel
+        self.step_s = 0.0
+
+    def step(self, *args: Any, **kwargs: Any) -> None:
+        t0 = time.perf_counter()
+        self._tel.step(*args, **kwargs)
+        self.step_s += time.perf_counter() - t0
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._tel, name)
+
+
+if __name__ == "__main__":
+    _child()

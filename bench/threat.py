@@ -1,0 +1,92 @@
+"""`fleetsafe threat` throughput: read, compute and write of n random (ego, leader) pairs.
+
+python -m bench.threat --rows 1000000
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from assist.threat import ThreatParams
+from bench.common import figure
+from service.threat_io import compute_pairs, read_pairs, write_atomic_csv
+
+
+def random_pairs(n: int, seed: int = 0) -> pd.DataFrame:
+    """n plausible (ego, leader) states in SPEC.md conventions."""
+    rng = np.random.default_rng(seed)
+    return pd.DataFrame(
+        {
+            "xr": -rng.uniform(0.5, 80.0, n),
+            "yr": rng.uniform(-3.0, 3.0, n),
+            "vf": rng.uniform(0.0, 35.0, n),
+            "vp": rng.uniform(0.0, 35.0, n),
+            "af": rng.uniform(-8.0, 2.0, n),
+            "ap": rng.uniform(-8.0, 2.0, n),
+            "vry": rng.normal(0.0, 0.5, n),
+            "ary": rng.normal(0.0, 0.5, n),
+            "apy": rng.normal(0.0, 0.3, n),
+            "wf": rng.uniform(1.6, 2.0, n),
+            "wp": rng.uniform(1.6, 2.5, n),
+        }
+    )
+
+
+def measure_once(src: Path, dst: Path) -> dict[str, float]:
+    """Phases of one `fleetsafe threat` on ``src`` [s]: what `service.threat_io.run_threat`
+    does, timed per phase."""
+    t0 = time.perf_counter()
+    df, cols = read_pairs(src, 0.8)
+    t1 = time.perf_counter()
+    out = compute_pairs(cols, ThreatParams())
+    t2 = time.perf_counter()
+    result = df.copy()
+    for name, values in out.items():
+        result[name] = values
+    write_atomic_csv(result, dst)
+    t3 = time.perf_counter()
+    return {"read_s": t1 - t0, "compute_s": t2 - t1, "write_s": t3 - t2, "total_s": t3 - t0}
+
+
+def measure_threat(rows: int, repeat: int) -> dict[str, Any]:
+    """Median phases over ``repeat`` runs, and rows per second end to end and compute alone."""
+    with tempfile.TemporaryDirectory(prefix="fleetsafe-bench-threat-") as tmp:
+        src, dst = Path(tmp) / "pairs.csv", Path(tmp) / "metrics.csv"
+        random_pairs(rows).to_csv(src, index=False)
+        runs = [measure_once(src, dst) for _ in range(repeat)]
+    phases = {k: figure([r[k] for r in runs]) for k in runs[0]}
+    total = phases["total_s"]["median"]
+    compute = phases["compute_s"]["median"]
+    return {
+        "rows": rows,
+        **phases,
+        "rows_per_s": rows / total,
+        "compute_rows_per_s": rows / compute,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--rows", type=int, default=1_000_000, help="number of pairs")
+    parser.add_argument("--repeat", type=int, default=3, help="repetitions (median)")
+    args = parser.parse_args()
+    if args.rows < 1 or args.repeat < 1:
+        parser.error("--rows and --repeat must be >= 1")
+    r = measure_threat(args.rows, args.repeat)
+    print(
+        f"{args.rows:,} rows: read {r['read_s']['median']:.2f} s, compute "
+        f"{r['compute_s']['median']:.2f} s, write {r['write_s']['median']:.2f} s, total "
+        f"{r['total_s']['median']:.2f} s = {r['rows_per_s']:,.0f} rows/s "
+        f"(compute alone {r['compute_rows_per_s']:,.0f} rows/s; medians of {args.repeat})"
+    )
+
+
+if __name__ == "__main__":
+    main()
