@@ -275,6 +275,9 @@ def run_in_child(
     The same function runs on Dask workers, so both executors isolate libsumo the same way.
     A crash, a non-zero exit or a time-out raises RunFailed with the reason. ``on_start``
     receives the child process (the local executor keeps it so that a cancel can stop it).
+    The child dies with the thread that started it, which waits here until the child ends (a
+    killed service or Dask worker leaves no run behind, see `service.worker`), and it runs
+    with a fixed PYTHONHASHSEED so that a run's result is the same in every process.
     """
     root = str(Path(__file__).resolve().parent.parent)
     env = dict(os.environ)
