@@ -4,9 +4,10 @@
 stdin and writes {"summary": ..., "events": [...]} as JSON on stdout (libsumo holds one
 simulation per process, so every run gets a fresh one). Errors go to stderr with exit code 1.
 
-The process dies with the process that started it (Linux: ``PR_SET_PDEATHSIG``; a run whose
-parent is already gone does not start): a Dask worker or a service killed with ``kill -9``
-leaves no orphaned simulation behind to publish telemetry for a run that is rescheduled.
+The process dies with the thread that started it (Linux: ``PR_SET_PDEATHSIG``; that thread
+waits in `service.campaign.run_in_child` until the run ends, and a run whose parent is already
+gone does not start): a Dask worker or a service killed with ``kill -9`` leaves no orphaned
+simulation behind to publish telemetry for a run that is rescheduled.
 
 Fault injection (a test hook; no effect unless set): the environment of the worker process
 (inherited from the service or the Dask worker that starts it) may name runs that die inside

@@ -201,7 +201,15 @@ class Collector:
 
 @pytest.mark.sumo
 def test_the_local_topology_runs_a_campaign_with_live_telemetry_through_the_router(tmp_path):
-    topo = Topology(tmp_path / "topo", api_key=KEY)
+    # One run's first attempt dies inside SUMO on its Dask worker (the fault hook in the
+    # workers' environment): the service retries it and the campaign completes.
+    faults = {
+        "FLEETSAFE_FAULT_RUN": "*/p1/*/s2",
+        "FLEETSAFE_FAULT_KIND": "segv",
+        "FLEETSAFE_FAULT_TIMES": "1",
+        "FLEETSAFE_FAULT_STATE_DIR": str(tmp_path / "fault"),
+    }
+    topo = Topology(tmp_path / "topo", api_key=KEY, extra_env=faults)
     assert topo.n_workers == 2  # the compose replicas
     with topo:
         # Each process got its compose environment, rewritten to this machine.
@@ -241,6 +249,10 @@ def test_the_local_topology_runs_a_campaign_with_live_telemetry_through_the_rout
         rows = httpx.get(f"{topo.url}/campaigns/{cid}/results", timeout=30).json()["rows"]
         assert sorted(r["penetration_rate"] for r in rows) == [0.0, 1.0]
         assert all(r["runs"] == 2 for r in rows)
+        runs = httpx.get(f"{topo.url}/campaigns/{cid}/runs", timeout=30).json()["items"]
+        attempts = {r["key"]: r["attempts"] for r in runs}
+        assert attempts.pop("motorway-hazards/p1/mu0.8/auto/s2") == 2
+        assert set(attempts.values()) == {1}
         procs = dict(topo.procs)
     assert all(p.poll() is not None for p in procs.values())  # the topology stopped cleanly
     # Live telemetry of this campaign arrived through the router: vehicle samples of the runs
