@@ -161,9 +161,11 @@ class VehicleArrays:
     def accel_at(self, rows: np.ndarray) -> np.ndarray:
         """Acceleration [m/s^2] of the vehicles in ``rows`` (0 where SUMO has none yet)."""
         rows = np.asarray(rows, dtype=np.int64)
-        missing = rows[~self._accel_known[rows]]
-        if missing.size:
-            missing = np.unique(missing)
+        known = self._accel_known
+        if not known[rows].all():
+            want = np.zeros(known.size, dtype=np.bool_)
+            want[rows] = True
+            missing = np.flatnonzero(want & ~known)  # sorted, each row once
             self._accel[missing] = self._reader_now().accel([self.ids[i] for i in missing.tolist()])
             self._accel_known[missing] = True
         return self._accel[rows]

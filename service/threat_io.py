@@ -10,6 +10,7 @@ failure never leaves a partial file.
 
 from __future__ import annotations
 
+import io
 import os
 import tempfile
 from pathlib import Path
@@ -90,14 +91,45 @@ def read_pairs(path: Path, default_mu: float) -> tuple[pd.DataFrame, dict[str, n
     return df, cols
 
 
-def compute_pairs(cols: dict[str, np.ndarray], params: ThreatParams) -> dict[str, np.ndarray]:
-    """The output columns for validated numeric inputs."""
+def _threads() -> int:
+    return max(1, min(4, os.cpu_count() or 1))
+
+
+def _chunks(n: int, rows_per_chunk: int) -> list[slice]:
+    return [slice(a, min(a + rows_per_chunk, n)) for a in range(0, n, rows_per_chunk)] or [
+        slice(0, 0)
+    ]
+
+
+PARALLEL_ROWS = 200_000
+"""Batches of at least this many rows are computed and written in row chunks on several
+threads (numpy and pyarrow release the GIL); the indices are elementwise, so the result is the
+same bytes as in one piece."""
+
+
+def _compute_chunk(cols: dict[str, np.ndarray], params: ThreatParams) -> dict[str, np.ndarray]:
     idx = compute_threat(*(cols[c] for c in REQUIRED_COLUMNS), params)
     out = {name: np.asarray(getattr(idx, name)) for name in OUTPUT_COLUMNS}
     limit = cols["mu"] * G_MPS2
     out["brake_insufficient"] = idx.odca > limit
     out["steer_feasible"] = np.minimum(np.abs(idx.laca_right), np.abs(idx.laca_left)) <= limit
     return out
+
+
+def compute_pairs(cols: dict[str, np.ndarray], params: ThreatParams) -> dict[str, np.ndarray]:
+    """The output columns for validated numeric inputs."""
+    n = len(cols["xr"])
+    workers = _threads()
+    if n < PARALLEL_ROWS or workers == 1:
+        return _compute_chunk(cols, params)
+    from concurrent.futures import ThreadPoolExecutor
+
+    parts = _chunks(n, -(-n // workers))
+    with ThreadPoolExecutor(workers) as pool:
+        outs = list(
+            pool.map(lambda sl: _compute_chunk({k: v[sl] for k, v in cols.items()}, params), parts)
+        )
+    return {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
 
 
 def write_atomic_csv(df: pd.DataFrame, path: Path) -> None:
@@ -113,10 +145,25 @@ def write_atomic_csv(df: pd.DataFrame, path: Path) -> None:
         with open(tmp, "w", encoding="utf-8") as fh:
             # The header is written plainly (pyarrow would quote every name).
             fh.write(",".join(str(c) for c in df.columns) + "\n")
+        opts = pacsv.WriteOptions(include_header=False, quoting_style="needed")
         with open(tmp, "ab") as fb:
-            pacsv.write_csv(
-                table, fb, pacsv.WriteOptions(include_header=False, quoting_style="needed")
-            )
+            n, workers = table.num_rows, _threads()
+            if n < PARALLEL_ROWS or workers == 1:
+                pacsv.write_csv(table, fb, opts)
+            else:
+                from concurrent.futures import ThreadPoolExecutor
+
+                def encode(sl: slice) -> bytes:
+                    buf = io.BytesIO()
+                    pacsv.write_csv(table.slice(sl.start, sl.stop - sl.start), buf, opts)
+                    return buf.getvalue()
+
+                parts = _chunks(n, 100_000)
+                with ThreadPoolExecutor(workers) as pool:
+                    # In order, at most 2 x workers chunks in memory at a time.
+                    for k in range(0, len(parts), 2 * workers):
+                        for blob in pool.map(encode, parts[k : k + 2 * workers]):
+                            fb.write(blob)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

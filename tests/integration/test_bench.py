@@ -1,0 +1,64 @@
+"""The benchmark harness runs on a tiny scenario and writes every figure (benchmarks are not
+tests: this checks the harness, not the speed)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.sumo
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_quick_bench_writes_every_figure_with_ratios_to_plain_sumo(tmp_path: Path) -> None:
+    out = tmp_path / "results.json"
+    proc = subprocess.run(
+        [sys.executable, "-m", "bench", "--quick", "--repeat", "1", "--out", str(out)],
+        cwd=ROOT, capture_output=True, text=True, timeout=150,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    r = json.loads(out.read_text())
+    assert r["schema"] == "fleetsafe.bench/1" and r["quick"] is True and r["repeat"] == 1
+    assert r["machine"]["cores"] >= 1 and r["machine"]["cpu_model"]
+    assert r["scenario"]["name"] == "motorway-hazards" and r["scenario"]["duration_s"] == 70.0
+    fig = r["figures"]
+    base = fig["plain_sumo_s"]["median"]
+    assert base > 0 and len(fig["plain_sumo_s"]["samples"]) == 1
+    assert math.isclose(fig["ssm_sumo_s"]["ratio"], fig["ssm_sumo_s"]["median"] / base)
+    runs = {(x["penetration"], x["telemetry"]): x for x in fig["fleetsafe_runs"]}
+    assert set(runs) == {
+        (p, t) for p in (0.0, 0.1, 0.5, 1.0) for t in ("off", "default", "everything")
+    }
+    for (p, t), x in runs.items():
+        assert x["median"] > 0 and math.isclose(x["ratio"], x["median"] / base), (p, t)
+        assert x["hazards"] >= 1  # the tiny scenario still exercises hazard events
+        if t == "off":
+            assert x["published_samples"] == 0 and x["received_samples"] == 0
+        else:
+            assert x["published_samples"] > 0
+            # One subscriber on loopback: it receives what was published (a few may drop).
+            assert x["received_samples"] >= 0.9 * x["published_samples"], (p, t)
+    # Everything every step publishes one sample per vehicle per step.
+    every = runs[(1.0, "everything")]
+    assert every["published_samples"] == every["vehicle_steps"]
+    assert runs[(1.0, "default")]["published_samples"] < every["published_samples"]
+    c = fig["campaign"]
+    assert c["runs"] == 2 and c["workers_1_s"]["median"] > 0 and c["workers_2_s"]["median"] > 0
+    assert math.isclose(
+        c["speedup_2_over_1"], c["workers_1_s"]["median"] / c["workers_2_s"]["median"]
+    )
+    th = fig["threat"]
+    assert th["rows"] == 10_000 and math.isclose(th["rows_per_s"], 10_000 / th["total_s"]["median"])
+    api = fig["api"]
+    assert api["clients"] == 3 and api["campaigns_done"] == 3 and not api["errors"]
+    assert 0 < api["all"]["p50_ms"] <= api["all"]["p99_ms"]
+    names = {t["name"] for t in r["targets"]}
+    assert names == {"ratio_p1_default", "ratio_p0.1_default", "ssm_over_p1_default",
+                     "campaign_speedup", "threat_rows_per_s"}  # fmt: skip
+    assert "plain sumo" in proc.stdout and "target ratio_p1_default" in proc.stdout
