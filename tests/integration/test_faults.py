@@ -250,12 +250,13 @@ def wait_for(cond, timeout_s: float, what: str) -> None:
 
 
 def start_router(endpoint: str, log: Path) -> subprocess.Popen[bytes]:
+    before = log.read_text().count("listening") if log.exists() else 0
     with open(log, "ab") as f:
         proc = subprocess.Popen(
             [sys.executable, "-m", "service.topology", "router", "--listen", endpoint],
             cwd=ROOT, stdout=f, stderr=f,
         )  # fmt: skip
-    wait_for(lambda: "listening" in log.read_text(), 30, "the Zenoh router")
+    wait_for(lambda: log.read_text().count("listening") > before, 30, "the Zenoh router")
     return proc
 
 
