@@ -7,8 +7,12 @@ router."""
 from __future__ import annotations
 
 import json
+import os
 import re
 import shlex
+import signal
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -264,3 +268,33 @@ def test_the_local_topology_runs_a_campaign_with_live_telemetry_through_the_rout
     assert len(ends) == 4 and all(d["schema"] == "fleetsafe.telemetry/1" for d in ends)
     progress = [d["counts"] for k, d in mine if k == f"fleetsafe/{cid}/progress"]
     assert progress and progress[-1]["done"] == 4 and progress[-1]["total"] == 4
+
+
+def test_the_topology_script_starts_and_stops_everything(tmp_path):
+    """`python -m service.topology up`: prints its addresses once everything is up, serves
+    /health, and on SIGTERM stops every process it started."""
+    cmd = [sys.executable, "-m", "service.topology", "up", "--dir", str(tmp_path / "t"),
+           "--workers", "1", "--api-key", KEY]  # fmt: skip
+    env = {k: v for k, v in os.environ.items() if not k.startswith("FLEETSAFE_")}
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, text=True)
+    try:
+        lines = {}
+        while "logs" not in lines:
+            line = proc.stdout.readline()
+            assert line, f"the script ended early with code {proc.wait(10)}"
+            name, _, value = line.strip().partition(" ")
+            lines[name] = value.strip()
+        children = psutil.Process(proc.pid).children()
+        assert len(children) == 4  # router, scheduler, one worker, service
+        health = httpx.get(lines["service"] + "/health", timeout=10).json()
+        assert health["status"] == "ok" and health["workers"] == 1
+        assert lines["zenoh"].startswith("tcp/127.0.0.1:") and "(1 workers)" in lines["dask"]
+        everything = psutil.Process(proc.pid).children(recursive=True)  # with the Dask nanny's
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(60) == 0
+        _gone, alive = psutil.wait_procs(everything, timeout=10)
+        assert not alive
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
