@@ -174,6 +174,9 @@ class Health(BaseModel):
     workers: int
     running_runs: int
     dispatch: bool
+    versions: dict[str, Any] = {}
+    """fleetsafe, SUMO and libsumo versions, commit, dirty, python, assist settings (what this
+    service's runs are produced by; `fleetsafe regress --url` records it)."""
 
 
 class KeyPublic(BaseModel):
@@ -218,6 +221,10 @@ class State:
                 on_run_end=self.metrics.run_ended,
             )
         self.started = time.monotonic()
+        from service.regress import code_versions
+
+        self.versions = code_versions()
+        """What this service's runs are produced by (reported by /health)."""
 
     @property
     def workers(self) -> int:
@@ -636,6 +643,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             workers=state.workers,
             running_runs=state.runner.inflight if state.runner else 0,
             dispatch=state.runner is not None,
+            versions=state.versions,
         )
 
     @app.get(

@@ -245,11 +245,20 @@ def _git(*args: str) -> str | None:
     return out.stdout.strip()
 
 
-def provenance(*, executor: str, service: dict[str, Any] | None = None) -> dict[str, Any]:
-    """What produces results here: fleetsafe and SUMO versions, commit, assist settings."""
+def code_versions() -> dict[str, Any]:
+    """What this process's runs are produced by: fleetsafe, SUMO, commit, assist settings.
+
+    The service reports the same dict in ``GET /health`` (``versions``), so that a regression
+    run over HTTP records the service's, not the client's.
+    """
     from importlib.metadata import PackageNotFoundError, version
 
-    from service.assist_config import load_assist_settings
+    from service.assist_config import AssistSettingsError, load_assist_settings
+
+    try:
+        assist: Any = load_assist_settings().model_dump()
+    except AssistSettingsError as exc:
+        assist = f"invalid: {exc}"
 
     def ver(dist: str) -> str:
         try:
@@ -258,24 +267,30 @@ def provenance(*, executor: str, service: dict[str, Any] | None = None) -> dict[
             return "unknown"
 
     status = _git("status", "--porcelain", "--untracked-files=no")
-    prov: dict[str, Any] = {
+    return {
         "fleetsafe": ver("fleetsafe"),
         "sumo": ver("eclipse-sumo"),
         "libsumo": ver("libsumo"),
         "commit": _git("rev-parse", "HEAD") or "unknown",
         "dirty": bool(status) if status is not None else None,
         "python": platform.python_version(),
+        "assist": assist,
+    }
+
+
+def provenance(*, executor: str, service: dict[str, Any] | None = None) -> dict[str, Any]:
+    """What produces results here: fleetsafe and SUMO versions, commit, assist settings."""
+    prov: dict[str, Any] = {
+        **code_versions(),
         "platform": platform.platform(terse=True),
         "executor": executor,
-        "assist": load_assist_settings().model_dump(),
         "created_at": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
     }
     if service is not None:
         # Runs execute in the service: its versions (when it reports them) are what counts.
         versions = service.get("versions") or {}
-        for k in ("fleetsafe", "sumo", "libsumo", "commit"):
+        for k in ("fleetsafe", "sumo", "libsumo", "commit", "python", "assist"):
             prov[k] = versions.get(k, "unknown (service)")
-        prov["assist"] = versions.get("assist", "unknown (service)")
         prov["dirty"] = versions.get("dirty")
     return prov
 

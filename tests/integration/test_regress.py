@@ -235,6 +235,12 @@ def test_over_http_the_suite_gives_the_baseline_exactly(
                 "--url", service, "--key", "regress-key", "--report", str(report))  # fmt: skip
     assert r.returncode == 0, r.stdout + r.stderr
     assert comparison(report)["cases"]["ds1-auto"]["exact"] == []
+    # What produced the results is the service's code, reported by /health.
+    prov = json.loads((report / "results.json").read_text())["produced_by"]
+    assert prov["executor"] == f"service {service}"
+    health = httpx.get(service + "/health").json()["versions"]
+    assert prov["commit"] == health["commit"] and len(prov["commit"]) == 40
+    assert prov["assist"] == health["assist"] and prov["assist"]["auto_avoidance"] is True
 
 
 def test_on_a_dask_cluster_the_suite_gives_the_baseline_exactly(
