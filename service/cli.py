@@ -251,12 +251,14 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
 
     from service.campaign import CampaignError, DaskExecutor, LocalExecutor, load_campaign_file
     from service.runner import CampaignRunner, submit_campaign
+    from service.settings import SettingsError, load_settings
     from service.stats import campaign_statistics, results_json
     from service.store import Store, StoreError
 
     try:
         spec = load_campaign_file(args.spec)
-    except CampaignError as exc:
+        max_attempts = load_settings().max_attempts  # FLEETSAFE_MAX_ATTEMPTS
+    except (CampaignError, SettingsError) as exc:
         print(f"fleetsafe campaign run: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     try:
@@ -268,7 +270,9 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
 
     hub = endpoint_owner()  # this process owns the Zenoh endpoint; workers publish through it
     executor = DaskExecutor(args.dask) if args.dask else LocalExecutor(args.workers)
-    runner = CampaignRunner(store=store, executor=executor, on_progress=hub.progress)
+    runner = CampaignRunner(
+        store=store, executor=executor, max_attempts=max_attempts, on_progress=hub.progress
+    )
     cid = submit_campaign(store, spec)
     runner.start()
     try:

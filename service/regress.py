@@ -352,8 +352,18 @@ def run_local(
     except Exception as exc:
         store.close()
         raise RegressError(f"--dask {dask}: cannot reach the Dask scheduler: {exc}") from None
+    from service.settings import SettingsError, load_settings
+
+    try:
+        max_attempts = load_settings().max_attempts  # FLEETSAFE_MAX_ATTEMPTS
+    except SettingsError as exc:
+        executor.shutdown()
+        store.close()
+        raise RegressError(str(exc)) from None
     hub = endpoint_owner()
-    runner = CampaignRunner(store=store, executor=executor, on_progress=hub.progress)
+    runner = CampaignRunner(
+        store=store, executor=executor, max_attempts=max_attempts, on_progress=hub.progress
+    )
     ids = {
         c.name: submit_campaign(store, CampaignSpec.model_validate(loaded.specs[c.name]))
         for c in cases
