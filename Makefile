@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: demo numerical test lint typecheck unit bench bench-threat nightly nets clean
+.PHONY: demo numerical test lint typecheck unit bench bench-threat nightly load topology nets clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -45,6 +45,14 @@ bench: $(STAMP)
 nightly: $(STAMP)
 	$(VENV)/bin/fleetsafe regress regression/nightly.toml \
 		--baseline regression/baselines/nightly.json --report out/nightly
+
+## load: 50 concurrent API clients submitting and polling for 60 s against a real server
+load: $(STAMP)
+	$(PY) -m api.loadtest --clients 50 --seconds 60
+
+## topology: the docker/compose.yaml topology as local processes (service, router, Dask)
+topology: $(STAMP)
+	$(PY) -m service.topology up
 
 ## nets: rebuild the SUMO networks from their plain-XML sources
 nets: $(STAMP)
