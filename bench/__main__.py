@@ -85,11 +85,12 @@ def run_bench(quick: bool, repeat: int, only: list[str] | None = None) -> dict[s
             from bench.runs import measure_runs
 
             _log("fleetsafe runs: penetration x telemetry")
-            runs = measure_runs(quick, repeat)
+            runs, breakdowns = measure_runs(quick, repeat)
             for r in runs:
                 r["ratio"] = _ratio(r["median"], base)
                 r["ssm_over_this"] = _ratio(fig["ssm_sumo_s"]["median"], r["median"])
             fig["fleetsafe_runs"] = runs
+            fig["breakdown_cpu_s"] = breakdowns
         if "campaign" in sections:
             from bench.campaign import measure_campaign
 
@@ -207,6 +208,15 @@ def print_table(results: dict[str, Any]) -> None:
         )  # fmt: skip
     console = Console()
     console.print(t)
+    for b in fig.get("breakdown_cpu_s", []):
+        parts = {k: v for k, v in b.items() if k not in ("penetration", "telemetry")}
+        main = parts.pop("main_thread_cpu")
+        wall = parts.pop("wall")
+        shown = ", ".join(f"{k} {v:.2f}" for k, v in parts.items())
+        console.print(
+            f"CPU split p={b['penetration']:g} telemetry {b['telemetry']} (wall {wall:.2f} s, "
+            f"main thread {main:.2f} s): {shown}"
+        )
     for tg in results["targets"]:
         mark = "met" if tg["met"] else "MISSED"
         cmp = ">=" if tg["higher_is_better"] else "<="

@@ -19,6 +19,8 @@ from bench.common import ROOT, figure, free_port
 
 PENETRATIONS = (0.0, 0.1, 0.5, 1.0)
 TELEMETRY = ("off", "default", "everything")
+BREAKDOWN = ((0.1, "default"), (1.0, "default"), (1.0, "everything"))
+"""Configurations whose CPU time is split by part of the step loop (bench/breakdown.py)."""
 VARIANT = "guided"
 """The whole assist: monitoring, automatic avoidance and haptic guidance."""
 
@@ -44,8 +46,9 @@ class _Counter:
         return out
 
 
-def measure_runs(quick: bool, repeat: int) -> list[dict[str, Any]]:
-    """One figure per (penetration, telemetry): run wall time, samples published/received."""
+def measure_runs(quick: bool, repeat: int) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """One figure per (penetration, telemetry): run wall time, samples published/received; and
+    the CPU-time split of one more run of each `BREAKDOWN` configuration."""
     from service.telemetry import TelemetrySettings, endpoint_owner
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -80,6 +83,13 @@ def measure_runs(quick: bool, repeat: int) -> list[dict[str, Any]]:
                 time.sleep(0.3 if t != "off" else 0.0)  # samples still in flight
                 res["received_samples"], res["received_steps"] = counter.take()
                 samples[(p, t)].append(res)
+        breakdowns = []
+        for p, t in BREAKDOWN:
+            req = {"penetration": p, "telemetry": t, "rep": "breakdown", "breakdown": True}
+            child.stdin.write(json.dumps(req) + "\n")
+            child.stdin.flush()
+            res = json.loads(child.stdout.readline())
+            breakdowns.append({"penetration": p, "telemetry": t, **res["breakdown_cpu_s"]})
         child.stdin.write("{}\n")
         child.stdin.flush()
         child.wait(60)
@@ -104,7 +114,7 @@ def measure_runs(quick: bool, repeat: int) -> list[dict[str, Any]]:
                 telemetry_step_s=figure([r["telemetry_step_s"] for r in rs])["median"],
             )
         )
-    return out
+    return out, breakdowns
 
 
 def _child() -> None:
@@ -145,8 +155,14 @@ def _child() -> None:
             step(arr)
 
         tr._step = counted  # type: ignore[method-assign]
+        breakdown: dict[str, float] | None = None
         t0 = time.perf_counter()
-        result = tr.run()
+        if req.get("breakdown"):
+            from bench.breakdown import instrumented_run
+
+            result, breakdown = instrumented_run(tr.run)
+        else:
+            result = tr.run()
         wall = time.perf_counter() - t0
         tel.close()
         print(
@@ -158,6 +174,7 @@ def _child() -> None:
                     "vehicle_steps": vehicle_steps,
                     "published_samples": int(getattr(tel, "published_samples", 0)),
                     "telemetry_step_s": timed.step_s,
+                    "breakdown_cpu_s": breakdown,
                 }
             ),
             flush=True,

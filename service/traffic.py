@@ -59,7 +59,7 @@ from assist.guidance import (
     guidance_torque,
 )
 from assist.kinematics import contact_time
-from assist.threat import ThreatParams, compute_threat, dca, ttc
+from assist.threat import ThreatIndices, ThreatParams, compute_threat, dca, laca, pdca, thw, ttc
 from assist.vehicle import (
     BicycleState,
     VehicleParams,
@@ -195,6 +195,56 @@ class _Event:
     collisions: int = 0
 
 
+def monitor_odca_ttc(
+    gap_m: np.ndarray,
+    vf_mps: np.ndarray,
+    vp_mps: np.ndarray,
+    af_mps2: np.ndarray,
+    ap_mps2: np.ndarray,
+    params: ThreatParams,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ODCA, TTC and contact time [m/s^2, s, s] of same-lane pairs (no lateral offset or
+    motion): the first part of `compute_threat`, the same operations on the same values."""
+    xr = -gap_m
+    t_c = contact_time(-xr, vf_mps, af_mps2, vp_mps, ap_mps2)
+    odca = dca(
+        xr, vf_mps, vp_mps, af_mps2, ap_mps2,
+        delay_s=params.delay_brake_s, cap_mps2=params.cap_mps2, contact_time_s=t_c,
+    )  # fmt: skip
+    return odca, ttc(xr, vf_mps, vp_mps), t_c
+
+
+def monitor_rest(
+    gap_m: np.ndarray,
+    vf_mps: np.ndarray,
+    vp_mps: np.ndarray,
+    af_mps2: np.ndarray,
+    ap_mps2: np.ndarray,
+    wf_m: np.ndarray,
+    wp_m: np.ndarray,
+    odca: np.ndarray,
+    ttc_s: np.ndarray,
+    t_c: np.ndarray,
+    params: ThreatParams,
+) -> ThreatIndices:
+    """The remaining indices of `monitor_odca_ttc`'s pairs: with it, exactly
+    ``compute_threat(-gap, 0, vf, vp, af, ap, 0, 0, 0, wf, wp, params)`` (a test checks)."""
+    xr = -gap_m
+    p_dca = pdca(
+        xr, vf_mps, vp_mps, af_mps2, ap_mps2, delay_s=params.delay_brake_s,
+        cap_mps2=params.cap_mps2, potential_decel_mps2=params.potential_decel_mps2,
+    )  # fmt: skip
+    right, left = laca(
+        xr, 0.0, vf_mps, vp_mps, af_mps2, ap_mps2, 0.0, 0.0, 0.0, wf_m, wp_m,
+        delay_s=params.delay_steer_s, cap_mps2=params.cap_mps2,
+        lateral_margin_m=params.lateral_margin_m, contact_time_s=t_c,
+    )  # fmt: skip
+    return ThreatIndices(
+        dca=odca, odca=odca.copy(), pdca=p_dca, laca_right=right, laca_left=left, ttc=ttc_s,
+        thw=thw(xr, vf_mps),
+    )  # fmt: skip
+
+
 class _Monitored:
     """This step's monitored pairs: rows ``sel`` of the step's arrays and their leaders
     ``ld``, the inputs of the indices and ODCA / TTC (the rest is computed for published rows
@@ -204,6 +254,7 @@ class _Monitored:
         self.sel, self.ld, self.inputs = sel, ld, inputs
         self.odca: np.ndarray | None = None
         self.ttc: np.ndarray | None = None
+        self.t_c: np.ndarray | None = None
 
 
 class TrafficRun:
@@ -393,19 +444,17 @@ class TrafficRun:
         tel = self.tel
         if tel is not None and tel.needs_threat(self.step_count):
             mon = self._mon = _Monitored(sel, ld, inputs)
-            odca, ttc_s = self._flush_monitor()
-            mon.odca, mon.ttc = odca[-k:], ttc_s[-k:]
+            odca, ttc_s, t_c = self._flush_monitor()
+            mon.odca, mon.ttc, mon.t_c = odca[-k:], ttc_s[-k:], t_c[-k:]
         elif self._pending_rows >= MONITOR_BATCH_ROWS:
             self._flush_monitor()
 
-    def _flush_monitor(self) -> tuple[np.ndarray, np.ndarray]:
-        """ODCA and TTC of the queued pairs, folded into the run's statistics.
-
-        The same operations as `compute_threat` on the same rows (its contact time, its DCA
-        and TTC), so the values are the ones it would give, without the indices the
-        statistics do not use."""
+    def _flush_monitor(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """ODCA, TTC and contact time of the queued pairs; ODCA and TTC folded into the run's
+        statistics (`monitor_odca_ttc`: the values `compute_threat` gives, without the indices
+        the statistics do not use)."""
         if not self._pending:
-            return np.zeros(0), np.zeros(0)
+            return np.zeros(0), np.zeros(0), np.zeros(0)
         parts = self._pending
         if len(parts) == 1:
             gap, vf, vp, af, ap = parts[0]
@@ -413,19 +462,13 @@ class TrafficRun:
             gap, vf, vp, af, ap = (np.concatenate(c) for c in zip(*parts, strict=True))
         self._pending = []
         self._pending_rows = 0
-        p = self.cfg.threat
-        xr = -gap
-        t_c = contact_time(-xr, vf, af, vp, ap)
-        odca = dca(
-            xr, vf, vp, af, ap, delay_s=p.delay_brake_s, cap_mps2=p.cap_mps2, contact_time_s=t_c
-        )
-        ttc_s = ttc(xr, vf, vp)
+        odca, ttc_s, t_c = monitor_odca_ttc(gap, vf, vp, af, ap, self.cfg.threat)
         ok = gap > 0.0
         if ok.any():
             self.stats["odca_max_mps2"] = max(self.stats["odca_max_mps2"], float(odca[ok].max()))
             bins = np.minimum((np.minimum(ttc_s[ok], 1e3) / 0.05).astype(np.int64), 200)
             self.ttc_hist += np.bincount(bins, minlength=201)
-        return odca, ttc_s
+        return odca, ttc_s, t_c
 
     def _publish(self, arr: VehicleArrays, t: float, index: dict[str, int] | None) -> None:
         """Telemetry of the vehicles the policy selects: SUMO state, monitoring indices (all
@@ -450,9 +493,10 @@ class TrafficRun:
         nan = np.full(m, np.nan)
         x, y = arr.xy_at(rows)
         accel = arr.accel_at(rows)
+        ids = np.asarray(arr.ids, dtype=object)
         v: dict[str, Any] = {
-            "vehicle": [arr.ids[i] for i in rows.tolist()],
-            "lane": [arr.lane_of(i) for i in rows.tolist()],
+            "vehicle": ids[rows].tolist(),
+            "lane": np.asarray(arr.lane_id, dtype=object)[rows].tolist(),
             "x_m": x,
             "y_m": y,
             "speed_mps": arr.speed_mps[rows],
@@ -472,24 +516,24 @@ class TrafficRun:
             "mode": ["manual"] * m,
             "intervening": intervening[rows],
         }
-        if mon is not None and m:
+        if mon is not None and m and mon.odca is not None and mon.ttc is not None:
             at = np.full(n, -1, dtype=np.int64)
             at[mon.sel] = np.arange(mon.sel.size)
             pos = at[rows]
             out = np.flatnonzero(pos >= 0)  # published rows that are monitored
-            if out.size:
+            if out.size and mon.t_c is not None:
                 j = pos[out]
                 gap, vf, vp, af, ap = (a[j] for a in mon.inputs)
-                idx = compute_threat(
-                    -gap, 0.0, vf, vp, af, ap, 0.0, 0.0, 0.0,
-                    arr.width_m[mon.sel[j]], arr.width_m[mon.ld[j]], self.cfg.threat,
+                idx = monitor_rest(
+                    gap, vf, vp, af, ap, arr.width_m[mon.sel[j]], arr.width_m[mon.ld[j]],
+                    mon.odca[j], mon.ttc[j], mon.t_c[j], self.cfg.threat,
                 )  # fmt: skip
                 for name in ("dca", "odca", "pdca", "laca_right", "laca_left", "ttc"):
                     v["ttc_s" if name == "ttc" else name][out] = getattr(idx, name)
                 v["gap_m"][out] = gap
-                leaders = v["leader"]
-                for r, lj in zip(out.tolist(), mon.ld[j].tolist(), strict=True):
-                    leaders[r] = arr.ids[lj]
+                leaders = np.full(m, None, dtype=object)
+                leaders[out] = ids[mon.ld[j]]
+                v["leader"] = leaders.tolist()
         if c is not None and ctl_rows:
             where = np.full(n, -1, dtype=np.int64)
             where[rows] = np.arange(m)

@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytestmark = pytest.mark.sumo
@@ -62,3 +63,34 @@ def test_quick_bench_writes_every_figure_with_ratios_to_plain_sumo(tmp_path: Pat
     assert names == {"ratio_p1_default", "ratio_p0.1_default", "ssm_over_p1_default",
                      "campaign_speedup", "threat_rows_per_s"}  # fmt: skip
     assert "plain sumo" in proc.stdout and "target ratio_p1_default" in proc.stdout
+
+
+def test_split_monitoring_indices_equal_compute_threat() -> None:
+    # Monitoring computes ODCA/TTC for every pair and the other indices only for published
+    # rows; together they must be exactly compute_threat's values (ties, stops, contact in the
+    # delay, negative gaps, zero speeds included).
+    from assist.threat import ThreatParams, compute_threat
+    from service.traffic import TRAFFIC_LATERAL_MARGIN_M, monitor_odca_ttc, monitor_rest
+
+    rng = np.random.default_rng(7)
+    n = 4000
+    gap = np.concatenate([rng.uniform(-1.0, 80.0, n - 4), [0.0, -0.0, 1e-9, 200.0]])
+    vf = np.where(rng.random(n) < 0.1, 0.0, rng.uniform(0.0, 40.0, n))
+    vp = np.where(rng.random(n) < 0.1, 0.0, rng.uniform(0.0, 40.0, n))
+    af = np.where(rng.random(n) < 0.2, 0.0, rng.uniform(-9.0, 3.0, n))
+    ap = np.where(rng.random(n) < 0.2, 0.0, rng.uniform(-9.0, 3.0, n))
+    wf, wp = rng.uniform(1.6, 2.2, n), rng.uniform(1.6, 2.6, n)
+    for params in (ThreatParams(), ThreatParams(lateral_margin_m=TRAFFIC_LATERAL_MARGIN_M)):
+        ref = compute_threat(-gap, 0.0, vf, vp, af, ap, 0.0, 0.0, 0.0, wf, wp, params)
+        odca, ttc, t_c = monitor_odca_ttc(gap, vf, vp, af, ap, params)
+        split = monitor_rest(gap, vf, vp, af, ap, wf, wp, odca, ttc, t_c, params)
+        for name in ref._fields:
+            np.testing.assert_array_equal(getattr(split, name), getattr(ref, name), err_msg=name)
+        # Row subsets (published rows only) give the same values as the whole batch.
+        j = rng.choice(n, 50, replace=False)
+        sub = monitor_rest(
+            gap[j], vf[j], vp[j], af[j], ap[j], wf[j], wp[j], odca[j], ttc[j], t_c[j], params
+        )
+        np.testing.assert_array_equal(sub.laca_left, ref.laca_left[j])
+        np.testing.assert_array_equal(sub.pdca, ref.pdca[j])
+    assert (ref.odca == 10.0).any() and (ref.odca == 0.0).any()  # the cap and stop branches ran
