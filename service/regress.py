@@ -66,6 +66,8 @@ GROUP_COLUMNS = ("variant", "mu", "penetration_rate")
 ROOT = Path(__file__).resolve().parent.parent
 
 Verdict = Literal["improved", "unchanged", "regressed"]
+NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
+"""Suite and case names (a case's name becomes a file name in the report)."""
 
 
 class RegressError(Exception):
@@ -124,7 +126,7 @@ class Case(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    name: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
+    name: Annotated[str, Field(min_length=1, max_length=64, pattern=NAME_PATTERN)]
     description: str = ""
     scenario: Annotated[str, Field(min_length=1, max_length=64)]
     penetration_rates: list[float]
@@ -165,7 +167,7 @@ class Suite(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    name: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
+    name: Annotated[str, Field(min_length=1, max_length=64, pattern=NAME_PATTERN)]
     description: str = ""
     tolerances: dict[str, Tolerance] = Field(default_factory=dict)
     cases: Annotated[list[Case], Field(min_length=1, alias="case")]

@@ -170,6 +170,8 @@ def test_the_nightly_suite_is_valid_and_has_a_quick_selection() -> None:
          "mu=[0.8]\nvariants=['auto']\nseeds=[1]\n[case.tolerances]\n"
          "collision_rate={alpha=2}\n", "case[a].tolerances.collision_rate.alpha"),
         ("name = 'x'\n", "case"),
+        ("name = 'x'\n[[case]]\nname='../up'\nscenario='paper-ds1'\npenetration_rates=[1.0]\n"
+         "mu=[0.8]\nvariants=['auto']\nseeds=[1]\n", "case[../up].name"),
         ("name = \n", "not valid TOML"),
     ],
 )  # fmt: skip
