@@ -31,3 +31,16 @@ def test_make_nightly_uses_the_committed_suite_and_baseline() -> None:
     assert "regression/nightly.toml" in target
     assert "regression/baselines/nightly.json" in target
     assert (ROOT / "regression" / "nightly.toml").is_file()
+
+
+def test_the_committed_baseline_covers_every_case_of_the_suite_as_defined() -> None:
+    from service.regress import check_baseline_cases, load_suite, read_baseline
+
+    loaded = load_suite(ROOT / "regression" / "nightly.toml")
+    baseline = read_baseline(ROOT / "regression" / "baselines" / "nightly.json")
+    assert baseline is not None
+    check_baseline_cases(baseline, loaded, loaded.suite.cases)  # raises if one is stale
+    for name, case in baseline["cases"].items():
+        prov = case["produced_by"]
+        assert len(prov["commit"]) == 40 and prov["sumo"] and prov["fleetsafe"], name
+        assert case["rows"], name
