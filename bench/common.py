@@ -51,8 +51,13 @@ def machine() -> dict[str, Any]:
                 break
     except OSError:
         pass
-    import numpy
-    import sumo
+    from importlib.metadata import PackageNotFoundError, version
+
+    def ver(dist: str) -> str:
+        try:
+            return version(dist)
+        except PackageNotFoundError:
+            return "unknown"
 
     try:
         load = list(os.getloadavg())
@@ -63,8 +68,9 @@ def machine() -> dict[str, Any]:
         "cores": os.cpu_count(),
         "load_average_at_start": [round(x, 2) for x in load],
         "python": platform.python_version(),
-        "numpy": numpy.__version__,
-        "sumo": getattr(sumo, "__version__", "unknown"),
+        "numpy": ver("numpy"),
+        "sumo": ver("eclipse-sumo"),
+        "eclipse_zenoh": ver("eclipse-zenoh"),
         "platform": platform.platform(),
     }
 
