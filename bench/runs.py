@@ -84,7 +84,7 @@ def measure_runs(quick: bool, repeat: int) -> tuple[list[dict[str, Any]], list[d
                 res["received_samples"], res["received_steps"] = counter.take()
                 samples[(p, t)].append(res)
         breakdowns = []
-        for p, t in BREAKDOWN:
+        for p, t in BREAKDOWN[1:2] if quick else BREAKDOWN:
             req = {"penetration": p, "telemetry": t, "rep": "breakdown", "breakdown": True}
             child.stdin.write(json.dumps(req) + "\n")
             child.stdin.flush()

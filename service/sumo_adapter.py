@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import bisect
 import functools
+import itertools
 import os
 from pathlib import Path
 from typing import Any
@@ -257,7 +258,8 @@ class _LazyReader:
 
     def geometry(self, ids: list[str], *, angles: bool = True) -> tuple[np.ndarray, np.ndarray]:
         n = len(ids)
-        xy = np.array(list(map(self.position, ids)), dtype=np.float64).reshape(n, 2)
+        flat = itertools.chain.from_iterable(map(self.position, ids))
+        xy = np.fromiter(flat, dtype=np.float64, count=2 * n).reshape(n, 2)
         ang = self.floats(self.angle, ids) if angles else np.zeros(0)
         return xy, ang
 
@@ -350,6 +352,8 @@ class SumoSim:
         self._lane_internal = np.array([n.startswith(":") for n in self._lane_names])
         self._last: VehicleArrays | None = None
         self._alive: list[str] = []
+        self._alive_slots: list[int] = []
+        """The slot of each vehicle of `_alive`, in the same order."""
         """Vehicles departed and neither arrived nor removed, sorted (what subscriptions would
         report: a vehicle SUMO has taken off its lanes, e.g. after a failed moveToXY, is still
         there with SUMO's invalid values, unlike in getIDList)."""
@@ -387,18 +391,22 @@ class SumoSim:
     def _register(self, vids: list[str]) -> None:
         """Slots and static dimensions of newly departed vehicles (read once, not per step)."""
         ls = self._ls
-        first = len(self._slot)
-        need = first + len(vids)
+        need = len(self._slot) + len(vids)
         if need > self._length_m.size:
             size = max(need, 2 * self._length_m.size)
             self._length_m = np.resize(self._length_m, size)
             self._width_m = np.resize(self._width_m, size)
-        for k, vid in enumerate(vids):
+        for vid in vids:
+            slot = self._slot.get(vid)
+            if slot is None:
+                slot = self._slot[vid] = len(self._slot)
             if self._subscribed:
                 ls.vehicle.subscribe(vid, self._vars)
             else:
-                bisect.insort(self._alive, vid)
-            slot = self._slot.setdefault(vid, first + k)
+                i = bisect.bisect_left(self._alive, vid)
+                if i == len(self._alive) or self._alive[i] != vid:
+                    self._alive.insert(i, vid)
+                    self._alive_slots.insert(i, slot)
             self._length_m[slot] = ls.vehicle.getLength(vid)
             self._width_m[slot] = ls.vehicle.getWidth(vid)
 
@@ -406,6 +414,7 @@ class SumoSim:
         i = bisect.bisect_left(self._alive, vid)
         if i < len(self._alive) and self._alive[i] == vid:
             del self._alive[i]
+            del self._alive_slots[i]
 
     def _expire(self) -> None:
         """The last arrays' lazy values can no longer be read once the simulation moves on."""
@@ -433,8 +442,7 @@ class SumoSim:
         else:
             g = self._get
             ids = list(self._alive)
-            n = len(ids)
-            slots = np.fromiter(map(self._slot.__getitem__, ids), dtype=np.int64, count=n)
+            slots = np.array(self._alive_slots, dtype=np.int64)
             arr = VehicleArrays(
                 ids=ids,
                 slot=slots,
