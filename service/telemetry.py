@@ -33,14 +33,15 @@ under threat (``odca > threat_odca_min_mps2`` or ``ttc_s < threat_ttc_max_s``; a
 ``threat_ttc_max_s`` or ``-inf`` ``threat_odca_min_mps2`` turns the threat filter off); at every
 step the vehicles in an intervention (``intervening``); ``everything`` publishes every vehicle at
 every step. The default, equipped vehicles with ODCA > 1 m/s^2 or TTC < 10 s every 5th step plus
-every step for vehicles in an intervention, keeps telemetry under 10 % of a run's time at 100 %
-penetration: on motorway-hazards (300 s, ~180 vehicles, all equipped) it selects 13.5 % of the
-vehicles at a k-th step (ODCA > 0 would select 53 %: ODCA's median there is 0.06 m/s^2) and
-`RunTelemetry.step` took 0.57-0.67 s of a 7.3-7.5 s run (8-9 %; ODCA > 0: 0.83 s, 11 %), with
-the router and a subscriber in the same process on 2 cores (tests/integration/test_telemetry.py
-measures the cost per 1000 vehicles). A step's batch is published when it has a vehicle to
-publish, and at every k-th step even when empty (a heartbeat). `RunTelemetry.wants_step` tells
-the run engine when it need not build ``v``.
+every step for vehicles in an intervention, selects 13.5 % of the vehicles at a k-th step on
+motorway-hazards at 100 % penetration (ODCA > 0 would select 53 %: ODCA's median there is
+0.06 m/s^2); on its 600 s reference run (`make bench`, docs/benchmarks.md) `RunTelemetry.step`
+takes ~1.0 s and building the rows ~0.5 s of a ~10.5 s run (CPU time), every vehicle every step
+~11.5 s (tests/integration/test_telemetry.py measures the cost per 1000 vehicles). A step's
+batch is published when it has a vehicle to publish, and at every k-th step even when empty (a
+heartbeat). `RunTelemetry.wants_step` tells the run engine when it need not build ``v``;
+`needs_threat` when the other vehicles' indices matter, and `select` which rows to build
+(``step(..., selected=True)``).
 
 Sessions: the process that runs the work opens the one endpoint (`endpoint_owner`: a router
 session listening on ``FLEETSAFE_ZENOH_LISTEN``, else ``FLEETSAFE_ZENOH_CONNECT``, by default
