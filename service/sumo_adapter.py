@@ -96,7 +96,8 @@ class VehicleArrays:
     accelerations and the geometry (x, y, angle) on first use, for the rows asked for (most
     steps need accelerations only for monitored vehicles and their leaders, and geometry only
     while a hazard event is active). Lazy values are read in the same step: `SumoSim` loads
-    everything still missing before it removes a vehicle or steps on.
+    everything still missing before it removes a vehicle, and once it steps on, reading a value
+    not loaded yet raises RuntimeError instead of returning the next step's.
     """
 
     def __init__(
