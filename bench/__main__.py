@@ -39,7 +39,9 @@ def _args(argv: list[str] | None) -> argparse.Namespace:
         help="a tiny scenario (70 s of the reference with dense hazards), 2-run campaigns, "
         "10^4 threat rows, 3 API clients: checks that the harness works, in well under a minute",
     )
-    p.add_argument("--repeat", type=int, default=3, help="repetitions per figure (median); >= 1")
+    p.add_argument(
+        "--repeat", type=int, default=3, help="repetitions per figure (median), in [1, 100]"
+    )
     p.add_argument(
         "--out", type=Path, default=ROOT / "bench" / "results.json", help="results JSON file"
     )
