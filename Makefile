@@ -35,7 +35,7 @@ unit: $(STAMP)
 
 ## bench-threat: rows per second of `fleetsafe threat` on 10^6 random pairs
 bench-threat: $(STAMP)
-	$(PY) -m service.bench_threat --rows 1000000
+	$(PY) -m bench.threat --rows 1000000
 
 ## bench: the benchmark harness (bench/): fleetsafe against plain sumo and SUMO's SSM device
 bench: $(STAMP)

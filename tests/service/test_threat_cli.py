@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 
 from assist.threat import ThreatParams, compute_threat
-from service.bench_threat import random_pairs
+from bench.threat import random_pairs
 from service.threat_io import REQUIRED_COLUMNS
 
 
