@@ -80,6 +80,7 @@ services:
       FLEETSAFE_LOG_LEVEL: INFO
       # Campaign progress goes through the router (the service joins it as a client).
       FLEETSAFE_TELEMETRY: "on"
+      FLEETSAFE_ZENOH_ROUTER: external
       FLEETSAFE_ZENOH_MODE: client
       FLEETSAFE_ZENOH_CONNECT: tcp/zenohd:7447
     ports:

@@ -187,6 +187,10 @@ class TelemetrySettings(BaseSettings):
     """Comma-separated endpoints the runs connect to."""
     zenoh_config: str | None = None
     """A Zenoh JSON5 configuration file used as the base configuration."""
+    zenoh_router: Literal["own", "external"] = "own"
+    """``own``: the endpoint owner (service, campaign run) is the router on the endpoint;
+    ``external``: a router runs elsewhere (zenohd in the deployment) and the owner joins it as a
+    client like the runs do."""
     every_k_steps: Annotated[int, Field(ge=1)] = 5
     """Publish the threat-selected vehicles at every k-th step."""
     only_equipped: bool = True
@@ -852,7 +856,9 @@ class Hub:
     run's session routes; publishes campaign progress.
 
     If the endpoint cannot be opened (another process owns it), the hub joins it as a client;
-    if that fails too, it logs a warning and publishes nothing."""
+    if that fails too, it logs a warning and publishes nothing. With
+    ``FLEETSAFE_ZENOH_ROUTER=external`` (a zenohd router elsewhere, as in docker/compose.yaml)
+    it joins ``FLEETSAFE_ZENOH_CONNECT`` straight away, as the runs do."""
 
     enabled = True
 
@@ -864,6 +870,13 @@ class Hub:
         self.mode: str | None = None
         self._session: zenoh.Session | None = None
         self._fail = _RateLimitedLog()
+        if self.settings.zenoh_router == "external":  # zenohd elsewhere: join it as a run does
+            try:
+                self._session = zenoh.open(zenoh_config(self.settings, role="run"))
+                self.mode = self.settings.zenoh_mode
+            except Exception as exc:
+                log.warning("telemetry: cannot join the external router: %s", exc)
+            return
         try:
             self._session = zenoh.open(zenoh_config(self.settings, role="router"))
             self.mode = "router"
