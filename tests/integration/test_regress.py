@@ -11,16 +11,16 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
-import time
 import xml.etree.ElementTree as ET
 from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
 import pytest
+
+from api.process import ServerProcess, free_port
 
 pytestmark = [pytest.mark.sumo, pytest.mark.slow]
 
@@ -192,39 +192,12 @@ def test_bad_arguments_exit_2_naming_them(made: dict[str, Path]) -> None:
 
 
 # --------------------------------------------------------------------------- other executors
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @pytest.fixture
 def service(tmp_path: Path) -> Iterator[str]:
-    port = free_port()
-    env = dict(os.environ, FLEETSAFE_DATA_DIR=str(tmp_path / "svc"), FLEETSAFE_WORKERS="2",
-               FLEETSAFE_API_KEYS="regress-key", FLEETSAFE_TELEMETRY="off")  # fmt: skip
-    cmd = [sys.executable, "-m", "service.cli", "serve", "--port", str(port)]
-    log = open(tmp_path / "server.log", "wb")
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=log)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                if httpx.get(url + "/health", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            assert time.monotonic() < deadline, (tmp_path / "server.log").read_text()
-            time.sleep(0.2)
-        yield url
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-        log.close()
+    env = {"FLEETSAFE_WORKERS": "2", "FLEETSAFE_API_KEYS": "regress-key",
+           "FLEETSAFE_TELEMETRY": "off"}  # fmt: skip
+    with ServerProcess(tmp_path / "svc", env=env) as server:
+        yield server.url
 
 
 def test_over_http_the_suite_gives_the_baseline_exactly(
