@@ -918,9 +918,17 @@ def plot_case(comp: CaseComparison, path: Path) -> None:
             if not pts:
                 continue
             x_, y_, l_, h_ = zip(*pts, strict=True)
+            # The interval is of min(collisions, hazards) / hazards while the rate can exceed 1
+            # (secondary collisions): clip the bars at the point.
             err = [
-                [y - (lo_ if lo_ is not None else y) for y, lo_ in zip(y_, l_, strict=True)],
-                [(hi_ if hi_ is not None else y) - y for y, hi_ in zip(y_, h_, strict=True)],
+                [
+                    max(0.0, y - (lo_ if lo_ is not None else y))
+                    for y, lo_ in zip(y_, l_, strict=True)
+                ],
+                [
+                    max(0.0, (hi_ if hi_ is not None else y) - y)
+                    for y, hi_ in zip(y_, h_, strict=True)
+                ],
             ]
             ax.errorbar(
                 x_,

@@ -12,6 +12,7 @@ from service.regress import (
     compare_case,
     judge_metric,
     load_suite,
+    plot_case,
     read_baseline,
 )
 
@@ -205,3 +206,17 @@ def test_corrupt_baselines_are_refused_with_a_clear_message(
     with pytest.raises(RegressError, match="does not exist"):
         read_baseline(tmp_path / "none.json")
     assert read_baseline(tmp_path / "none.json", missing_ok=True) is None
+
+
+def test_the_case_plot_copes_with_rates_above_one(tmp_path: Path) -> None:
+    # Secondary collisions: 105 collisions from 98 hazards, interval of the capped 98/98.
+    rows = [
+        row(penetration_rate=0.0, collision_rate=105 / 98, collision_rate_ci_low=0.96,
+            collision_rate_ci_high=1.0),
+        row(penetration_rate=1.0, collision_rate=0.47, collision_rate_ci_low=0.37,
+            collision_rate_ci_high=0.56),
+        row(penetration_rate=0.5, collision_rate=None),
+    ]  # fmt: skip
+    out = tmp_path / "case.png"
+    plot_case(compare_case("c", rows, rows, {}), out)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
