@@ -221,7 +221,7 @@ class State:
                 on_run_end=self.metrics.run_ended,
             )
         self.started = time.monotonic()
-        from service.regress import code_versions
+        from service.versions import code_versions
 
         self.versions = code_versions()
         """What this service's runs are produced by (reported by /health)."""

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import platform
-import socket
 import statistics
 import subprocess
 import time
@@ -12,7 +11,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from service.topology import free_port
+from service.versions import dist_version
+
 ROOT = Path(__file__).resolve().parents[1]
+__all__ = ["ROOT", "figure", "free_port", "load_average", "machine", "median", "timed_run"]
 
 
 def median(values: Sequence[float]) -> float:
@@ -22,12 +25,6 @@ def median(values: Sequence[float]) -> float:
 def figure(samples: Sequence[float], **extra: Any) -> dict[str, Any]:
     """A timed figure: the median of the samples, the samples themselves, and extras."""
     return {"median": median(samples), "samples": [round(float(s), 4) for s in samples], **extra}
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def timed_run(cmd: list[str], *, env: dict[str, str] | None = None, timeout_s: float) -> float:
@@ -51,14 +48,6 @@ def machine() -> dict[str, Any]:
                 break
     except OSError:
         pass
-    from importlib.metadata import PackageNotFoundError, version
-
-    def ver(dist: str) -> str:
-        try:
-            return version(dist)
-        except PackageNotFoundError:
-            return "unknown"
-
     try:
         load = list(os.getloadavg())
     except OSError:
@@ -68,9 +57,9 @@ def machine() -> dict[str, Any]:
         "cores": os.cpu_count(),
         "load_average_at_start": [round(x, 2) for x in load],
         "python": platform.python_version(),
-        "numpy": ver("numpy"),
-        "sumo": ver("eclipse-sumo"),
-        "eclipse_zenoh": ver("eclipse-zenoh"),
+        "numpy": dist_version("numpy"),
+        "sumo": dist_version("eclipse-sumo"),
+        "eclipse_zenoh": dist_version("eclipse-zenoh"),
         "platform": platform.platform(),
     }
 

@@ -17,10 +17,17 @@ records them with every baseline.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Annotated, Any
 
 from pydantic import Field, ValidationError
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from assist.avoidance import AvoidanceParams
+from assist.threat import ThreatParams
+from service.traffic import TRAFFIC_LATERAL_MARGIN_M
+
+_EXPERIMENTS = AvoidanceParams.experiments()
 
 
 class AssistSettingsError(ValueError):
@@ -34,10 +41,10 @@ class AssistSettings(BaseSettings):
 
     auto_avoidance: bool = True
     """Run the automatic avoidance law on equipped vehicles (variants auto and guided)."""
-    activation_factor: Annotated[float, Field(ge=0.1, le=2.0)] = 0.95
-    """Activation level as a fraction of mu g [-]."""
-    lateral_margin_m: Annotated[float, Field(ge=0.0, le=2.0)] = 0.3
-    """LACA clearance beyond w/2 [m]."""
+    activation_factor: Annotated[float, Field(ge=0.1, le=2.0)] = _EXPERIMENTS.activation_factor
+    """Activation level as a fraction of mu g [-] (default: the report's experiments)."""
+    lateral_margin_m: Annotated[float, Field(ge=0.0, le=2.0)] = TRAFFIC_LATERAL_MARGIN_M
+    """LACA clearance beyond w/2 [m] (default: `service.traffic.TRAFFIC_LATERAL_MARGIN_M`)."""
 
 
 def load_assist_settings() -> AssistSettings:
@@ -54,15 +61,9 @@ def load_assist_settings() -> AssistSettings:
 
 def run_config_overrides(settings: AssistSettings | None = None) -> dict[str, Any]:
     """Keyword arguments of `service.traffic.RunConfig` that apply these settings."""
-    from assist.avoidance import AvoidanceParams
-    from assist.threat import ThreatParams
-
     s = settings or load_assist_settings()
-    base = AvoidanceParams.experiments()
     return {
         "auto_avoidance": s.auto_avoidance,
-        "avoidance": AvoidanceParams(
-            activation_index=base.activation_index, activation_factor=s.activation_factor
-        ),
+        "avoidance": dataclasses.replace(_EXPERIMENTS, activation_factor=s.activation_factor),
         "threat": ThreatParams(lateral_margin_m=s.lateral_margin_m),
     }

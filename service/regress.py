@@ -42,7 +42,6 @@ import json
 import math
 import os
 import platform
-import subprocess
 import sys
 import tempfile
 import time
@@ -62,8 +61,6 @@ BASELINE_FORMAT = "fleetsafe-regression-baseline"
 BASELINE_VERSION = 1
 GROUP_COLUMNS = ("variant", "mu", "penetration_rate")
 """A case's rows are identified by these (the scenario is the case's)."""
-
-ROOT = Path(__file__).resolve().parent.parent
 
 Verdict = Literal["improved", "unchanged", "regressed"]
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
@@ -237,64 +234,29 @@ def load_suite(path: Path, *, max_runs: int = 100_000) -> LoadedSuite:
 
 
 # ============================================================================ provenance
-def _git(*args: str) -> str | None:
-    try:
-        out = subprocess.run(
-            ["git", *args], cwd=ROOT, capture_output=True, text=True, timeout=10, check=True
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.strip()
-
-
-def code_versions() -> dict[str, Any]:
-    """What this process's runs are produced by: fleetsafe, SUMO, commit, assist settings.
-
-    The service reports the same dict in ``GET /health`` (``versions``), so that a regression
-    run over HTTP records the service's, not the client's.
-    """
-    from importlib.metadata import PackageNotFoundError, version
-
-    from service.assist_config import AssistSettingsError, load_assist_settings
-
-    try:
-        assist: Any = load_assist_settings().model_dump()
-    except AssistSettingsError as exc:
-        assist = f"invalid: {exc}"
-
-    def ver(dist: str) -> str:
-        try:
-            return version(dist)
-        except PackageNotFoundError:
-            return "unknown"
-
-    status = _git("status", "--porcelain", "--untracked-files=no")
-    return {
-        "fleetsafe": ver("fleetsafe"),
-        "sumo": ver("eclipse-sumo"),
-        "libsumo": ver("libsumo"),
-        "commit": _git("rev-parse", "HEAD") or "unknown",
-        "dirty": bool(status) if status is not None else None,
-        "python": platform.python_version(),
-        "assist": assist,
-    }
-
-
 def provenance(*, executor: str, service: dict[str, Any] | None = None) -> dict[str, Any]:
-    """What produces results here: fleetsafe and SUMO versions, commit, assist settings."""
-    prov: dict[str, Any] = {
-        **code_versions(),
+    """What produces results here: fleetsafe and SUMO versions, commit, assist settings.
+
+    With ``service`` (its ``GET /health`` answer) the runs execute in the service, so its
+    versions are what counts (``"unknown (service)"`` where it does not report one).
+    """
+    from service.versions import code_versions
+
+    if service is None:
+        versions = code_versions()
+    else:
+        reported = service.get("versions") or {}
+        versions = {
+            k: reported.get(k, "unknown (service)")
+            for k in ("fleetsafe", "sumo", "libsumo", "commit", "python", "assist")
+        }
+        versions["dirty"] = reported.get("dirty")
+    return {
+        **versions,
         "platform": platform.platform(terse=True),
         "executor": executor,
         "created_at": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
     }
-    if service is not None:
-        # Runs execute in the service: its versions (when it reports them) are what counts.
-        versions = service.get("versions") or {}
-        for k in ("fleetsafe", "sumo", "libsumo", "commit", "python", "assist"):
-            prov[k] = versions.get(k, "unknown (service)")
-        prov["dirty"] = versions.get("dirty")
-    return prov
 
 
 def same_producer(a: dict[str, Any], b: dict[str, Any]) -> bool:
@@ -587,7 +549,9 @@ def results_document(
 
 # ============================================================================ comparison
 def group_key(row: dict[str, Any]) -> tuple[str, float, float]:
-    return (str(row["variant"]), float(row["mu"]), float(row["penetration_rate"]))
+    """The row's `GROUP_COLUMNS`: (variant, mu, penetration rate)."""
+    variant, mu, p = (row[c] for c in GROUP_COLUMNS)
+    return (str(variant), float(mu), float(p))
 
 
 def group_label(key: tuple[str, float, float]) -> str:
@@ -1173,11 +1137,14 @@ def _cmd_history(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _load_results(path: Path, cases: list[Case], loaded: LoadedSuite) -> list[CaseResult]:
+def _load_results(
+    path: Path, cases: list[Case], loaded: LoadedSuite
+) -> tuple[list[CaseResult], dict[str, Any]]:
+    """Saved results (a report's results.json) of these cases, and what produced them."""
     doc = read_baseline(path)
     assert doc is not None
     check_baseline_cases(doc, loaded, cases)
-    return [
+    results = [
         CaseResult(
             c.name,
             doc["cases"][c.name]["spec"],
@@ -1186,6 +1153,7 @@ def _load_results(path: Path, cases: list[Case], loaded: LoadedSuite) -> list[Ca
         )
         for c in cases
     ]
+    return results, doc["produced_by"]
 
 
 def _cmd_regress(args: argparse.Namespace) -> int:
@@ -1228,8 +1196,7 @@ def _cmd_regress(args: argparse.Namespace) -> int:
     )
     try:
         if args.results is not None:
-            results = _load_results(args.results, cases, loaded)
-            prov = read_baseline(args.results)["produced_by"]  # type: ignore[index]
+            results, prov = _load_results(args.results, cases, loaded)
         else:
             results, prov = _execute(args, loaded, cases, n_runs)
     except RegressError as exc:
