@@ -137,62 +137,36 @@ def _in_process(data: Path, spec: dict, executor, *, during=None) -> tuple[dict,
     return record, [results_json(record, table)["rows"], runs]
 
 
-def test_a_dask_worker_killed_mid_campaign_has_its_runs_rescheduled(tmp_path, monkeypatch):
+def test_a_dask_worker_killed_mid_campaign_has_its_runs_rescheduled(
+    tmp_path, monkeypatch, dask_cluster
+):
     monkeypatch.setenv("FLEETSAFE_TELEMETRY", "off")
     spec = {"name": "dask-kill", "scenario": "motorway-hazards", "penetration_rates": [1.0],
             "mu": [0.8], "variants": ["auto"], "seeds": 3, "duration_s": 120.0,
             "hazard_rate_per_veh_h": 20.0}  # fmt: skip
-    port = free_port()
-    addr = f"tcp://127.0.0.1:{port}"
-    quiet = {"cwd": ROOT, "stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL,
-             "env": dict(os.environ, FLEETSAFE_TELEMETRY="off")}  # fmt: skip
-    scheduler = subprocess.Popen(
-        [sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1", "--port", str(port),
-         "--no-dashboard"], **quiet,
-    )  # fmt: skip
-    worker = [sys.executable, "-m", "dask", "worker", addr, "--nthreads", "1", "--no-nanny",
-              "--no-dashboard"]  # fmt: skip
-    workers = [subprocess.Popen([*worker, "--name", f"w{i}"], **quiet) for i in (1, 2)]
+    worker = ["--nthreads", "1", "--no-nanny"]
+    cluster = dask_cluster(*([*worker, "--name", f"w{i}"] for i in (1, 2)), n_workers=2)
+    workers = cluster.workers
+    ex = DaskExecutor(cluster.address)
     killed: dict[str, object] = {}
-    try:
+
+    def kill_one_mid_run(store: Store, cid: str) -> None:
+        victim = psutil.Process(workers[0].pid)
         deadline = time.monotonic() + 60
-        while True:
-            try:
-                ex = DaskExecutor(addr)
-                if ex.workers >= 2:
-                    break
-                ex.shutdown()
-            except OSError:
-                pass
-            assert time.monotonic() < deadline, "the Dask cluster did not come up"
-            time.sleep(0.5)
+        while True:  # until w1 has been inside a run (SUMO stepping) for a while
+            kids = [p for p in victim.children() if "service.worker" in " ".join(p.cmdline())]
+            if kids and time.time() - kids[0].create_time() > 1.0:
+                break
+            assert time.monotonic() < deadline, "w1 never ran a run"
+            time.sleep(0.05)
+        killed["running"] = store.get_campaign(cid)["counts"]["running"]
+        os.kill(workers[0].pid, signal.SIGKILL)
+        workers[0].wait(10)
+        # Its run's process dies with it: no orphan goes on simulating.
+        _gone, alive = psutil.wait_procs(kids, timeout=5)
+        killed["orphans"] = len(alive)
 
-        def kill_one_mid_run(store: Store, cid: str) -> None:
-            victim = psutil.Process(workers[0].pid)
-            deadline = time.monotonic() + 60
-            while True:  # until w1 has been inside a run (SUMO stepping) for a while
-                kids = [p for p in victim.children() if "service.worker" in " ".join(p.cmdline())]
-                if kids and time.time() - kids[0].create_time() > 1.0:
-                    break
-                assert time.monotonic() < deadline, "w1 never ran a run"
-                time.sleep(0.05)
-            killed["running"] = store.get_campaign(cid)["counts"]["running"]
-            os.kill(workers[0].pid, signal.SIGKILL)
-            workers[0].wait(10)
-            # Its run's process dies with it: no orphan goes on simulating.
-            _gone, alive = psutil.wait_procs(kids, timeout=5)
-            killed["orphans"] = len(alive)
-
-        record, (rows, runs) = _in_process(tmp_path / "dask", spec, ex, during=kill_one_mid_run)
-    finally:
-        for p in [*workers, scheduler]:
-            if p.poll() is None:
-                p.terminate()
-        for p in [*workers, scheduler]:
-            try:
-                p.wait(20)
-            except subprocess.TimeoutExpired:
-                p.kill()
+    record, (rows, runs) = _in_process(tmp_path / "dask", spec, ex, during=kill_one_mid_run)
     assert killed["running"] >= 1 and killed["orphans"] == 0
     assert record["status"] == "done"
     assert record["counts"]["done"] == 3 and record["counts"]["failed"] == 0

@@ -20,7 +20,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from api.process import ServerProcess, free_port
+from api.process import ServerProcess
 
 pytestmark = [pytest.mark.sumo, pytest.mark.slow]
 
@@ -217,31 +217,11 @@ def test_over_http_the_suite_gives_the_baseline_exactly(
 
 
 def test_on_a_dask_cluster_the_suite_gives_the_baseline_exactly(
-    made: dict[str, Path], tmp_path: Path
+    made: dict[str, Path], tmp_path: Path, dask_cluster
 ) -> None:
-    port = free_port()
-    addr = f"tcp://127.0.0.1:{port}"
-    env = dict(os.environ, FLEETSAFE_TELEMETRY="off")
-    sched = subprocess.Popen(
-        [sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1", "--port", str(port),
-         "--no-dashboard"],
-        cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )  # fmt: skip
-    worker = subprocess.Popen(
-        [sys.executable, "-m", "dask", "worker", addr, "--nthreads", "2", "--no-dashboard"],
-        cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )  # fmt: skip
-    try:
-        report = tmp_path / "dask"
-        r = regress(str(SUITE), "--quick", "--case", "ds1-auto",
-                    "--baseline", str(made["baseline"]), "--dask", addr,
-                    "--report", str(report))  # fmt: skip
-        assert r.returncode == 0, r.stdout + r.stderr
-        assert comparison(report)["cases"]["ds1-auto"]["exact"] == []
-    finally:
-        for p in (worker, sched):
-            p.terminate()
-            try:
-                p.wait(20)
-            except subprocess.TimeoutExpired:
-                p.kill()
+    cluster = dask_cluster(["--nthreads", "2"], n_workers=1)
+    report = tmp_path / "dask"
+    r = regress(str(SUITE), "--quick", "--case", "ds1-auto", "--baseline", str(made["baseline"]),
+                "--dask", cluster.address, "--report", str(report))  # fmt: skip
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert comparison(report)["cases"]["ds1-auto"]["exact"] == []

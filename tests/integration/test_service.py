@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -18,6 +17,7 @@ from service.campaign import DaskExecutor, LocalExecutor, parse_campaign
 from service.runner import CampaignRunner, submit_campaign
 from service.stats import campaign_statistics, results_json
 from service.store import Store
+from service.topology import free_port
 
 pytestmark = pytest.mark.sumo
 
@@ -31,12 +31,6 @@ SMALL = {
     "variants": ["auto"],
     "seeds": [3],
 }  # 2 penetration rates x 4 patterns = 8 runs
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class Server:
@@ -214,39 +208,9 @@ def test_kill_9_mid_campaign_then_restart_gives_the_uninterrupted_results(tmp_pa
     assert rows == reference
 
 
-def test_a_dask_cluster_gives_the_same_results_as_the_local_pool(tmp_path):
-    port = free_port()
-    addr = f"tcp://127.0.0.1:{port}"
-    scheduler = [sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1",
-                 "--port", str(port), "--no-dashboard"]  # fmt: skip
-    worker = [sys.executable, "-m", "dask", "worker", addr, "--nthreads", "1",
-              "--nworkers", "2", "--no-dashboard"]  # fmt: skip
-    quiet = {"cwd": ROOT, "stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL,
-             "env": dict(os.environ, FLEETSAFE_TELEMETRY="off")}  # fmt: skip
-    procs = [subprocess.Popen(scheduler, **quiet)]
-    try:
-        time.sleep(2)
-        procs.append(subprocess.Popen(worker, **quiet))
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                ex = DaskExecutor(addr)
-                if ex.workers >= 2:
-                    break
-                ex.shutdown()
-            except OSError:
-                pass
-            assert time.monotonic() < deadline, "the Dask cluster did not come up"
-            time.sleep(1)
-        dask_rows = in_process_results(tmp_path / "dask", SMALL, ex)
-    finally:
-        for p in reversed(procs):
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(20)
-            except subprocess.TimeoutExpired:
-                p.kill()
+def test_a_dask_cluster_gives_the_same_results_as_the_local_pool(tmp_path, dask_cluster):
+    cluster = dask_cluster(["--nthreads", "1", "--nworkers", "2"], n_workers=2)
+    dask_rows = in_process_results(tmp_path / "dask", SMALL, DaskExecutor(cluster.address))
     local_rows = in_process_results(tmp_path / "local", SMALL, LocalExecutor(2))
     assert dask_rows == local_rows
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -25,6 +24,7 @@ import pytest
 import zenoh
 
 from service import telemetry as tm
+from service.topology import free_port
 
 ROOT = Path(__file__).resolve().parents[2]
 THIS = Path(__file__).resolve()
@@ -42,12 +42,6 @@ SELECTED_PERIODIC = {"car 1/a", "plain", "~tilde"}
 
 
 # --------------------------------------------------------------------------- helpers
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def settings(port: int, **kw: Any) -> tm.TelemetrySettings:
     return tm.TelemetrySettings(zenoh_connect=f"tcp/127.0.0.1:{port}", **kw)
 

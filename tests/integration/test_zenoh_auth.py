@@ -8,7 +8,6 @@ wrong password or none cannot open a session on the router at all.
 from __future__ import annotations
 
 import json
-import socket
 import threading
 import time
 from pathlib import Path
@@ -17,14 +16,9 @@ import pytest
 import zenoh
 
 from service import telemetry as tm
+from service.topology import free_port
 
 USER, PASSWORD = "fleetsafe", "correct horse battery staple"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def write_config(path: Path, port: int, *, user: str | None, password: str | None,

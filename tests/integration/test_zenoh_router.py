@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import logging
-import socket
 import threading
 import time
 
@@ -13,12 +12,7 @@ import pytest
 import zenoh
 
 from service import telemetry as tm
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from service.topology import free_port
 
 
 def test_an_external_router_is_joined_without_trying_to_listen(

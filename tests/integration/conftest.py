@@ -1,0 +1,69 @@
+"""Fixtures shared by the integration tests: a real Dask cluster started as processes."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from service.topology import free_port
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@dataclass
+class DaskCluster:
+    address: str
+    """tcp://127.0.0.1:PORT of the scheduler."""
+    scheduler: subprocess.Popen[bytes]
+    workers: list[subprocess.Popen[bytes]]
+    """One `dask worker` process per argument list given to the factory."""
+
+
+StartCluster = Callable[..., DaskCluster]
+
+
+@pytest.fixture
+def dask_cluster() -> Iterator[StartCluster]:
+    """``start(*worker_args, n_workers=N)``: a `dask scheduler` and one `dask worker` process per
+    argument list (e.g. ``["--nthreads", "1"]``), returned once N workers have joined (Dask's
+    ``Client.wait_for_workers``); every process is stopped at the end of the test."""
+    from distributed import Client
+
+    procs: list[subprocess.Popen[bytes]] = []
+
+    def start(*worker_args: list[str], n_workers: int) -> DaskCluster:
+        port = free_port()
+        addr = f"tcp://127.0.0.1:{port}"
+        quiet = {"cwd": ROOT, "stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL,
+                 "env": dict(os.environ, FLEETSAFE_TELEMETRY="off")}  # fmt: skip
+        scheduler = subprocess.Popen(
+            [sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1",
+             "--port", str(port), "--no-dashboard"], **quiet,
+        )  # fmt: skip
+        procs.append(scheduler)
+        workers = [
+            subprocess.Popen(
+                [sys.executable, "-m", "dask", "worker", addr, "--no-dashboard", *args], **quiet
+            )
+            for args in worker_args
+        ]
+        procs.extend(workers)
+        with Client(addr, timeout=60) as client:
+            client.wait_for_workers(n_workers, timeout=60)
+        return DaskCluster(addr, scheduler, workers)
+
+    yield start
+    for p in reversed(procs):
+        if p.poll() is None:
+            p.terminate()
+    for p in procs:
+        try:
+            p.wait(20)
+        except subprocess.TimeoutExpired:
+            p.kill()
