@@ -156,34 +156,40 @@ class CampaignRunner:
             abandoned = run["id"] in self._abandoned
         try:
             outcome = self._record(run, fut, abandoned=abandoned, duration_s=duration_s)
-        finally:  # only now: a graceful stop waits for the result to be committed
+            if self.on_run_end is not None:
+                try:
+                    self.on_run_end(outcome, duration_s)
+                except Exception:  # metrics are best effort
+                    pass
+            if not abandoned:
+                self._report_progress(run)
+        finally:
+            # Only now, after this callback's last use of the store: a graceful stop waits for
+            # it, and the store must not be closed under a query of this thread.
             with self._lock:
                 self._inflight.pop(run["id"], None)
                 self._specs.pop(run["id"], None)
             with self._idle:
                 self._idle.notify_all()
-        if self.on_run_end is not None:
-            try:
-                self.on_run_end(outcome, duration_s)
-            except Exception:  # metrics are best effort
-                pass
-        if abandoned:
-            return
-        if self.on_progress is not None:
-            c = self.store.get_campaign(run["campaign_id"])
-            if c is not None:
-                if c["status"] in ("done", "failed") and not (
-                    c["counts"]["queued"] or c["counts"]["running"]
-                ):
-                    log.info(
-                        "campaign finished",
-                        extra={"campaign_id": c["id"], "status": c["status"], **c["counts"]},
-                    )
-                try:
-                    self.on_progress(c["id"], dict(c["counts"]))
-                except Exception:  # progress is best effort: it never stops the campaign
-                    pass
         self._wake.set()
+
+    def _report_progress(self, run: dict[str, Any]) -> None:
+        if self.on_progress is None:
+            return
+        c = self.store.get_campaign(run["campaign_id"])
+        if c is None:
+            return
+        if c["status"] in ("done", "failed") and not (
+            c["counts"]["queued"] or c["counts"]["running"]
+        ):
+            log.info(
+                "campaign finished",
+                extra={"campaign_id": c["id"], "status": c["status"], **c["counts"]},
+            )
+        try:
+            self.on_progress(c["id"], dict(c["counts"]))
+        except Exception:  # progress is best effort: it never stops the campaign
+            pass
 
     def _record(
         self,
