@@ -63,12 +63,12 @@ from assist.threat import ThreatIndices, ThreatParams, compute_threat, dca, laca
 from assist.vehicle import (
     BicycleState,
     VehicleParams,
-    bicycle_step,
     front_lateral_velocity,
     front_position,
     steer_for_lateral_accel,
     steering_wheel_gain,
 )
+from service.compiled import bicycle_step  # assist.vehicle.bicycle_step, compiled
 from service.scenario import PairPattern, Scenario, write_route_file
 from service.sumo_adapter import SumoSim, VehicleArrays
 

@@ -1,0 +1,69 @@
+"""The compiled bicycle model equals assist's numpy form bit for bit (run results rest on it)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from assist import vehicle as numpy_form
+from assist.vehicle import BicycleState, VehicleParams, bicycle_from_front
+from service.compiled import bicycle_step
+
+VEH = VehicleParams()
+
+
+def _random_batch(rng: np.random.Generator, n: int) -> BicycleState:
+    """States around every branch of the model: stopped, kinematic (< 2 m/s), the switch
+    speed itself, dynamic; commands that saturate the friction circle; steering at the stop."""
+    vx = rng.choice([0.0, 0.5, 1.99, 2.0, 2.01, 10.0, 30.0], n) * rng.uniform(0.5, 1.5, n)
+    vx *= rng.random(n) > 0.1
+    return BicycleState(
+        rng.normal(0, 100, n), rng.normal(0, 3, n), rng.normal(0, 0.2, n), vx,
+        rng.normal(0, 1, n), rng.normal(0, 0.5, n), rng.normal(0, 3, n), rng.normal(0, 3, n),
+    )  # fmt: skip
+
+
+def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    return a.shape == b.shape and np.array_equal(a.view(np.int64), b.view(np.int64))
+
+
+def test_compiled_substeps_equal_the_numpy_form_bit_for_bit():
+    rng = np.random.default_rng(7)
+    compared = kinematic = saturated = 0
+    for trial in range(400):
+        n = int(rng.integers(1, 12))
+        st = _random_batch(rng, n)
+        ax = rng.normal(-3.0, 6.0, n)
+        delta = rng.normal(0.0, 0.3, n)
+        mu = rng.uniform(0.1, 1.0, n) if trial % 3 == 0 else float(rng.choice([0.2, 0.4, 1.0]))
+        dt = 0.1 if trial % 4 else 0.013  # 3 sub-steps of 4.33 ms: not a multiple of 5 ms
+        for _ in range(4):
+            fast = bicycle_step(st, ax, delta, mu, dt, VEH)
+            ref = numpy_form.bicycle_step(st, ax, delta, mu, dt, VEH)
+            for name, a, b in zip(BicycleState._fields, fast, ref, strict=True):
+                assert _same_bits(a, b), (trial, name, a, b)
+                compared += a.size
+            kinematic += int(np.count_nonzero((st.vx_mps > 0) & (st.vx_mps < 2.0)))
+            saturated += int(np.count_nonzero(np.abs(ax) > np.asarray(mu) * 9.81))
+            st = ref
+    # The comparison covered the branches it is meant to.
+    assert compared > 20_000 and kinematic > 500 and saturated > 500
+
+
+def test_compiled_step_broadcasts_its_inputs():
+    # Every field comes back in the shape of all inputs broadcast together (the numpy form
+    # keeps a field 0-d when it depends on 0-d inputs only); the values are the same.
+    st = bicycle_from_front(0.0, 0.0, 20.0, VEH)  # 0-d state
+    for ax, delta in ((-3.0, np.array([0.0, 0.05, -0.05])), (np.array([-1.0, 1.0]), 0.02)):
+        fast = bicycle_step(st, ax, delta, 0.8, 0.1, VEH)
+        ref = numpy_form.bicycle_step(st, ax, delta, 0.8, 0.1, VEH)
+        shape = np.broadcast_shapes(np.shape(ax), np.shape(delta))
+        for a, b in zip(fast, ref, strict=True):
+            assert _same_bits(a, np.broadcast_to(b, shape).copy())
+
+
+def test_compiled_step_leaves_its_inputs_alone():
+    st = bicycle_from_front(np.zeros(3), 0.0, np.array([5.0, 15.0, 25.0]), VEH)
+    before = [a.copy() for a in st]
+    bicycle_step(st, np.full(3, -4.0), np.full(3, 0.02), 0.8, 0.1, VEH)
+    for a, b in zip(st, before, strict=True):
+        np.testing.assert_array_equal(a, b)
