@@ -16,7 +16,7 @@ import pandas as pd
 
 from assist.threat import ThreatParams
 from bench.common import figure
-from service.threat_io import compute_pairs, read_pairs, write_atomic_csv
+from service.threat_io import compute_pairs, read_pairs, with_outputs, write_atomic_csv
 
 
 def random_pairs(n: int, seed: int = 0) -> pd.DataFrame:
@@ -47,10 +47,7 @@ def measure_once(src: Path, dst: Path) -> dict[str, float]:
     t1 = time.perf_counter()
     out = compute_pairs(cols, ThreatParams())
     t2 = time.perf_counter()
-    result = df.copy()
-    for name, values in out.items():
-        result[name] = values
-    write_atomic_csv(result, dst)
+    write_atomic_csv(with_outputs(df, out), dst)
     t3 = time.perf_counter()
     return {"read_s": t1 - t0, "compute_s": t2 - t1, "write_s": t3 - t2, "total_s": t3 - t0}
 

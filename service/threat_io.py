@@ -10,13 +10,13 @@ failure never leaves a partial file.
 
 from __future__ import annotations
 
-import io
 import os
 import tempfile
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import polars as pl
 
 from assist.constants import G_MPS2
 from assist.threat import ThreatParams, compute_threat
@@ -29,14 +29,13 @@ class InputError(ValueError):
     """Bad input, with a message naming the row and column."""
 
 
-def _check_numeric(df: pd.DataFrame, column: str, source: str) -> np.ndarray:
-    raw = df[column]
+def _check_numeric(raw: pd.Series, column: str, source: str) -> np.ndarray:
     values = pd.to_numeric(raw, errors="coerce")
     bad = values.isna().to_numpy() | ~np.isfinite(values.to_numpy(dtype=np.float64))
     if bad.any():
         i = int(np.argmax(bad))
         text = raw.iloc[i]
-        shown = "an empty value" if pd.isna(text) else f"{text!r}"
+        shown = "an empty value" if pd.isna(text) or text == "" else f"{text!r}"
         raise InputError(
             f"{source}: row {i + 1} (line {i + 2}), column {column!r}: {shown} is not a finite "
             "number"
@@ -53,40 +52,52 @@ def _check_range(values: np.ndarray, ok: np.ndarray, column: str, rule: str, sou
         )
 
 
-def read_pairs(path: Path, default_mu: float) -> tuple[pd.DataFrame, dict[str, np.ndarray]]:
+def _read_frame(path: Path) -> pl.DataFrame:
+    """The CSV as a frame: numeric columns parsed by polars (all cores); when polars cannot
+    parse the file as typed columns (a word in a number column beyond the rows it infers the
+    types from, ragged rows), every column as text, for the checks to name the bad cell."""
+    source = str(path)
+    try:
+        df = pl.read_csv(path, infer_schema_length=10_000)
+    except Exception as exc:  # polars raises several types for malformed or odd CSV
+        try:
+            df = pl.from_pandas(pd.read_csv(path, dtype=str, keep_default_na=False))
+        except Exception:
+            raise InputError(f"{source}: not a readable CSV file ({exc})") from exc
+    return df.rename({c: str(c).strip() for c in df.columns})
+
+
+def _numeric(df: pl.DataFrame, column: str, source: str) -> np.ndarray:
+    s = df[column]
+    if s.dtype.is_numeric() and s.null_count() == 0:
+        values = s.to_numpy().astype(np.float64, copy=False)
+        if np.isfinite(values).all():
+            return values
+    return _check_numeric(s.to_pandas(), column, source)
+
+
+def read_pairs(path: Path, default_mu: float) -> tuple[pl.DataFrame, dict[str, np.ndarray]]:
     """Read and validate a pairs CSV; return the frame and its numeric columns."""
     source = str(path)
     if not path.is_file():
         raise InputError(f"{source}: no such input file")
-    try:
-        df = pd.read_csv(path, engine="pyarrow")
-    except Exception as exc:  # pyarrow raises several types for malformed CSV
-        try:
-            df = pd.read_csv(path, dtype=str, keep_default_na=False)
-        except Exception:
-            raise InputError(f"{source}: not a readable CSV file ({exc})") from exc
-    df.columns = [str(c).strip() for c in df.columns]
+    df = _read_frame(path)
     missing = [c for c in REQUIRED_COLUMNS if c not in df.columns]
     if missing:
         raise InputError(
             f"{source}: missing column(s) {', '.join(missing)}; required columns are "
             f"{', '.join(REQUIRED_COLUMNS)} (optional: mu)"
         )
-    cols: dict[str, np.ndarray] = {}
-    for c in REQUIRED_COLUMNS:
-        if df[c].dtype.kind in "fi" and np.isfinite(df[c].to_numpy(dtype=np.float64)).all():
-            cols[c] = df[c].to_numpy(dtype=np.float64)
-        else:
-            cols[c] = _check_numeric(df, c, source)
+    cols: dict[str, np.ndarray] = {c: _numeric(df, c, source) for c in REQUIRED_COLUMNS}
     for c in ("vf", "vp"):
         _check_range(cols[c], cols[c] >= 0.0, c, "speeds must be >= 0 m/s", source)
     for c in ("wf", "wp"):
         _check_range(cols[c], cols[c] > 0.0, c, "widths must be > 0 m", source)
     if "mu" in df.columns:
-        mu = _check_numeric(df, "mu", source)
+        mu = _numeric(df, "mu", source)
         _check_range(mu, (mu > 0.0) & (mu <= 1.2), "mu", "mu must be in (0, 1.2]", source)
     else:
-        mu = np.full(len(df), default_mu)
+        mu = np.full(df.height, default_mu)
     cols["mu"] = mu
     return df, cols
 
@@ -102,9 +113,8 @@ def _chunks(n: int, rows_per_chunk: int) -> list[slice]:
 
 
 PARALLEL_ROWS = 200_000
-"""Batches of at least this many rows are computed and written in row chunks on several
-threads (numpy and pyarrow release the GIL); the indices are elementwise, so the result is the
-same bytes as in one piece."""
+"""Batches of at least this many rows are computed in row chunks on several threads (numpy
+releases the GIL); the indices are elementwise, so the result is the same as in one piece."""
 
 
 def _compute_chunk(cols: dict[str, np.ndarray], params: ThreatParams) -> dict[str, np.ndarray]:
@@ -132,38 +142,22 @@ def compute_pairs(cols: dict[str, np.ndarray], params: ThreatParams) -> dict[str
     return {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
 
 
-def write_atomic_csv(df: pd.DataFrame, path: Path) -> None:
-    """Write df as CSV to path through a temporary file renamed into place."""
-    import pyarrow as pa
-    import pyarrow.csv as pacsv
+def with_outputs(df: pl.DataFrame, out: dict[str, np.ndarray]) -> pl.DataFrame:
+    """The input rows with the output columns after them (an input column of the same name is
+    replaced)."""
+    return df.with_columns([pl.Series(name, values) for name, values in out.items()])
 
+
+def write_atomic_csv(df: pl.DataFrame, path: Path) -> None:
+    """Write df as CSV to path through a temporary file renamed into place.
+
+    polars formats the floats (shortest text that reads back as the same double) on all
+    cores: about 2x faster than pyarrow's writer, which was most of a large file's time."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
-        table = pa.Table.from_pandas(df, preserve_index=False)
-        with open(tmp, "w", encoding="utf-8") as fh:
-            # The header is written plainly (pyarrow would quote every name).
-            fh.write(",".join(str(c) for c in df.columns) + "\n")
-        opts = pacsv.WriteOptions(include_header=False, quoting_style="needed")
-        with open(tmp, "ab") as fb:
-            n, workers = table.num_rows, _threads()
-            if n < PARALLEL_ROWS or workers == 1:
-                pacsv.write_csv(table, fb, opts)
-            else:
-                from concurrent.futures import ThreadPoolExecutor
-
-                def encode(sl: slice) -> bytes:
-                    buf = io.BytesIO()
-                    pacsv.write_csv(table.slice(sl.start, sl.stop - sl.start), buf, opts)
-                    return buf.getvalue()
-
-                parts = _chunks(n, 100_000)
-                with ThreadPoolExecutor(workers) as pool:
-                    # In order, at most 2 x workers chunks in memory at a time.
-                    for k in range(0, len(parts), 2 * workers):
-                        for blob in pool.map(encode, parts[k : k + 2 * workers]):
-                            fb.write(blob)
+        df.write_csv(tmp, null_value="")
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -175,9 +169,6 @@ def run_threat(
 ) -> int:
     """Read, compute and write; return the number of rows written."""
     df, cols = read_pairs(input_path, default_mu)
-    out = compute_pairs(cols, params)
-    result = df.copy()
-    for name, values in out.items():
-        result[name] = values
+    result = with_outputs(df, compute_pairs(cols, params))
     write_atomic_csv(result, output_path)
-    return len(result)
+    return result.height

@@ -96,3 +96,28 @@ def test_bad_option_values_are_refused_with_the_range(tmp_path):
     assert "--mu must be in (0, 1.2]" in proc.stderr
     proc = run_cli("--input", str(tmp_path / "none.csv"), "--output", str(tmp_path / "o.csv"))
     assert proc.returncode == 2 and "no such input file" in proc.stderr
+
+
+def test_a_word_deep_in_a_number_column_is_named_by_row(tmp_path):
+    # Far beyond the rows the reader infers column types from: still row and column named.
+    src, dst = tmp_path / "pairs.csv", tmp_path / "metrics.csv"
+    df = random_pairs(30_000, seed=3).astype(object)
+    df.loc[25_000, "ary"] = "n/a"
+    df.to_csv(src, index=False)
+    proc = run_cli("--input", str(src), "--output", str(dst))
+    assert proc.returncode == 2
+    assert "row 25001 (line 25002), column 'ary': 'n/a' is not a finite number" in proc.stderr
+    assert not dst.exists()
+
+
+def test_other_columns_pass_through_and_padded_names_are_matched(tmp_path):
+    src, dst = tmp_path / "pairs.csv", tmp_path / "metrics.csv"
+    pairs = random_pairs(50, seed=4)
+    pairs.insert(0, "pair_id", [f"ego-{i}, lane 2" for i in range(50)])  # needs quoting
+    pairs = pairs.rename(columns={"xr": " xr", "wp": "wp "})
+    pairs.to_csv(src, index=False)
+    assert run_cli("--input", str(src), "--output", str(dst)).returncode == 0
+    out = pd.read_csv(dst)
+    assert out["pair_id"].tolist() == pairs["pair_id"].tolist()
+    np.testing.assert_array_equal(out["xr"], pairs[" xr"])  # values read back exactly
+    assert out["dca"].notna().all()
