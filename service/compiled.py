@@ -23,6 +23,7 @@ import numpy as np
 
 from assist._types import ArrayLike, FloatArray, as_float
 from assist.constants import G_MPS2
+from assist.threat import ThreatIndices, ThreatParams, laca, thw, ttc
 from assist.vehicle import (
     KINEMATIC_BELOW_MPS,
     MAX_SUBSTEP_S,
@@ -129,6 +130,201 @@ def _bicycle_substeps(buf: Any, par: Any, n_sub: int, k: Any) -> None:  # pragma
         buf[3, i], buf[4, i], buf[5, i], buf[6, i] = vx, vy, r, ay
 
 
+def contact_time(
+    gap_m: ArrayLike, vf_mps: ArrayLike, af_mps2: ArrayLike, vp_mps: ArrayLike, ap_mps2: ArrayLike
+) -> FloatArray:
+    """`assist.kinematics.contact_time`, compiled (same values to the last bit)."""
+    args = np.broadcast_arrays(*(as_float(v) for v in (gap_m, vf_mps, af_mps2, vp_mps, ap_mps2)))
+    flat = [np.ascontiguousarray(a, dtype=np.float64).reshape(-1) for a in args]
+    out = np.empty(flat[0].size)
+    _kernels()["contact"](*flat, out)
+    return out.reshape(args[0].shape)
+
+
+def dca(
+    xr_m: ArrayLike,
+    vf_mps: ArrayLike,
+    vp_mps: ArrayLike,
+    af_mps2: ArrayLike,
+    ap_mps2: ArrayLike,
+    *,
+    delay_s: float,
+    cap_mps2: float,
+    contact_time_s: ArrayLike | None = None,
+) -> FloatArray:
+    """`assist.threat.dca`, compiled (same values to the last bit); the contact time is
+    computed in the same pass unless given."""
+    given = contact_time_s is not None
+    ins = [as_float(v) for v in (xr_m, vf_mps, vp_mps, af_mps2, ap_mps2)]
+    ins.append(as_float(contact_time_s) if given else np.zeros(()))
+    args = np.broadcast_arrays(*ins)
+    flat = [np.ascontiguousarray(a, dtype=np.float64).reshape(-1) for a in args]
+    out = np.empty(flat[0].size)
+    _kernels()["dca"](*flat, given, float(delay_s), float(cap_mps2), out)
+    return out.reshape(args[0].shape)
+
+
+def compute_threat(
+    xr_m: ArrayLike,
+    yr_m: ArrayLike,
+    vf_mps: ArrayLike,
+    vp_mps: ArrayLike,
+    af_mps2: ArrayLike,
+    ap_mps2: ArrayLike,
+    vry_mps: ArrayLike,
+    ary_mps2: ArrayLike,
+    apy_mps2: ArrayLike,
+    wf_m: ArrayLike,
+    wp_m: ArrayLike,
+    params: ThreatParams | None = None,
+) -> ThreatIndices:
+    """`assist.threat.compute_threat` with the contact times, ODCA and PDCA compiled (same
+    values to the last bit; LACA, TTC and THW are assist's numpy functions)."""
+    params = ThreatParams() if params is None else params
+    xr, yr, vf, vp, af, ap, vry, ary, apy, wf, wp = np.broadcast_arrays(
+        *(
+            as_float(v)
+            for v in (xr_m, yr_m, vf_mps, vp_mps, af_mps2, ap_mps2, vry_mps, ary_mps2,
+                      apy_mps2, wf_m, wp_m)
+        )
+    )  # fmt: skip
+    t_c = contact_time(-xr, vf, af, vp, ap)
+    o = dca(
+        xr, vf, vp, af, ap, delay_s=params.delay_brake_s, cap_mps2=params.cap_mps2,
+        contact_time_s=t_c,
+    )  # fmt: skip
+    p = pdca(xr, vf, vp, af, ap, params)
+    right, left = laca(
+        xr, yr, vf, vp, af, ap, vry, ary, apy, wf, wp, delay_s=params.delay_steer_s,
+        cap_mps2=params.cap_mps2, lateral_margin_m=params.lateral_margin_m, contact_time_s=t_c,
+    )  # fmt: skip
+    return ThreatIndices(
+        dca=o, odca=o.copy(), pdca=p, laca_right=right, laca_left=left, ttc=ttc(xr, vf, vp),
+        thw=thw(xr, vf),
+    )  # fmt: skip
+
+
+def pdca(
+    xr_m: ArrayLike,
+    vf_mps: ArrayLike,
+    vp_mps: ArrayLike,
+    af_mps2: ArrayLike,
+    ap_mps2: ArrayLike,
+    params: ThreatParams,
+) -> FloatArray:
+    """`assist.threat.pdca` with the parameters of ``params``, compiled."""
+    ap_assumed = np.minimum(as_float(ap_mps2), -params.potential_decel_mps2)
+    return dca(
+        xr_m, vf_mps, vp_mps, af_mps2, ap_assumed, delay_s=params.delay_brake_s,
+        cap_mps2=params.cap_mps2,
+    )  # fmt: skip
+
+
+def _stop_time_py(v: float, a: float) -> float:  # pragma: no cover - runs compiled
+    """`assist.kinematics.stop_time` of one vehicle."""
+    v = _max(v, 0.0)
+    t = v / -a if a < 0.0 else math.inf
+    return 0.0 if (v <= 0.0 and a <= 0.0) else t
+
+
+def _segment_root_py(gap: float, vr: float, ar: float) -> float:  # pragma: no cover
+    """`assist.kinematics._segment_root` of one pair."""
+    disc = vr * vr + 2.0 * ar * gap
+    den = vr + math.sqrt(_max(disc, 0.0))
+    s = 2.0 * gap / den if (disc >= 0.0 and den > 0.0) else math.inf
+    return 0.0 if gap <= 0.0 else s
+
+
+def _contact_one_py(
+    gap: float, vf: float, af: float, vp: float, ap: float
+) -> float:  # pragma: no cover - runs compiled
+    """`assist.kinematics.contact_time` of one pair, operation for operation."""
+    vf = _max(vf, 0.0)
+    vp = _max(vp, 0.0)
+    tsf = _stop_time(vf, af)
+    tsp = _stop_time(vp, ap)
+    t_mid = _min(tsf, tsp)
+    t_last = _max(tsf, tsp)
+    af0 = 0.0 if tsf <= 0.0 else af
+    ap0 = 0.0 if tsp <= 0.0 else ap
+    s = _segment_root(gap, vf - vp, af0 - ap0)
+    result = s if s <= t_mid else math.inf
+    for seg in range(2):
+        t0 = t_mid if seg == 0 else t_last
+        t1 = t_last if seg == 0 else math.inf
+        # A pair not reaching this segment's start does not reach the next one either.
+        if not (math.isfinite(t0) and math.isinf(result)):
+            break
+        tf = _min(t0, tsf)
+        tp = _min(t0, tsp)
+        stopped_f = t0 >= tsf
+        stopped_p = t0 >= tsp
+        d0 = gap - (vf * tf + 0.5 * af * tf * tf) + (vp * tp + 0.5 * ap * tp * tp)
+        vf0 = 0.0 if stopped_f else _max(vf + af * t0, 0.0)
+        vp0 = 0.0 if stopped_p else _max(vp + ap * t0, 0.0)
+        ar0 = (0.0 if stopped_f else af) - (0.0 if stopped_p else ap)
+        s = _segment_root(d0, vf0 - vp0, ar0)
+        if s <= t1 - t0:
+            result = t0 + s
+    return result
+
+
+def _contact_kernel(gap: Any, vf: Any, af: Any, vp: Any, ap: Any, out: Any) -> None:
+    for i in range(out.size):  # pragma: no cover - runs compiled
+        out[i] = _contact_one(gap[i], vf[i], af[i], vp[i], ap[i])
+
+
+def _advance_py(v: float, a: float, t_req: float) -> tuple[float, float]:  # pragma: no cover
+    """`assist.kinematics.advance` of one vehicle."""
+    v = _max(v, 0.0)
+    t_stop = _stop_time(v, a)
+    t = _min(t_req, t_stop)
+    dx = v * t + 0.5 * a * t * t
+    v_t = 0.0 if t_req >= t_stop else _max(v + a * t, 0.0)
+    return dx, v_t
+
+
+def _dca_kernel(
+    xr: Any,
+    vf_in: Any,
+    vp_in: Any,
+    af: Any,
+    ap: Any,
+    t_c_in: Any,
+    given: bool,
+    delay: float,
+    cap: float,
+    out: Any,
+) -> None:  # pragma: no cover - runs compiled
+    """`assist.threat.dca` per pair, operation for operation (the branches numpy computes
+    everywhere and selects with where are computed here only where selected: the same
+    IEEE operations, so the same values)."""
+    for i in range(out.size):
+        vf = _max(vf_in[i], 0.0)
+        vp = _max(vp_in[i], 0.0)
+        a_f, a_p = af[i], ap[i]
+        gap = -xr[i]
+        dxf, vf_t = _advance(vf, a_f, delay)
+        dxp, vp_t = _advance(vp, a_p, delay)
+        gap_t = gap - dxf + dxp
+        t_c = t_c_in[i] if given else _contact_one(gap, vf, a_f, vp, a_p)
+        vr_t = vf_t - vp_t
+        dec_p = -a_p
+        if t_c <= delay:
+            res = cap
+        elif vf_t <= 0.0:
+            res = 0.0
+        elif a_p >= 0.0:
+            vr_pos = _max(vr_t, 0.0)
+            res = vr_pos * vr_pos / (2.0 * gap_t) - a_p
+        elif vr_t > 0.0 and 2.0 * gap_t * dec_p <= vr_t * vp_t:
+            res = vr_t * vr_t / (2.0 * gap_t) + dec_p
+        else:
+            s_p = vp_t * vp_t / (2.0 * dec_p)
+            res = vf_t * vf_t / (2.0 * (gap_t + s_p))
+        out[i] = _clip(res, -cap, cap)
+
+
 def _max_py(a: float, b: float) -> float:  # pragma: no cover - runs compiled
     return a if (a > b or a != a) else b
 
@@ -144,16 +340,29 @@ def _clip_py(a: float, lo: float, hi: float) -> float:  # pragma: no cover - run
 _max: Callable[[float, float], float] = _max_py
 _min: Callable[[float, float], float] = _min_py
 _clip: Callable[[float, float, float], float] = _clip_py
+_stop_time: Callable[[float, float], float] = _stop_time_py
+_segment_root: Callable[[float, float, float], float] = _segment_root_py
+_contact_one: Callable[[float, float, float, float, float], float] = _contact_one_py
+_advance: Callable[[float, float, float], tuple[float, float]] = _advance_py
 
 
 @functools.cache
 def _kernels() -> dict[str, Any]:
     """Compile the kernels (numba imported here, on first use)."""
-    global _max, _min, _clip
+    global _max, _min, _clip, _stop_time, _segment_root, _contact_one, _advance
     import numba
 
     # No fastmath: IEEE operations in the written order (no contraction into FMA, no
-    # reassociation), which is what makes the results numpy's.
-    inline = numba.njit(cache=True, inline="always")
+    # reassociation), which is what makes the results numpy's. Division by zero gives inf or
+    # NaN as in numpy (error_model), not an exception.
+    inline = numba.njit(cache=True, inline="always", error_model="numpy")
     _max, _min, _clip = inline(_max_py), inline(_min_py), inline(_clip_py)
-    return {"bicycle": numba.njit(cache=True, error_model="numpy", nogil=True)(_bicycle_substeps)}
+    _stop_time, _segment_root = inline(_stop_time_py), inline(_segment_root_py)
+    _advance = inline(_advance_py)
+    _contact_one = numba.njit(cache=True, error_model="numpy")(_contact_one_py)
+    jit = numba.njit(cache=True, error_model="numpy", nogil=True)
+    return {
+        "bicycle": jit(_bicycle_substeps),
+        "contact": jit(_contact_kernel),
+        "dca": jit(_dca_kernel),
+    }

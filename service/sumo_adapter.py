@@ -470,7 +470,7 @@ class SumoSim:
             for k in range(self._listed):
                 on = g.lane_vehicles(self._lane_names[k])
                 if on:
-                    code[list(map(row.__getitem__, on))] = k
+                    code[np.fromiter(map(row.__getitem__, on), np.int64, count=len(on))] = k
             off = np.flatnonzero(code == empty)
             if off.size:  # on no lane, or on a lane the table does not know yet
                 code[off] = list(map(self._code, map(g.lane_id, [ids[i] for i in off])))

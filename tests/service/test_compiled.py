@@ -67,3 +67,49 @@ def test_compiled_step_leaves_its_inputs_alone():
     bicycle_step(st, np.full(3, -4.0), np.full(3, 0.02), 0.8, 0.1, VEH)
     for a, b in zip(st, before, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def _pairs(rng: np.random.Generator, n: int) -> tuple[np.ndarray, ...]:
+    """(ego, leader) pairs around every case of DCA and the contact time: gap closed, ego or
+    leader at rest, braking to a stop inside or after the delay, accelerating, equal speeds."""
+
+    def pick(*vals: float) -> np.ndarray:
+        return rng.choice(vals, n) * rng.uniform(0.3, 1.5, n)
+
+    xr = -np.abs(rng.normal(20, 25, n)) * (rng.random(n) > 0.05) + (rng.random(n) < 0.03) * 2.0
+    vf, vp = pick(0.0, 5.0, 15.0, 30.0), pick(0.0, 5.0, 15.0, 30.0)
+    af = pick(0.0, -1.0, -8.0, 2.0) * (rng.random(n) > 0.1)
+    ap = pick(0.0, -1.0, -8.0, 2.0) * (rng.random(n) > 0.1)
+    lateral = [rng.normal(0, s, n) for s in (1.5, 0.5, 1.0, 1.0)]
+    return (
+        xr,
+        lateral[0],
+        vf,
+        vp,
+        af,
+        ap,
+        *lateral[1:],
+        rng.uniform(1.6, 2.0, n),
+        rng.uniform(1.6, 2.5, n),
+    )
+
+
+def test_compiled_threat_indices_equal_assists_bit_for_bit():
+    from assist import kinematics, threat
+    from service import compiled
+
+    rng = np.random.default_rng(11)
+    seen_contact = seen_free = 0
+    for trial in range(150):
+        args = _pairs(rng, int(rng.integers(1, 2000)))
+        xr, vf, vp, af, ap = args[0], args[2], args[3], args[4], args[5]
+        t_ref = kinematics.contact_time(-xr, vf, af, vp, ap)
+        assert _same_bits(compiled.contact_time(-xr, vf, af, vp, ap), t_ref)
+        params = threat.ThreatParams(delay_brake_s=float(rng.choice([0.0, 0.2, 0.5])))
+        ref = threat.compute_threat(*args, params)
+        fast = compiled.compute_threat(*args, params)
+        for name in ref._fields:
+            assert _same_bits(getattr(fast, name), getattr(ref, name)), (trial, name)
+        seen_contact += int(np.count_nonzero(np.isfinite(t_ref) & (t_ref > 0)))
+        seen_free += int(np.count_nonzero(ap >= 0))
+    assert seen_contact > 1000 and seen_free > 1000
