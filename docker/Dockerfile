@@ -18,6 +18,7 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    NUMBA_CACHE_DIR=/opt/fleetsafe/numba-cache \
     VIRTUAL_ENV=/opt/fleetsafe \
     PATH=/opt/fleetsafe/bin:$PATH
 
@@ -29,9 +30,12 @@ COPY api ./api
 COPY service ./service
 COPY sumo_nets ./sumo_nets
 # The package and its pinned dependencies (libsumo, eclipse-sumo, eclipse-zenoh, dask, ...),
-# then a check that SUMO, libsumo and Zenoh load in this image.
+# then a check that SUMO, libsumo and Zenoh load in this image, and the compiled kernels of the
+# run's hot path built into numba's cache (readable by the unprivileged user below).
 RUN pip install /src \
-    && python -c "import libsumo, zenoh; from service.sumo_adapter import sumo_binary; import subprocess; subprocess.run([sumo_binary(), '--version'], check=True, stdout=subprocess.DEVNULL)"
+    && python -c "import libsumo, zenoh; from service.sumo_adapter import sumo_binary; import subprocess; subprocess.run([sumo_binary(), '--version'], check=True, stdout=subprocess.DEVNULL)" \
+    && python -c "from service.compiled import warm; warm()" \
+    && chmod -R a+rwX /opt/fleetsafe/numba-cache
 
 # An unprivileged user owns the data volume (SQLite store, API keys); nothing runs as root.
 RUN groupadd --system --gid 10001 fleetsafe \

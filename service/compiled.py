@@ -366,3 +366,13 @@ def _kernels() -> dict[str, Any]:
         "contact": jit(_contact_kernel),
         "dca": jit(_dca_kernel),
     }
+
+
+def warm() -> None:
+    """Compile every kernel now (or load it from numba's cache): a Docker build calls this so
+    that containers start with the cache filled."""
+    one = np.ones(2)
+    contact_time(one, one, one, one, one)
+    dca(one, one, one, one, one, delay_s=0.2, cap_mps2=10.0)
+    dca(one, one, one, one, one, delay_s=0.2, cap_mps2=10.0, contact_time_s=one)
+    bicycle_step(BicycleState(*(one for _ in range(8))), 0.0, 0.0, 0.8, 0.1, VehicleParams())

@@ -113,3 +113,17 @@ def test_compiled_threat_indices_equal_assists_bit_for_bit():
         seen_contact += int(np.count_nonzero(np.isfinite(t_ref) & (t_ref > 0)))
         seen_free += int(np.count_nonzero(ap >= 0))
     assert seen_contact > 1000 and seen_free > 1000
+
+
+def test_warm_fills_the_cache_a_container_starts_with(tmp_path):
+    # The Docker build runs warm() with NUMBA_CACHE_DIR set; a later process loads from there.
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    code = "from service.compiled import warm; warm()"
+    subprocess.run([sys.executable, "-c", code], env=env, check=True, timeout=300)
+    index = sorted(p.name for p in tmp_path.rglob("*.nbi"))
+    assert any("_bicycle_substeps" in n for n in index)
+    assert any("_dca_kernel" in n for n in index) and any("_contact_kernel" in n for n in index)
