@@ -7,6 +7,7 @@ minus leader, lateral is left positive, accelerations are signed (negative = bra
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -113,13 +114,16 @@ def pdca(
     delay_s: float = DEFAULT_DELAY_S,
     cap_mps2: float = DEFAULT_CAP_MPS2,
     potential_decel_mps2: float = POTENTIAL_DECEL_MPS2,
+    dca_fn: Callable[..., FloatArray] | None = None,
 ) -> FloatArray:
     """Potential DCA [m/s^2]: DCA with the leader assumed to brake at 0.6 G from now on.
 
-    The assumed leader acceleration is min(ap, -0.6 G), so PDCA >= ODCA always.
+    The assumed leader acceleration is min(ap, -0.6 G), so PDCA >= ODCA always. ``dca_fn``
+    may replace `dca` by an equivalent (see `ThreatKernels`).
     """
     ap_assumed = np.minimum(as_float(ap_mps2), -potential_decel_mps2)
-    return dca(xr_m, vf_mps, vp_mps, af_mps2, ap_assumed, delay_s=delay_s, cap_mps2=cap_mps2)
+    fn = dca if dca_fn is None else dca_fn
+    return fn(xr_m, vf_mps, vp_mps, af_mps2, ap_assumed, delay_s=delay_s, cap_mps2=cap_mps2)
 
 
 def laca(
@@ -221,6 +225,17 @@ class ThreatIndices(NamedTuple):
     """Time headway [s]."""
 
 
+class ThreatKernels(NamedTuple):
+    """The functions `compute_threat` computes contact times and DCA with: this module's numpy
+    ones by default; a caller may pass equivalents that give the same values faster on its
+    arrays (the traffic runs pass compiled ones)."""
+
+    contact_time: Callable[..., FloatArray]
+    """Called as `assist.kinematics.contact_time`."""
+    dca: Callable[..., FloatArray]
+    """Called as `dca` (keyword arguments delay_s, cap_mps2 and contact_time_s)."""
+
+
 def compute_threat(
     xr_m: ArrayLike,
     yr_m: ArrayLike,
@@ -234,8 +249,11 @@ def compute_threat(
     wf_m: ArrayLike,
     wp_m: ArrayLike,
     params: ThreatParams = ThreatParams(),
+    kernels: ThreatKernels | None = None,
 ) -> ThreatIndices:
-    """Every threat index for a batch of pairs, broadcast to a common shape."""
+    """Every threat index for a batch of pairs, broadcast to a common shape (``kernels``: see
+    `ThreatKernels`)."""
+    k = ThreatKernels(contact_time, dca) if kernels is None else kernels
     xr, yr, vf, vp, af, ap, vry, ary, apy, wf, wp = np.broadcast_arrays(
         *(
             as_float(v)
@@ -254,8 +272,8 @@ def compute_threat(
             )
         )
     )
-    t_c = contact_time(-xr, vf, af, vp, ap)
-    o = dca(
+    t_c = k.contact_time(-xr, vf, af, vp, ap)
+    o = k.dca(
         xr,
         vf,
         vp,
@@ -274,6 +292,7 @@ def compute_threat(
         delay_s=params.delay_brake_s,
         cap_mps2=params.cap_mps2,
         potential_decel_mps2=params.potential_decel_mps2,
+        dca_fn=k.dca,
     )
     right, left = laca(
         xr,

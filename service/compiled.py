@@ -23,7 +23,7 @@ import numpy as np
 
 from assist._types import ArrayLike, FloatArray, as_float
 from assist.constants import G_MPS2
-from assist.threat import ThreatIndices, ThreatParams, laca, thw, ttc
+from assist.threat import ThreatKernels
 from assist.vehicle import (
     KINEMATIC_BELOW_MPS,
     MAX_SUBSTEP_S,
@@ -164,60 +164,9 @@ def dca(
     return out.reshape(args[0].shape)
 
 
-def compute_threat(
-    xr_m: ArrayLike,
-    yr_m: ArrayLike,
-    vf_mps: ArrayLike,
-    vp_mps: ArrayLike,
-    af_mps2: ArrayLike,
-    ap_mps2: ArrayLike,
-    vry_mps: ArrayLike,
-    ary_mps2: ArrayLike,
-    apy_mps2: ArrayLike,
-    wf_m: ArrayLike,
-    wp_m: ArrayLike,
-    params: ThreatParams | None = None,
-) -> ThreatIndices:
-    """`assist.threat.compute_threat` with the contact times, ODCA and PDCA compiled (same
-    values to the last bit; LACA, TTC and THW are assist's numpy functions)."""
-    params = ThreatParams() if params is None else params
-    xr, yr, vf, vp, af, ap, vry, ary, apy, wf, wp = np.broadcast_arrays(
-        *(
-            as_float(v)
-            for v in (xr_m, yr_m, vf_mps, vp_mps, af_mps2, ap_mps2, vry_mps, ary_mps2,
-                      apy_mps2, wf_m, wp_m)
-        )
-    )  # fmt: skip
-    t_c = contact_time(-xr, vf, af, vp, ap)
-    o = dca(
-        xr, vf, vp, af, ap, delay_s=params.delay_brake_s, cap_mps2=params.cap_mps2,
-        contact_time_s=t_c,
-    )  # fmt: skip
-    p = pdca(xr, vf, vp, af, ap, params)
-    right, left = laca(
-        xr, yr, vf, vp, af, ap, vry, ary, apy, wf, wp, delay_s=params.delay_steer_s,
-        cap_mps2=params.cap_mps2, lateral_margin_m=params.lateral_margin_m, contact_time_s=t_c,
-    )  # fmt: skip
-    return ThreatIndices(
-        dca=o, odca=o.copy(), pdca=p, laca_right=right, laca_left=left, ttc=ttc(xr, vf, vp),
-        thw=thw(xr, vf),
-    )  # fmt: skip
-
-
-def pdca(
-    xr_m: ArrayLike,
-    vf_mps: ArrayLike,
-    vp_mps: ArrayLike,
-    af_mps2: ArrayLike,
-    ap_mps2: ArrayLike,
-    params: ThreatParams,
-) -> FloatArray:
-    """`assist.threat.pdca` with the parameters of ``params``, compiled."""
-    ap_assumed = np.minimum(as_float(ap_mps2), -params.potential_decel_mps2)
-    return dca(
-        xr_m, vf_mps, vp_mps, af_mps2, ap_assumed, delay_s=params.delay_brake_s,
-        cap_mps2=params.cap_mps2,
-    )  # fmt: skip
+KERNELS = ThreatKernels(contact_time=contact_time, dca=dca)
+"""The compiled contact time and DCA, for `assist.threat.compute_threat(..., kernels=KERNELS)`
+(and ``pdca(..., dca_fn=dca)``)."""
 
 
 def _stop_time_py(v: float, a: float) -> float:  # pragma: no cover - runs compiled

@@ -58,7 +58,7 @@ from assist.guidance import (
     guidance_active,
     guidance_torque,
 )
-from assist.threat import ThreatIndices, ThreatParams, laca, thw, ttc
+from assist.threat import ThreatIndices, ThreatParams, compute_threat, laca, pdca, thw, ttc
 from assist.vehicle import (
     BicycleState,
     VehicleParams,
@@ -68,11 +68,10 @@ from assist.vehicle import (
     steering_wheel_gain,
 )
 from service.compiled import (  # assist's functions, compiled: the same values to the bit
+    KERNELS,
     bicycle_step,
-    compute_threat,
     contact_time,
     dca,
-    pdca,
 )
 from service.scenario import PairPattern, Scenario, write_route_file
 from service.sumo_adapter import SumoSim, VehicleArrays
@@ -235,7 +234,10 @@ def monitor_rest(
     """The remaining indices of `monitor_odca_ttc`'s pairs: with it, exactly
     ``compute_threat(-gap, 0, vf, vp, af, ap, 0, 0, 0, wf, wp, params)`` (a test checks)."""
     xr = -gap_m
-    p_dca = pdca(xr, vf_mps, vp_mps, af_mps2, ap_mps2, params)
+    p_dca = pdca(
+        xr, vf_mps, vp_mps, af_mps2, ap_mps2, delay_s=params.delay_brake_s,
+        cap_mps2=params.cap_mps2, potential_decel_mps2=params.potential_decel_mps2, dca_fn=dca,
+    )  # fmt: skip
     right, left = laca(
         xr, 0.0, vf_mps, vp_mps, af_mps2, ap_mps2, 0.0, 0.0, 0.0, wf_m, wp_m,
         delay_s=params.delay_steer_s, cap_mps2=params.cap_mps2,
@@ -853,6 +855,7 @@ class TrafficRun:
             c["width"],
             np.where(has_leader, arr.width_m[li], 1.8),
             cfg.threat,
+            kernels=KERNELS,
         )
         resp = c["role"] == ROLE_RESPONDER
         mu = cfg.mu

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 ASSIST = Path(__file__).resolve().parents[2] / "assist"
-ALLOWED = {"numpy", "assist", "__future__", "dataclasses", "enum", "typing", "math"}
+ALLOWED = {"numpy", "assist", "__future__", "collections", "dataclasses", "enum", "typing", "math"}
 
 
 def test_assist_imports_only_numpy_and_the_standard_library_basics():

@@ -107,7 +107,7 @@ def test_compiled_threat_indices_equal_assists_bit_for_bit():
         assert _same_bits(compiled.contact_time(-xr, vf, af, vp, ap), t_ref)
         params = threat.ThreatParams(delay_brake_s=float(rng.choice([0.0, 0.2, 0.5])))
         ref = threat.compute_threat(*args, params)
-        fast = compiled.compute_threat(*args, params)
+        fast = threat.compute_threat(*args, params, kernels=compiled.KERNELS)
         for name in ref._fields:
             assert _same_bits(getattr(fast, name), getattr(ref, name)), (trial, name)
         seen_contact += int(np.count_nonzero(np.isfinite(t_ref) & (t_ref > 0)))
