@@ -383,7 +383,7 @@ class TrafficRun:
         # Row of each vehicle in this step's arrays (built once; only event steps need it).
         index: dict[str, int] | None = None
         if len(self.ctl):
-            index = {vid: i for i, vid in enumerate(arr.ids)}
+            index = dict(zip(arr.ids, range(arr.n), strict=True))
             self._drop_missing(index)
             if len(self.ctl):
                 self._collisions(arr, index, t)
@@ -392,7 +392,7 @@ class TrafficRun:
         self._last_ctl = None
         if len(self.ctl):
             if index is None:
-                index = {vid: i for i, vid in enumerate(arr.ids)}
+                index = dict(zip(arr.ids, range(arr.n), strict=True))
             self._control(arr, index, t)
         if self.tel is not None and self.tel.wants_step(self.step_count, bool(len(self.ctl))):
             self._publish(arr, t, index)
@@ -765,7 +765,7 @@ class TrafficRun:
         self.sim.step()
         arr = self.sim.read()
         self._assign_equipment(arr)
-        index = {vid: i for i, vid in enumerate(arr.ids)}
+        index = dict(zip(arr.ids, range(arr.n), strict=True))
         n_lat = ps.random_lateral_patterns
         for lead, ego in ids:
             amp, period, sign = pat.lateral_amplitude_m, pat.lateral_period_s, 1.0
