@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: demo numerical test lint typecheck unit bench bench-threat nightly load topology nets clean
+.PHONY: demo numerical test lint typecheck unit bench bench-threat profile nightly load topology nets clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -40,6 +40,10 @@ bench-threat: $(STAMP)
 ## bench: the benchmark harness (bench/): fleetsafe against plain sumo and SUMO's SSM device
 bench: $(STAMP)
 	$(PY) -m bench
+
+## profile: pyinstrument profile of one reference run (p=1, guided, default telemetry), out/profile.html
+profile: $(STAMP)
+	$(PY) -m bench.profile
 
 ## nightly: the full regression suite against the committed baseline, report in out/nightly
 nightly: $(STAMP)

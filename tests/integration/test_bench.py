@@ -96,3 +96,29 @@ def test_split_monitoring_indices_equal_compute_threat() -> None:
         np.testing.assert_array_equal(sub.laca_left, ref.laca_left[j])
         np.testing.assert_array_equal(sub.pdca, ref.pdca[j])
     assert (ref.odca == 10.0).any() and (ref.odca == 0.0).any()  # the cap and stop branches ran
+
+
+def test_profile_shows_the_step_loop_and_writes_html(tmp_path: Path) -> None:
+    out = tmp_path / "profile.html"
+    proc = subprocess.run(
+        [sys.executable, "-m", "bench.profile", "--quick", "--telemetry", "default",
+         "--penetration", "0.5", "--out", str(out)],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    # The call tree reaches into the parts of the step loop, telemetry included.
+    for part in ("TrafficRun._step", "SumoSim.step", "TrafficRun._publish"):
+        assert part in proc.stdout, part
+    assert "70.0 s simulated" in proc.stdout
+    assert out.stat().st_size > 10_000 and "<html" in out.read_text()[:2000].lower()
+
+
+def test_profile_refuses_a_penetration_outside_its_range(tmp_path: Path) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "bench.profile", "--penetration", "1.5",
+         "--out", str(tmp_path / "p.html")],
+        cwd=ROOT, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert proc.returncode == 2
+    assert "--penetration must be in [0, 1]" in proc.stderr
+    assert not (tmp_path / "p.html").exists()
