@@ -58,6 +58,8 @@ def machine() -> dict[str, Any]:
         "load_average_at_start": [round(x, 2) for x in load],
         "python": platform.python_version(),
         "numpy": dist_version("numpy"),
+        "numba": dist_version("numba"),
+        "polars": dist_version("polars"),
         "sumo": dist_version("eclipse-sumo"),
         "eclipse_zenoh": dist_version("eclipse-zenoh"),
         "platform": platform.platform(),
