@@ -2,7 +2,8 @@
 
 Measures fleetsafe against plain sumo and SUMO's SSM device on the reference scenario, plus a
 campaign's parallel efficiency, `fleetsafe threat` throughput and the REST API's latency under
-concurrent clients; writes the figures as JSON and prints a table (see bench/__init__.py).
+concurrent clients; writes the figures as JSON, prints a table and draws the run figures next
+to the JSON (results.png; `python -m bench.plot` redraws it) (see bench/__init__.py).
 """
 
 from __future__ import annotations
@@ -233,6 +234,10 @@ def main(argv: list[str] | None = None) -> int:
     a.out.write_text(json.dumps(_json_safe(results), indent=2) + "\n")
     print_table(results)
     print(f"wrote {a.out}")
+    if results["figures"].get("fleetsafe_runs"):
+        from bench.plot import plot_results
+
+        print(f"wrote {plot_results(results, a.out.with_suffix('.png'))}")
     return 0
 
 

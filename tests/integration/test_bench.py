@@ -65,6 +65,20 @@ def test_quick_bench_writes_every_figure_with_ratios_to_plain_sumo(tmp_path: Pat
     assert names == {"ratio_p1_default", "ratio_p0.1_default", "ssm_over_p1_default",
                      "campaign_speedup", "threat_rows_per_s"}  # fmt: skip
     assert "plain sumo" in proc.stdout and "target ratio_p1_default" in proc.stdout
+    # The run figures drawn next to the JSON.
+    png = out.with_suffix(".png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+
+
+def test_plot_refuses_a_file_that_is_not_bench_results(tmp_path: Path) -> None:
+    bad = tmp_path / "results.json"
+    bad.write_text('{"figures": {}}')
+    proc = subprocess.run(
+        [sys.executable, "-m", "bench.plot", str(bad)],
+        cwd=ROOT, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert proc.returncode == 2 and "not a results file of `python -m bench`" in proc.stderr
+    assert not bad.with_suffix(".png").exists()
 
 
 def test_split_monitoring_indices_equal_compute_threat() -> None:
