@@ -7,6 +7,8 @@ sub-steps of ~35 operations) on the 4-8 vehicles of a hazard event, ~0.8 ms. Her
 operations, in the same order, run compiled by numba as one loop over the vehicles per
 sub-step: ~25 us a call. The numpy form stays the definition; tests compare the two on every
 branch of the model, bit for bit (signed zeros included), and run results do not change.
+That holds for finite inputs (the runs have no others): where a NaN goes in, a NaN comes out
+where numpy gives one, but its sign bit may differ when two NaNs meet in one operation.
 
 numba is imported, and the kernels compiled (or loaded from numba's on-disk cache, see
 ``NUMBA_CACHE_DIR``), on the first call, not at import.
@@ -48,24 +50,37 @@ def bicycle_step(
     shape = np.broadcast_shapes(*(f.shape for f in fields), mu_a.shape, delta_in.shape, ax_in.shape)
     n = math.prod(shape)
     n_sub = max(1, int(np.ceil(dt_s / MAX_SUBSTEP_S - 1e-9)))
+
+    def flat(a: FloatArray) -> FloatArray:
+        return np.broadcast_to(a, shape).reshape(n)
+
     # Six state rows, advanced in place; the seventh receives the lateral acceleration [m/s^2].
-    buf = np.empty((7, *shape), dtype=np.float64)
+    buf = np.empty((7, n), dtype=np.float64)
     for row, f in enumerate(fields):
-        buf[row] = f
+        buf[row] = flat(f)
     # Per vehicle: longitudinal command [m/s^2], front wheel angle [rad], its tangent (taken
     # here by numpy: libm's tan, which the compiled code would call, differs from numpy's in
     # the last bit for some angles), mu [-], friction limit mu g [m/s^2].
-    par = np.empty((5, *shape), dtype=np.float64)
-    par[3] = mu_a
+    par = np.empty((5, n), dtype=np.float64)
+    par[3] = flat(mu_a)
     np.multiply(par[3], G_MPS2, out=par[4])
-    np.clip(delta_in, -MAX_WHEEL_ANGLE_RAD, MAX_WHEEL_ANGLE_RAD, out=par[1])
+    np.clip(flat(delta_in), -MAX_WHEEL_ANGLE_RAD, MAX_WHEEL_ANGLE_RAD, out=par[1])
     np.tan(par[1], out=par[2])
-    par[0] = np.clip(ax_in, -par[4], par[4])
-    _kernels()["bicycle"](buf.reshape(7, n), par.reshape(5, n), n_sub, _constants(vehicle, dt_s))
-    ax_eff = (buf[3] - fields[3]) / dt_s
-    return BicycleState(
-        buf[0], buf[1], buf[2], buf[3], buf[4], buf[5], np.asarray(ax_eff, np.float64), buf[6]
-    )
+    par[0] = np.clip(flat(ax_in), -par[4], par[4])
+    _kernels()["bicycle"](buf, par, n_sub, _constants(vehicle, dt_s))
+    x, y, psi, vx, vy, r, ay = (buf[i].reshape(shape) for i in range(7))
+    ax_eff = (vx - fields[3]) / dt_s
+    return BicycleState(x, y, psi, vx, vy, r, np.asarray(ax_eff, np.float64), ay)
+
+
+def _flat_inputs(*values: ArrayLike) -> tuple[list[FloatArray], tuple[int, ...]]:
+    """The inputs broadcast together as C-contiguous, writable float64 vectors (one compiled
+    specialisation for every caller: numba compiles read-only arrays separately), and the
+    broadcast shape."""
+    args = np.broadcast_arrays(*(as_float(v) for v in values))
+    shape = args[0].shape
+    flat = [np.require(a.reshape(-1), np.float64, ("C", "W")) for a in args]
+    return flat, shape
 
 
 @functools.lru_cache(maxsize=32)
@@ -134,11 +149,10 @@ def contact_time(
     gap_m: ArrayLike, vf_mps: ArrayLike, af_mps2: ArrayLike, vp_mps: ArrayLike, ap_mps2: ArrayLike
 ) -> FloatArray:
     """`assist.kinematics.contact_time`, compiled (same values to the last bit)."""
-    args = np.broadcast_arrays(*(as_float(v) for v in (gap_m, vf_mps, af_mps2, vp_mps, ap_mps2)))
-    flat = [np.ascontiguousarray(a, dtype=np.float64).reshape(-1) for a in args]
+    flat, shape = _flat_inputs(gap_m, vf_mps, af_mps2, vp_mps, ap_mps2)
     out = np.empty(flat[0].size)
     _kernels()["contact"](*flat, out)
-    return out.reshape(args[0].shape)
+    return out.reshape(shape)
 
 
 def dca(
@@ -153,15 +167,14 @@ def dca(
     contact_time_s: ArrayLike | None = None,
 ) -> FloatArray:
     """`assist.threat.dca`, compiled (same values to the last bit); the contact time is
-    computed in the same pass unless given."""
+    computed in the same pass unless given. ``delay_s`` and ``cap_mps2`` are scalars here
+    (as `compute_threat` and `pdca` pass them)."""
     given = contact_time_s is not None
-    ins = [as_float(v) for v in (xr_m, vf_mps, vp_mps, af_mps2, ap_mps2)]
-    ins.append(as_float(contact_time_s) if given else np.zeros(()))
-    args = np.broadcast_arrays(*ins)
-    flat = [np.ascontiguousarray(a, dtype=np.float64).reshape(-1) for a in args]
+    t_c = contact_time_s if contact_time_s is not None else 0.0
+    flat, shape = _flat_inputs(xr_m, vf_mps, vp_mps, af_mps2, ap_mps2, t_c)
     out = np.empty(flat[0].size)
     _kernels()["dca"](*flat, given, float(delay_s), float(cap_mps2), out)
-    return out.reshape(args[0].shape)
+    return out.reshape(shape)
 
 
 KERNELS = ThreatKernels(contact_time=contact_time, dca=dca)

@@ -47,8 +47,8 @@ def _check_range(values: np.ndarray, ok: np.ndarray, column: str, rule: str, sou
     if not ok.all():
         i = int(np.argmin(ok))
         raise InputError(
-            f"{source}: row {i + 1} (line {i + 2}), column {column!r}: {values[i]!r} is out of "
-            f"range; {rule}"
+            f"{source}: row {i + 1} (line {i + 2}), column {column!r}: {float(values[i])!r} is "
+            f"out of range; {rule}"
         )
 
 
@@ -59,18 +59,24 @@ def _read_frame(path: Path) -> pl.DataFrame:
     source = str(path)
     try:
         df = pl.read_csv(path, infer_schema_length=10_000)
-    except Exception as exc:  # polars raises several types for malformed or odd CSV
+    except Exception:  # polars raises several types for malformed or odd CSV
         try:
             df = pl.from_pandas(pd.read_csv(path, dtype=str, keep_default_na=False))
-        except Exception:
+        except Exception as exc:  # pandas' message names the line (ragged rows, quoting)
             raise InputError(f"{source}: not a readable CSV file ({exc})") from exc
+    if df.height and df.null_count().sum_horizontal().item():
+        # Blank lines (a trailing newline too many, CRLF files) come out as rows of nothing
+        # but nulls; like pandas and pyarrow, the reader skips them (a row of bare commas,
+        # which has no value either, goes with them).
+        df = df.filter(~pl.all_horizontal(pl.all().is_null()))
     return df.rename({c: str(c).strip() for c in df.columns})
 
 
 def _numeric(df: pl.DataFrame, column: str, source: str) -> np.ndarray:
     s = df[column]
     if s.dtype.is_numeric() and s.null_count() == 0:
-        values = s.to_numpy().astype(np.float64, copy=False)
+        # Integers as float64 first (polars may infer 128-bit integers numpy has no type for).
+        values = s.cast(pl.Float64).to_numpy()
         if np.isfinite(values).all():
             return values
     return _check_numeric(s.to_pandas(), column, source)

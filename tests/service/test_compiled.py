@@ -53,7 +53,8 @@ def test_compiled_step_broadcasts_its_inputs():
     # Every field comes back in the shape of all inputs broadcast together (the numpy form
     # keeps a field 0-d when it depends on 0-d inputs only); the values are the same.
     st = bicycle_from_front(0.0, 0.0, 20.0, VEH)  # 0-d state
-    for ax, delta in ((-3.0, np.array([0.0, 0.05, -0.05])), (np.array([-1.0, 1.0]), 0.02)):
+    cases = ((-3.0, np.array([0.0, 0.05, -0.05])), (np.array([-1.0, 1.0]), 0.02), (-3.0, 0.02))
+    for ax, delta in cases:
         fast = bicycle_step(st, ax, delta, 0.8, 0.1, VEH)
         ref = numpy_form.bicycle_step(st, ax, delta, 0.8, 0.1, VEH)
         shape = np.broadcast_shapes(np.shape(ax), np.shape(delta))

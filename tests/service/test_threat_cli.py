@@ -121,3 +121,32 @@ def test_other_columns_pass_through_and_padded_names_are_matched(tmp_path):
     assert out["pair_id"].tolist() == pairs["pair_id"].tolist()
     np.testing.assert_array_equal(out["xr"], pairs[" xr"])  # values read back exactly
     assert out["dca"].notna().all()
+
+
+HEADER = "xr,yr,vf,vp,af,ap,vry,ary,apy,wf,wp"
+ROW = "-20,0,10,15,0,0,0,0,0,1.8,1.8"
+
+
+@pytest.mark.parametrize(
+    "text",
+    [f"{HEADER}\n{ROW}\n\n", f"{HEADER}\r\n{ROW}\r\n\r\n", f"{HEADER}\n{ROW}\n\n{ROW}\n"],
+    ids=["trailing-blank-line", "crlf", "blank-line-between"],
+)
+def test_blank_lines_are_skipped(tmp_path, text):
+    src, dst = tmp_path / "pairs.csv", tmp_path / "metrics.csv"
+    src.write_bytes(text.encode())
+    proc = run_cli("--input", str(src), "--output", str(dst))
+    assert proc.returncode == 0, proc.stderr
+    out = pd.read_csv(dst)
+    assert len(out) == text.count(ROW) and (out["ttc"] == np.inf).all()
+
+
+def test_integers_beyond_64_bits_are_numbers_and_ragged_rows_name_their_line(tmp_path):
+    src, dst = tmp_path / "pairs.csv", tmp_path / "metrics.csv"
+    src.write_text(f"{HEADER},mu\n{ROW},100000000000000000000000\n")
+    proc = run_cli("--input", str(src), "--output", str(dst))
+    assert proc.returncode == 2
+    assert "column 'mu': 1e+23 is out of range; mu must be in (0, 1.2]" in proc.stderr
+    src.write_text(f"{HEADER}\n{ROW}\n{ROW},3,4\n")
+    proc = run_cli("--input", str(src), "--output", str(dst))
+    assert proc.returncode == 2 and "line 3" in proc.stderr and not dst.exists()
