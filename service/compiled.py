@@ -77,9 +77,14 @@ def _flat_inputs(*values: ArrayLike) -> tuple[list[FloatArray], tuple[int, ...]]
     """The inputs broadcast together as C-contiguous, writable float64 vectors (one compiled
     specialisation for every caller: numba compiles read-only arrays separately), and the
     broadcast shape."""
-    args = np.broadcast_arrays(*(as_float(v) for v in values))
-    shape = args[0].shape
-    flat = [np.require(a.reshape(-1), np.float64, ("C", "W")) for a in args]
+    arrays = [as_float(v) for v in values]
+    shape = np.broadcast_shapes(*(a.shape for a in arrays))
+    flat = [
+        a.reshape(-1)
+        if a.shape == shape and a.flags.c_contiguous and a.flags.writeable
+        else np.array(np.broadcast_to(a, shape), dtype=np.float64, order="C").reshape(-1)
+        for a in arrays
+    ]
     return flat, shape
 
 
