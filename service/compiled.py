@@ -112,7 +112,7 @@ def _bicycle_substeps(buf: Any, par: Any, n_sub: int, k: Any) -> None:  # pragma
 
     numpy's maximum / minimum return the second operand on ties and propagate NaN, and its
     clip with array bounds is minimum(maximum(x, lo), hi); `_max`, `_min` and `_clip` do the
-    same, so signed zeros and NaN come out as numpy's do.
+    same, so signed zeros come out as numpy's do (and NaN where numpy gives NaN).
     """
     h, m, iz, lf, lr, wb, cf, cr = k[0], k[1], k[2], k[3], k[4], k[5], k[6], k[7]
     fz_f, fz_r, v_kin = k[8], k[9], k[10]
