@@ -49,7 +49,6 @@ def bicycle_step(
     mu_a, delta_in, ax_in = as_float(mu), as_float(delta_rad), as_float(ax_cmd_mps2)
     shape = np.broadcast_shapes(*(f.shape for f in fields), mu_a.shape, delta_in.shape, ax_in.shape)
     n = math.prod(shape)
-    n_sub = max(1, int(np.ceil(dt_s / MAX_SUBSTEP_S - 1e-9)))
 
     def flat(a: FloatArray) -> FloatArray:
         return np.broadcast_to(a, shape).reshape(n)
@@ -67,7 +66,7 @@ def bicycle_step(
     np.clip(flat(delta_in), -MAX_WHEEL_ANGLE_RAD, MAX_WHEEL_ANGLE_RAD, out=par[1])
     np.tan(par[1], out=par[2])
     par[0] = np.clip(flat(ax_in), -par[4], par[4])
-    _kernels()["bicycle"](buf, par, n_sub, _constants(vehicle, dt_s))
+    _kernels()["bicycle"](buf, par, *_constants(vehicle, dt_s))
     x, y, psi, vx, vy, r, ay = (buf[i].reshape(shape) for i in range(7))
     ax_eff = (vx - fields[3]) / dt_s
     return BicycleState(x, y, psi, vx, vy, r, np.asarray(ax_eff, np.float64), ay)
@@ -89,9 +88,10 @@ def _flat_inputs(*values: ArrayLike) -> tuple[list[FloatArray], tuple[int, ...]]
 
 
 @functools.lru_cache(maxsize=32)
-def _constants(vehicle: VehicleParams, dt_s: float) -> FloatArray:
-    """The sub-steps' scalars: h [s], m [kg], I_z [kg m^2], l_f, l_r, L [m], C_f, C_r
-    [N/rad], static axle loads F_zf, F_zr [N], kinematic-model speed [m/s]."""
+def _constants(vehicle: VehicleParams, dt_s: float) -> tuple[int, FloatArray]:
+    """The number of sub-steps in dt_s (as `assist.vehicle.bicycle_step` counts them) and
+    their scalars: h [s], m [kg], I_z [kg m^2], l_f, l_r, L [m], C_f, C_r [N/rad], static
+    axle loads F_zf, F_zr [N], kinematic-model speed [m/s]."""
     n_sub = max(1, int(np.ceil(dt_s / MAX_SUBSTEP_S - 1e-9)))
     m, lf, lr, wb = vehicle.mass_kg, vehicle.lf_m, vehicle.lr_m, vehicle.wheelbase_m
     consts = np.array(
@@ -103,7 +103,7 @@ def _constants(vehicle: VehicleParams, dt_s: float) -> FloatArray:
         dtype=np.float64,
     )  # fmt: skip
     consts.setflags(write=False)
-    return consts
+    return n_sub, consts
 
 
 def _bicycle_substeps(buf: Any, par: Any, n_sub: int, k: Any) -> None:  # pragma: no cover
