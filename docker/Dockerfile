@@ -19,6 +19,7 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     NUMBA_CACHE_DIR=/opt/fleetsafe/numba-cache \
+    FLEETSAFE_NATIVE_CACHE_DIR=/opt/fleetsafe/native-cache \
     VIRTUAL_ENV=/opt/fleetsafe \
     PATH=/opt/fleetsafe/bin:$PATH
 
@@ -30,12 +31,19 @@ COPY api ./api
 COPY service ./service
 COPY sumo_nets ./sumo_nets
 # The package and its pinned dependencies (libsumo, eclipse-sumo, eclipse-zenoh, dask, ...),
-# then a check that SUMO, libsumo and Zenoh load in this image, and the compiled kernels of the
-# run's hot path built into numba's cache (readable by the unprivileged user below).
-RUN pip install /src \
+# then a check that SUMO, libsumo and Zenoh load in this image, the compiled kernels of the
+# run's hot path built into numba's cache, and the C++ reader of SUMO state
+# (service/native_read.cpp) built with a compiler that is removed again in the same layer
+# (both caches readable by the unprivileged user below; a run needs no compiler once built).
+RUN apt-get update \
+    && apt-get install -y --no-install-recommends g++ \
+    && pip install /src \
     && python -c "import libsumo, zenoh; from service.sumo_adapter import sumo_binary; import subprocess; subprocess.run([sumo_binary(), '--version'], check=True, stdout=subprocess.DEVNULL)" \
     && python -c "from service.compiled import warm; warm()" \
-    && chmod -R a+rwX /opt/fleetsafe/numba-cache
+    && python -c "import sys; from service.native_read import warm; sys.exit(warm() is None)" \
+    && chmod -R a+rwX /opt/fleetsafe/numba-cache /opt/fleetsafe/native-cache \
+    && apt-get purge -y --auto-remove g++ \
+    && rm -rf /var/lib/apt/lists/*
 
 # An unprivileged user owns the data volume (SQLite store, API keys); nothing runs as root.
 RUN groupadd --system --gid 10001 fleetsafe \

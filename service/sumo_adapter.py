@@ -1,8 +1,9 @@
 """The one place that talks to SUMO (libsumo): start, read state as arrays, apply commands.
 
 The rest of fleetsafe speaks snake_case numpy arrays; TraCI's camelCase API is wrapped here.
-Reading calls libsumo's getters directly over the sorted vehicle ids (a C-level map per
-variable, no Python frame per vehicle) and reads only what a step needs: speed, lane position
+Reading calls libsumo's C++ getters in a loop over the sorted vehicle ids (`service.native_read`,
+compiled on first use; where it cannot be built, the Python bindings' getters mapped over the
+ids: the same values) and reads only what a step needs: speed, lane position
 and lane for every vehicle, acceleration for the vehicles asked for, the geometry only when
 asked; static dimensions once at departure. Measured on the reference motorway this is about
 half the cost of subscribing the same variables (subscriptions also build a dict per vehicle
@@ -23,6 +24,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from service import native_read
+from service.native_read import NativeReader
 
 
 class SumoError(RuntimeError):
@@ -112,7 +116,7 @@ class VehicleArrays:
         lane_internal: np.ndarray,
         length_m: np.ndarray,
         width_m: np.ndarray,
-        reader: _LazyReader | None = None,
+        reader: _StepReader | None = None,
         accel_mps2: np.ndarray | None = None,
         xy_m: np.ndarray | None = None,
         angle_deg: np.ndarray | None = None,
@@ -168,7 +172,7 @@ class VehicleArrays:
             want = np.zeros(known.size, dtype=np.bool_)
             want[rows] = True
             missing = np.flatnonzero(want & ~known)  # sorted, each row once
-            self._accel[missing] = self._reader_now().accel([self.ids[i] for i in missing.tolist()])
+            self._accel[missing] = self._reader_now().accel(missing)
             self._accel_known[missing] = True
         return self._accel[rows]
 
@@ -180,14 +184,14 @@ class VehicleArrays:
         return self._accel
 
     # ------------------------------------------------------------------ geometry
-    def _reader_now(self) -> _LazyReader:
+    def _reader_now(self) -> _StepReader:
         if self._reader is None:
             raise RuntimeError("these vehicle arrays are from an earlier step; read them again")
         return self._reader
 
     def _geometry(self) -> tuple[np.ndarray, np.ndarray]:
         if self._xy is None or self._angle is None:
-            self._xy, self._angle = self._reader_now().geometry(self.ids)
+            self._xy, self._angle = self._reader_now().geometry(None)
         return self._xy, self._angle
 
     @property
@@ -214,7 +218,7 @@ class VehicleArrays:
         the geometry is loaded already)."""
         rows = np.asarray(rows, dtype=np.int64)
         if self._xy is None:
-            xy, _ = self._reader_now().geometry([self.ids[i] for i in rows.tolist()], angles=False)
+            xy, _ = self._reader_now().geometry(rows, angles=False)
             return xy[:, 0], xy[:, 1]
         return self._xy[rows, 0], self._xy[rows, 1]
 
@@ -263,6 +267,43 @@ class _LazyReader:
         xy = np.fromiter(flat, dtype=np.float64, count=2 * n).reshape(n, 2)
         ang = self.floats(self.angle, ids) if angles else np.zeros(0)
         return xy, ang
+
+
+class _StepReader:
+    """Lazy reads of one step's vehicles by row: in C++ (`service.native_read`) while the
+    native reader holds this step's ids, else through the Python getters (same values)."""
+
+    def __init__(
+        self, get: _LazyReader, ids: list[str], native: NativeReader | None, version: int
+    ) -> None:
+        self._get = get
+        self._ids = ids
+        self._native = native
+        self._version = version
+
+    def _native_now(self) -> NativeReader | None:
+        nat = self._native
+        return nat if nat is not None and nat.version == self._version else None
+
+    def accel(self, rows: np.ndarray) -> np.ndarray:
+        """Accelerations [m/s^2] of ``rows`` (0 where SUMO has none yet)."""
+        nat = self._native_now()
+        a = nat.accel(rows) if nat is not None else None
+        if a is None:
+            return self._get.accel([self._ids[i] for i in rows.tolist()])
+        # SUMO reports -2^30 for values it does not have (e.g. a vehicle's first step).
+        return np.where(a < -1e6, 0.0, a)
+
+    def geometry(
+        self, rows: np.ndarray | None, *, angles: bool = True
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(x, y) [m] as an (m, 2) array and compass angles [deg] of ``rows`` (all: None)."""
+        nat = self._native_now()
+        got = nat.geometry(rows, angles=angles) if nat is not None else None
+        if got is not None:
+            return got
+        ids = self._ids if rows is None else [self._ids[i] for i in rows.tolist()]
+        return self._get.geometry(ids, angles=angles)
 
 
 class SumoSim:
@@ -332,6 +373,11 @@ class SumoSim:
             raise SumoError(f"SUMO did not start: {exc}") from exc
         self._ls = ls
         self._get = _LazyReader(ls)
+        lib = native_read.load() if not self._subscribed else None
+        self._native = NativeReader(lib) if lib is not None else None
+        """C++ bulk reads (`service.native_read`); None: the Python getters."""
+        self._ids_version = 0
+        """Counts changes of `_alive` (the native reader is given the ids again after one)."""
         self.step_length_s = step_length_s
         self._lane_counts: dict[str, int] = {}
         self._sumo_pairs: set[tuple[str, str]] = set()
@@ -351,6 +397,8 @@ class SumoSim:
         self._lane_code: dict[str, int] = {n: i for i, n in enumerate(self._lane_names)}
         self._lane_names_arr = np.array(self._lane_names, dtype=object)
         self._lane_internal = np.array([n.startswith(":") for n in self._lane_names])
+        if self._native is not None:
+            self._native.set_lanes(names)
         self._last: VehicleArrays | None = None
         self._alive: list[str] = []
         self._alive_slots: list[int] = []
@@ -408,6 +456,7 @@ class SumoSim:
                 if i == len(self._alive) or self._alive[i] != vid:
                     self._alive.insert(i, vid)
                     self._alive_slots.insert(i, slot)
+                    self._ids_version += 1
             self._length_m[slot] = ls.vehicle.getLength(vid)
             self._width_m[slot] = ls.vehicle.getWidth(vid)
 
@@ -416,6 +465,7 @@ class SumoSim:
         if i < len(self._alive) and self._alive[i] == vid:
             del self._alive[i]
             del self._alive_slots[i]
+            self._ids_version += 1
 
     def _expire(self) -> None:
         """The last arrays' lazy values can no longer be read once the simulation moves on."""
@@ -444,17 +494,26 @@ class SumoSim:
             g = self._get
             ids = list(self._alive)
             slots = np.array(self._alive_slots, dtype=np.int64)
+            nat = self._native
+            got = None
+            if nat is not None:
+                if nat.version != self._ids_version:
+                    nat.set_ids(ids, self._ids_version)
+                got = nat.speed_pos()
+            if got is None:
+                got = g.floats(g.speed, ids), g.floats(g.lane_position, ids)
+            speed, pos = got
             arr = VehicleArrays(
                 ids=ids,
                 slot=slots,
-                speed_mps=np.maximum(g.floats(g.speed, ids), 0.0),
-                lane_pos_m=g.floats(g.lane_position, ids),
+                speed_mps=np.maximum(speed, 0.0),
+                lane_pos_m=pos,
                 lane_code=self._lane_codes(ids),
                 lane_names=self._lane_names_arr,
                 lane_internal=self._lane_internal,
                 length_m=self._length_m[slots],
                 width_m=self._width_m[slots],
-                reader=g,
+                reader=_StepReader(g, ids, nat, self._ids_version),
             )
         self._last = arr
         return arr
@@ -465,12 +524,21 @@ class SumoSim:
         g, n = self._get, len(ids)
         empty = self._empty
         if 2 * self._listed < n:
-            code = np.full(n, empty, dtype=np.int64)
-            row = dict(zip(ids, range(n), strict=True))
-            for k in range(self._listed):
-                on = g.lane_vehicles(self._lane_names[k])
-                if on:
-                    code[np.fromiter(map(row.__getitem__, on), np.int64, count=len(on))] = k
+            nat = self._native
+            got = (
+                nat.lane_codes(empty)
+                if nat is not None and nat.version == self._ids_version
+                else None
+            )
+            if got is not None:
+                code = got
+            else:
+                code = np.full(n, empty, dtype=np.int64)
+                row = dict(zip(ids, range(n), strict=True))
+                for k in range(self._listed):
+                    on = g.lane_vehicles(self._lane_names[k])
+                    if on:
+                        code[np.fromiter(map(row.__getitem__, on), np.int64, count=len(on))] = k
             off = np.flatnonzero(code == empty)
             if off.size:  # on no lane, or on a lane the table does not know yet
                 code[off] = list(map(self._code, map(g.lane_id, [ids[i] for i in off])))

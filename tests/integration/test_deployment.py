@@ -168,6 +168,10 @@ def test_the_dockerfile_runs_the_service_unprivileged_with_a_health_check():
     assert re.search(r'"eclipse-sumo[<>=]', pyproject) and re.search(r'"libsumo[<>=]', pyproject)
     install = next(arg for op, arg in ins if op == "RUN" and "pip install" in arg)
     assert "sumo_binary()" in install and "--version" in install
+    # The run's compiled parts are built into caches at build time (no compiler at run time).
+    assert "compiled import warm" in install and "native_read import warm" in install
+    env = " ".join(arg for op, arg in ins if op == "ENV")
+    assert "NUMBA_CACHE_DIR=" in env and "FLEETSAFE_NATIVE_CACHE_DIR=" in env
     assert not any(op == "RUN" and re.search(r"apt-get install[^&]*\bsumo\b", a) for op, a in ins)
     # Everything COPY'd exists in the build context (the repository root).
     for op, arg in ins:

@@ -1,0 +1,166 @@
+"""The C++ bulk reader (service/native_read.py) against libsumo's Python getters, on real
+simulations: the same values to the last bit, the same runs, and a clean fallback where it
+cannot be built."""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from service import native_read
+from service.scenario import load_scenario, parse_scenario
+from service.sumo_adapter import SumoSim
+from service.traffic import RunConfig, run, write_route_file
+
+pytestmark = pytest.mark.sumo
+
+
+def _scenario(duration_s: float = 90.0):
+    s = load_scenario("motorway-hazards")
+    data = s.model_dump()
+    data["duration_s"] = duration_s
+    data["warmup_s"] = 10.0
+    data["hazard"].update({"rate_per_veh_h": 6.0})
+    return parse_scenario(data, source="test")
+
+
+def _sim(tmp_path: Path, scenario=None) -> SumoSim:
+    from sumo_nets import network_path
+
+    s = scenario or _scenario()
+    routes = write_route_file(s, tmp_path / "routes.rou.xml", mu=0.8)
+    return SumoSim(
+        net_file=network_path(s.network),
+        route_file=routes,
+        step_length_s=s.step_length_s,
+        seed=3,
+        end_s=s.duration_s,
+    )
+
+
+def test_the_reader_builds_here_and_is_cached(tmp_path: Path) -> None:
+    first = native_read.build(tmp_path / "cache")
+    assert first.is_file() and first.parent == tmp_path / "cache"
+    mtime = first.stat().st_mtime_ns
+    again = native_read.build(tmp_path / "cache")
+    assert again == first and again.stat().st_mtime_ns == mtime  # not compiled a second time
+    assert not [p for p in first.parent.iterdir() if p.name.startswith(".native_read-")]
+
+
+def test_native_reads_equal_the_python_getters_bit_for_bit(tmp_path: Path) -> None:
+    sim = _sim(tmp_path)
+    try:
+        assert sim._native is not None, "the C++ reader should build on this machine"
+        g = sim._get
+        checked = 0
+        for step in range(700):
+            sim.step()
+            arr = sim.read()
+            ids = arr.ids
+            if not ids:
+                continue
+            # Every step: speed, lane position, lane codes.
+            np.testing.assert_array_equal(arr.speed_mps, np.maximum(g.floats(g.speed, ids), 0.0))
+            np.testing.assert_array_equal(arr.lane_pos_m, g.floats(g.lane_position, ids))
+            lanes = [str(arr.lane_of(i)) for i in range(arr.n)]
+            assert lanes == [g.lane_id(v) for v in ids]
+            if step % 7 == 0:
+                # Lazy values by row (a shuffled subset) and for every vehicle.
+                rows = np.random.default_rng(step).permutation(arr.n)[: max(1, arr.n // 3)]
+                want = g.accel([ids[i] for i in rows.tolist()])
+                np.testing.assert_array_equal(arr.accel_at(rows), want)
+                x, y = arr.xy_at(rows)
+                xy, _ = g.geometry([ids[i] for i in rows.tolist()], angles=False)
+                np.testing.assert_array_equal(np.c_[x, y], xy)
+                xy_all, ang_all = g.geometry(ids)
+                np.testing.assert_array_equal(arr.x_m, xy_all[:, 0])
+                np.testing.assert_array_equal(arr.y_m, xy_all[:, 1])
+                np.testing.assert_array_equal(arr.angle_deg, ang_all)
+                np.testing.assert_array_equal(arr.accel_mps2, g.accel(ids))
+                checked += 1
+        assert checked >= 50 and arr.n > 50  # a real, busy motorway was compared
+    finally:
+        sim.close()
+
+
+def test_rows_outside_the_ids_fall_back_instead_of_reading_memory(tmp_path: Path) -> None:
+    sim = _sim(tmp_path)
+    try:
+        for _ in range(200):
+            sim.step()
+        arr = sim.read()
+        nat = sim._native
+        assert nat is not None and arr.n > 0
+        assert nat.accel(np.array([arr.n])) is None
+        assert nat.accel(np.array([-1])) is None
+        assert nat.geometry(np.array([0, arr.n + 5])) is None
+        assert nat.accel(np.array([0])) is not None
+    finally:
+        sim.close()
+
+
+def _comparable(r) -> tuple[dict, pd.DataFrame]:
+    summary = {k: v for k, v in r.summary.items() if k != "wall_time_s"}
+    ev = r.events.sort_values(["event_id", "responder"]).reset_index(drop=True)
+    return summary, ev
+
+
+def test_runs_are_the_same_with_and_without_the_native_reader(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    s = _scenario(120.0)
+    cfg = RunConfig(scenario=s, penetration_rate=0.5, mu=0.7, variant="guided", seed=5)
+    with_native = run(cfg)
+    monkeypatch.setenv("FLEETSAFE_NATIVE_READ", "off")
+    without = run(cfg)
+    a, b = _comparable(with_native), _comparable(without)
+    assert a[0] == b[0]
+    pd.testing.assert_frame_equal(a[1], b[1])
+    assert a[0]["hazards"] >= 2 and a[0]["vehicle_km"] > 50.0
+
+
+def test_without_a_compiler_runs_read_through_python_and_say_why(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    monkeypatch.setenv("FLEETSAFE_NATIVE_CACHE_DIR", str(tmp_path / "empty-cache"))
+    monkeypatch.setenv("CXX", str(tmp_path / "no-such-compiler"))
+    monkeypatch.setattr(native_read, "_warned", False)
+    with caplog.at_level(logging.WARNING, logger="service.native_read"):
+        assert native_read.load() is None
+    assert "no C++ compiler" in caplog.text and "Python bindings" in caplog.text
+    with pytest.raises(native_read.NativeUnavailable, match="install g\\+\\+ or set CXX"):
+        native_read.build()
+    sim = _sim(tmp_path)
+    try:
+        assert sim._native is None
+        for _ in range(150):
+            sim.step()
+        arr = sim.read()
+        assert arr.n > 0 and np.all(arr.speed_mps >= 0.0)
+    finally:
+        sim.close()
+
+
+def test_an_unwritable_cache_is_named(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    if os.geteuid() == 0:
+        blocked = tmp_path / "a-file"  # root writes anywhere: a file where the folder should be
+        blocked.write_text("")
+        where = blocked / "cache"
+    else:
+        where = tmp_path / "ro"
+        where.mkdir()
+        where.chmod(0o500)
+    with pytest.raises(native_read.NativeUnavailable, match="cannot write the cache"):
+        native_read.build(where)
+
+
+@pytest.mark.parametrize("value", ["maybe", "2"])
+def test_a_bad_switch_value_names_the_variable(monkeypatch: pytest.MonkeyPatch, value: str) -> None:
+    monkeypatch.setenv("FLEETSAFE_NATIVE_READ", value)
+    with pytest.raises(ValueError, match="FLEETSAFE_NATIVE_READ must be 'on' or 'off'"):
+        native_read.load()
