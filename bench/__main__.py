@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench.common import ROOT, load_average, machine
+from bench.common import ROOT, figure, load_average, machine
 
 SECTIONS = ("sumo", "runs", "campaign", "threat", "api")
 SCHEMA = "fleetsafe.bench/1"
@@ -63,7 +63,7 @@ def _ratio(x: float, base: float) -> float:
 
 
 def run_bench(quick: bool, repeat: int, only: list[str] | None = None) -> dict[str, Any]:
-    from bench.reference import measure_sumo, reference
+    from bench.reference import measure_sumo, plain_sumo_timer, reference
 
     sections = set(only or SECTIONS) | {"sumo"}
     ref = reference(quick)
@@ -88,9 +88,11 @@ def run_bench(quick: bool, repeat: int, only: list[str] | None = None) -> dict[s
             from bench.runs import measure_runs
 
             _log("fleetsafe runs: penetration x telemetry")
-            runs, breakdowns = measure_runs(quick, repeat)
+            runs, breakdowns, floors = measure_runs(quick, repeat, plain_sumo_timer(ref, tmp))
+            fig["plain_sumo_in_rounds_s"] = figure(floors)
+            floor = fig["plain_sumo_in_rounds_s"]["median"]
             for r in runs:
-                r["ratio"] = _ratio(r["median"], base)
+                r["ratio"] = _ratio(r["median"], floor)
                 r["ssm_over_this"] = _ratio(fig["ssm_sumo_s"]["median"], r["median"])
             fig["fleetsafe_runs"] = runs
             fig["breakdown_cpu_s"] = breakdowns
@@ -174,9 +176,15 @@ def print_table(results: dict[str, Any]) -> None:
     )
     for col in ("what", "time [s]", "x plain sumo", "notes"):
         t.add_column(col)
-    t.add_row("plain sumo", f"{base:.2f}", "1.00", "the floor")
+    t.add_row("plain sumo", f"{base:.2f}", "1.00", "the floor (timed with the SSM device)")
     s = fig["ssm_sumo_s"]
     t.add_row("sumo + SSM device (TTC DRAC PET)", f"{s['median']:.2f}", f"{s['ratio']:.2f}", "")
+    if "plain_sumo_in_rounds_s" in fig:
+        f = fig["plain_sumo_in_rounds_s"]
+        t.add_row(
+            "plain sumo, between the runs", f"{f['median']:.2f}", "1.00",
+            "the floor of the fleetsafe ratios (timed at the start of every round)",
+        )  # fmt: skip
     for r in fig.get("fleetsafe_runs", []):
         t.add_row(
             f"fleetsafe p={r['penetration']:g} telemetry {r['telemetry']}",

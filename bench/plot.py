@@ -26,29 +26,35 @@ def plot_results(results: dict[str, Any], path: Path) -> Path:
     import matplotlib.pyplot as plt
 
     fig_data = results["figures"]
-    floor = float(fig_data["plain_sumo_s"]["median"])
+    # The runs' floor is plain sumo timed between them (older files: at the start only).
+    first = float(fig_data["plain_sumo_s"]["median"])
+    floor = float(fig_data.get("plain_sumo_in_rounds_s", {}).get("median") or first)
     runs = fig_data.get("fleetsafe_runs", [])
     labels: list[str] = []
     values: list[float] = []
+    ratios: list[float] = []
     colours: list[str] = []
     labels.append("plain sumo (the floor)")
     values.append(floor)
+    ratios.append(1.0)
     colours.append("#222222")
     ssm = fig_data.get("ssm_sumo_s")
     if ssm:
         labels.append("SUMO + SSM device (TTC DRAC PET)")
         values.append(float(ssm["median"]))
+        ratios.append(float(ssm["median"]) / first)
         colours.append("#8c8c8c")
     order = list(TELEMETRY_COLOURS)
     for r in sorted(runs, key=lambda r: (r["penetration"], order.index(r["telemetry"]))):
         labels.append(f"p={r['penetration']:g}, telemetry {r['telemetry']}")
         values.append(float(r["median"]))
+        ratios.append(float(r["median"]) / floor)
         colours.append(TELEMETRY_COLOURS.get(r["telemetry"], "#55a868"))
     fig, ax = plt.subplots(figsize=(8.5, 0.38 * len(labels) + 1.6))
     y = list(range(len(labels)))[::-1]
     ax.barh(y, values, color=colours)
-    for yi, v in zip(y, values, strict=True):
-        ax.text(v, yi, f" {v:.1f} s ({v / floor:.1f}x)", va="center", fontsize=8)
+    for yi, v, q in zip(y, values, ratios, strict=True):
+        ax.text(v, yi, f" {v:.1f} s ({q:.1f}x)", va="center", fontsize=8)
     ax.set_yticks(y, labels, fontsize=8)
     targets = ((1.3, ":", "target at 10 %: 1.3x"), (2.0, "--", "target at 100 %: 2x"))
     for mult, style, text in targets:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -70,6 +71,17 @@ def sumo_command(ref: Reference, routes: Path, *, ssm_file: Path | None = None) 
     if ssm_file is not None:
         cmd += [*SSM_OPTIONS, "--device.ssm.file", str(ssm_file)]
     return cmd
+
+
+def plain_sumo_timer(ref: Reference, tmp: Path) -> Callable[[], float]:
+    """A function that runs plain sumo on the reference once and returns its wall time [s]
+    (the floor, measured again between the fleetsafe runs: see `bench.runs.measure_runs`)."""
+    routes = tmp / "routes.rou.xml"
+    if not routes.exists():
+        write_route_file(ref.scenario, routes, mu=MU)
+    cmd = sumo_command(ref, routes)
+    timeout = 60.0 + 20.0 * ref.duration_s
+    return lambda: timed_run(cmd, timeout_s=timeout)
 
 
 def measure_sumo(ref: Reference, tmp: Path, repeat: int) -> dict[str, dict[str, object]]:

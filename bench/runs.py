@@ -13,6 +13,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 from bench.common import ROOT, figure, free_port
@@ -46,9 +47,14 @@ class _Counter:
         return out
 
 
-def measure_runs(quick: bool, repeat: int) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
-    """One figure per (penetration, telemetry): run wall time, samples published/received; and
-    the CPU-time split of one more run of each `BREAKDOWN` configuration."""
+def measure_runs(
+    quick: bool, repeat: int, floor: Callable[[], float] | None = None
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]], list[float]]:
+    """One figure per (penetration, telemetry): run wall time, samples published/received; the
+    CPU-time split of one more run of each `BREAKDOWN` configuration; and, when ``floor`` is
+    given (a plain-sumo timer), its time measured at the start of every round, so that each
+    run's ratio is taken against the floor of the same minutes (this machine's speed drifts by
+    tens of percent within an invocation)."""
     from service.telemetry import TelemetrySettings, endpoint_owner
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -71,7 +77,10 @@ def measure_runs(quick: bool, repeat: int) -> tuple[list[dict[str, Any]], list[d
     assert child.stdin is not None and child.stdout is not None
     try:
         child.stdin.write(json.dumps(job) + "\n")
+        floors: list[float] = []
         for rep in range(repeat):
+            if floor is not None:
+                floors.append(floor())
             for p, t in configs:
                 counter.take()
                 child.stdin.write(json.dumps({"penetration": p, "telemetry": t, "rep": rep}) + "\n")
@@ -114,7 +123,7 @@ def measure_runs(quick: bool, repeat: int) -> tuple[list[dict[str, Any]], list[d
                 telemetry_step_s=figure([r["telemetry_step_s"] for r in rs])["median"],
             )
         )
-    return out, breakdowns
+    return out, breakdowns, floors
 
 
 def _child() -> None:

@@ -32,12 +32,15 @@ def test_quick_bench_writes_every_figure_with_ratios_to_plain_sumo(tmp_path: Pat
     base = fig["plain_sumo_s"]["median"]
     assert base > 0 and len(fig["plain_sumo_s"]["samples"]) == 1
     assert math.isclose(fig["ssm_sumo_s"]["ratio"], fig["ssm_sumo_s"]["median"] / base)
+    # The runs' floor: plain sumo timed again at the start of every round of runs.
+    floor = fig["plain_sumo_in_rounds_s"]
+    assert len(floor["samples"]) == 1 and floor["median"] > 0
     runs = {(x["penetration"], x["telemetry"]): x for x in fig["fleetsafe_runs"]}
     assert set(runs) == {
         (p, t) for p in (0.0, 0.1, 0.5, 1.0) for t in ("off", "default", "everything")
     }
     for (p, t), x in runs.items():
-        assert x["median"] > 0 and math.isclose(x["ratio"], x["median"] / base), (p, t)
+        assert x["median"] > 0 and math.isclose(x["ratio"], x["median"] / floor["median"]), (p, t)
         assert x["hazards"] >= 1  # the tiny scenario still exercises hazard events
         if t == "off":
             assert x["published_samples"] == 0 and x["received_samples"] == 0
@@ -136,3 +139,30 @@ def test_profile_refuses_a_penetration_outside_its_range(tmp_path: Path) -> None
     assert proc.returncode == 2
     assert "--penetration must be in [0, 1]" in proc.stderr
     assert not (tmp_path / "p.html").exists()
+
+
+def test_zenoh_put_cost_counts_every_put_in_bursts_and_back_to_back() -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "bench.zenoh_put", "--bursts", "30", "--sizes", "1,4",
+         "--gap-ms", "0.2", "--json"],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    r = json.loads(proc.stdout)
+    assert set(r["burst"]) == {"1", "4"}
+    assert r["burst"]["1"]["puts"] == 30 and r["burst"]["4"]["puts"] == 120
+    assert r["back_to_back"]["puts"] == 120 and r["published"] == 270
+    for f in (*r["burst"].values(), r["back_to_back"]):
+        # CPU time of the publishing thread cannot exceed its wall time by more than the
+        # clocks' resolution; both are spent (a put is not free).
+        assert 0 < f["cpu_us"] <= f["wall_us"] + 5.0, f
+    # The subscriber of the benchmark process sees the puts (DROP may lose a few under load).
+    assert 0.5 * r["published"] <= r["received"] <= r["published"]
+
+
+def test_zenoh_put_refuses_a_burst_size_outside_its_range() -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "bench.zenoh_put", "--sizes", "0,5"],
+        cwd=ROOT, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert proc.returncode == 2 and "--sizes: each burst size must be in [1, 1000]" in proc.stderr
