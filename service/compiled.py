@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from assist._types import ArrayLike, FloatArray, as_float
+from assist.avoidance import AvoidanceCommand, AvoidanceParams, Mode, Side
 from assist.constants import G_MPS2
 from assist.threat import ThreatKernels
 from assist.vehicle import (
@@ -182,6 +183,128 @@ def dca(
     return out.reshape(shape)
 
 
+_DEFAULT_AVOIDANCE = AvoidanceParams()
+_ROOM = 1.0 - 4.0 * np.finfo(np.float64).eps
+"""`assist.friction.saturate`'s margin inside the friction circle (the same float)."""
+
+
+def avoidance_step(
+    *,
+    active: ArrayLike,
+    side: ArrayLike,
+    index_mps2: ArrayLike,
+    laca_right_mps2: ArrayLike,
+    laca_left_mps2: ArrayLike,
+    xr_m: ArrayLike,
+    mu: ArrayLike,
+    has_leader: ArrayLike = True,
+    free_right: ArrayLike = True,
+    free_left: ArrayLike = True,
+    params: AvoidanceParams = _DEFAULT_AVOIDANCE,
+) -> AvoidanceCommand:
+    """`assist.avoidance.avoidance_step`, compiled: same arguments, same values to the last bit;
+    every field has the shape of all inputs broadcast together."""
+    others = np.broadcast_shapes(*(np.shape(a) for a in (active, side, has_leader)),
+                                 np.shape(free_right), np.shape(free_left))  # fmt: skip
+    floats, shape = _flat_inputs(
+        index_mps2, laca_right_mps2, laca_left_mps2, xr_m, mu, np.zeros(others)
+    )
+    n = floats[0].size
+
+    def flat(a: ArrayLike, dtype: Any) -> Any:
+        v = np.asarray(a, dtype=dtype)
+        if v.shape != shape:
+            v = np.broadcast_to(v, shape)
+        return np.ascontiguousarray(v).reshape(n)
+
+    was = flat(active, np.bool_)
+    side_in = flat(side, np.int8)
+    started = np.empty(n, dtype=np.bool_)
+    running = np.empty(n, dtype=np.bool_)
+    ints = np.empty((2, n), dtype=np.int8)  # side, mode
+    out = np.empty((2, n), dtype=np.float64)  # ax, ay commands [m/s^2]
+    _kernels()["avoidance"](
+        *floats[:5], was, flat(has_leader, np.bool_), flat(free_right, np.bool_),
+        flat(free_left, np.bool_), side_in, started, running, ints, out,
+        float(params.activation_factor), G_MPS2, _ROOM,
+    )  # fmt: skip
+    return AvoidanceCommand(
+        active=running.reshape(shape),
+        started=started.reshape(shape),
+        ended=(was & ~running).reshape(shape),
+        side=ints[0].reshape(shape),
+        mode=ints[1].reshape(shape),
+        ax_cmd_mps2=out[0].reshape(shape),
+        ay_cmd_mps2=out[1].reshape(shape),
+    )
+
+
+def _avoidance_kernel(
+    index: Any,
+    right: Any,
+    left: Any,
+    xr: Any,
+    mu: Any,
+    active: Any,
+    has_leader: Any,
+    free_right: Any,
+    free_left: Any,
+    side: Any,
+    started_out: Any,
+    running: Any,
+    ints: Any,
+    out: Any,
+    factor: float,
+    g: float,
+    room: float,
+) -> None:  # pragma: no cover - runs compiled
+    """`assist.avoidance.avoidance_step` per ego, operation for operation (with
+    `assist.friction.saturate`'s lateral-priority branch)."""
+    none, r_side, l_side = _SIDE_NONE, _SIDE_RIGHT, _SIDE_LEFT
+    for i in range(index.size):
+        limit = mu[i] * g
+        was, leader = active[i], has_leader[i]
+        passed = xr[i] >= 0.0
+        started = (not was) and leader and (not passed) and (index[i] > factor * limit)
+        run = (was or started) and leader and (not passed)
+        ok_r = (abs(right[i]) <= limit) and free_right[i]
+        ok_l = (abs(left[i]) <= limit) and free_left[i]
+        if ok_r and ok_l:
+            fresh = r_side if abs(right[i]) <= abs(left[i]) else l_side
+        elif ok_r:
+            fresh = r_side
+        elif ok_l:
+            fresh = l_side
+        else:
+            fresh = none
+        prev = side[i]
+        keep = (prev == r_side and ok_r) or (prev == l_side and ok_l)
+        chosen = prev if keep else fresh
+        if not run:
+            chosen = none
+        steer = chosen != none
+        ay = right[i] if chosen == r_side else (left[i] if chosen == l_side else 0.0)
+        ax = -limit if (run and not steer) else 0.0
+        lim = mu[i] * g * room
+        ay_s = _clip(ay, -lim, lim)
+        ax_room = math.sqrt(_max(lim * lim - ay_s * ay_s, 0.0))
+        ax_s = _clip(ax, -ax_room, ax_room)
+        out[0, i] = ax_s if run else 0.0
+        out[1, i] = ay_s if run else 0.0
+        started_out[i] = started
+        running[i] = run
+        ints[0, i] = chosen
+        if run:
+            ints[1, i] = _MODE_STEER if steer else _MODE_BRAKE
+        else:
+            ints[1, i] = _MODE_MANUAL
+
+
+_SIDE_NONE, _SIDE_RIGHT, _SIDE_LEFT = int(Side.NONE), int(Side.RIGHT), int(Side.LEFT)
+_MODE_MANUAL, _MODE_STEER = int(Mode.MANUAL), int(Mode.AUTO_STEER)
+_MODE_BRAKE = int(Mode.AUTO_BRAKE)
+
+
 KERNELS = ThreatKernels(contact_time=contact_time, dca=dca)
 """The compiled contact time and DCA, for `assist.threat.compute_threat(..., kernels=KERNELS)`
 (and ``pdca(..., dca_fn=dca)``)."""
@@ -332,6 +455,7 @@ def _kernels() -> dict[str, Any]:
         "bicycle": jit(_bicycle_substeps),
         "contact": jit(_contact_kernel),
         "dca": jit(_dca_kernel),
+        "avoidance": jit(_avoidance_kernel),
     }
 
 
@@ -343,3 +467,7 @@ def warm() -> None:
     dca(one, one, one, one, one, delay_s=0.2, cap_mps2=10.0)
     dca(one, one, one, one, one, delay_s=0.2, cap_mps2=10.0, contact_time_s=one)
     bicycle_step(BicycleState(*(one for _ in range(8))), 0.0, 0.0, 0.8, 0.1, VehicleParams())
+    avoidance_step(
+        active=[True, False], side=0, index_mps2=one, laca_right_mps2=-one, laca_left_mps2=one,
+        xr_m=-one, mu=0.8,
+    )  # fmt: skip

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from assist.avoidance import ActivationIndex, AvoidanceParams, Side, avoidance_step
+from assist.avoidance import ActivationIndex, AvoidanceParams, Side
 from assist.constants import G_MPS2
 from assist.driver import (
     DriverPopulation,
@@ -69,6 +69,7 @@ from assist.vehicle import (
 )
 from service.compiled import (  # assist's functions, compiled: the same values to the bit
     KERNELS,
+    avoidance_step,
     bicycle_step,
     contact_time,
     dca,

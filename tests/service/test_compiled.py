@@ -128,3 +128,80 @@ def test_warm_fills_the_cache_a_container_starts_with(tmp_path):
     index = sorted(p.name for p in tmp_path.rglob("*.nbi"))
     assert any("_bicycle_substeps" in n for n in index)
     assert any("_dca_kernel" in n for n in index) and any("_contact_kernel" in n for n in index)
+
+
+def _avoidance_batch(rng: np.random.Generator, n: int, trial: int) -> dict[str, object]:
+    """Inputs around every branch of the law: starting (index above and below the level),
+    running, passing the leader (xr >= 0, -0.0 included), losing it, keeping or switching the
+    side, no feasible side (braking at the limit), LACA exactly at the limit, scalar mu."""
+    from assist.avoidance import AvoidanceParams
+
+    mu = rng.uniform(0.1, 1.2, n) if trial % 2 else float(rng.uniform(0.1, 1.2))
+    lim = np.asarray(mu) * 9.80665
+    right = -rng.uniform(0.0, 1.5, n) * lim
+    right = np.where(rng.random(n) < 0.1, -lim, right)
+    left = np.where(rng.random(n) < 0.1, lim, rng.uniform(0.0, 1.5, n) * lim)
+    xr = np.where(rng.random(n) < 0.1, rng.choice([0.0, -0.0, 1.0], n), rng.uniform(-30.0, -0.1, n))
+    return {
+        "active": rng.random(n) < 0.5,
+        "side": rng.choice([-1, 0, 1], n).astype(np.int8),
+        "index_mps2": rng.uniform(0.0, 2.0, n) * lim,
+        "laca_right_mps2": right,
+        "laca_left_mps2": left,
+        "xr_m": xr,
+        "mu": mu,
+        "has_leader": rng.random(n) < 0.9,
+        "free_right": rng.random(n) < 0.7,
+        "free_left": rng.random(n) < 0.7,
+        "params": AvoidanceParams(activation_factor=float(rng.choice([0.5, 0.95, 1.0]))),
+    }
+
+
+def _equal(a: object, b: object) -> bool:
+    x, y = np.asarray(a), np.asarray(b)
+    if x.shape != y.shape or x.dtype != y.dtype:
+        return False
+    return _same_bits(x, y) if x.dtype == np.float64 else bool(np.array_equal(x, y))
+
+
+def test_compiled_avoidance_step_equals_the_numpy_form_bit_for_bit():
+    from assist import avoidance as numpy_avoidance
+    from assist.avoidance import Mode, Side
+    from service.compiled import avoidance_step
+
+    rng = np.random.default_rng(11)
+    seen: dict[str, int] = {"started": 0, "ended": 0, "brake": 0, "steer": 0, "switched": 0}
+    for trial in range(1500):
+        n = int(rng.integers(1, 10))
+        kw = _avoidance_batch(rng, n, trial)
+        fast = avoidance_step(**kw)  # type: ignore[arg-type]
+        ref = numpy_avoidance.avoidance_step(**kw)  # type: ignore[arg-type]
+        for name, a, b in zip(fast._fields, fast, ref, strict=True):
+            assert _equal(a, b), (trial, name, a, b)
+        seen["started"] += int(ref.started.sum())
+        seen["ended"] += int(ref.ended.sum())
+        seen["brake"] += int((ref.mode == Mode.AUTO_BRAKE).sum())
+        seen["steer"] += int((ref.mode == Mode.AUTO_STEER).sum())
+        prev = np.asarray(kw["side"])
+        kept = (prev != Side.NONE) & (ref.side != Side.NONE)
+        seen["switched"] += int((kept & (ref.side != prev)).sum())
+    # The comparison covered the branches it is meant to.
+    assert min(seen.values()) > 50, seen
+
+
+def test_compiled_avoidance_step_broadcasts_like_the_numpy_form():
+    from assist import avoidance as numpy_avoidance
+    from service.compiled import avoidance_step
+
+    cases = [
+        {"index_mps2": 9.0, "laca_right_mps2": -3.0, "laca_left_mps2": 4.0, "xr_m": -5.0},
+        {"index_mps2": np.array([9.0, 1.0, 9.0]), "laca_right_mps2": -3.0,
+         "laca_left_mps2": np.array([2.0, 4.0, 9.0]), "xr_m": -5.0,
+         "free_right": [False, True, False]},
+    ]  # fmt: skip
+    for case in cases:
+        kw = {"active": False, "side": 0, "mu": 0.8, **case}
+        fast = avoidance_step(**kw)  # type: ignore[arg-type]
+        ref = numpy_avoidance.avoidance_step(**kw)  # type: ignore[arg-type]
+        for name, a, b in zip(fast._fields, fast, ref, strict=True):
+            assert _equal(a, b), (name, a, b)
