@@ -5,8 +5,10 @@ a handful of vehicles many times a step, numpy's per-call cost (~1 us an operati
 whole cost: `assist.vehicle.bicycle_step` makes ~700 numpy calls a control step (20 explicit
 sub-steps of ~35 operations) on the 4-8 vehicles of a hazard event, ~0.8 ms. Here the same
 operations, in the same order, run compiled by numba as one loop over the vehicles per
-sub-step: ~25 us a call. The numpy form stays the definition; tests compare the two on every
-branch of the model, bit for bit (signed zeros included), and run results do not change.
+sub-step: ~25 us a call. Likewise `compute_threat` (contact time, DCA / ODCA, PDCA, LACA,
+TTC and THW of a pair in one pass) and `avoidance_step` (the automatic avoidance law with its
+friction-circle saturation). The numpy form stays the definition; tests compare the two on
+every branch, bit for bit (signed zeros included), and run results do not change.
 That holds for finite inputs (the runs have no others): where a NaN goes in, a NaN comes out
 where numpy gives one, but its sign bit may differ when two NaNs meet in one operation.
 
@@ -26,7 +28,7 @@ import numpy as np
 from assist._types import ArrayLike, FloatArray, as_float
 from assist.avoidance import AvoidanceCommand, AvoidanceParams, Mode, Side
 from assist.constants import G_MPS2
-from assist.threat import ThreatKernels
+from assist.threat import ThreatIndices, ThreatKernels, ThreatParams
 from assist.vehicle import (
     KINEMATIC_BELOW_MPS,
     MAX_SUBSTEP_S,
@@ -52,6 +54,10 @@ def bicycle_step(
     n = math.prod(shape)
 
     def flat(a: FloatArray) -> FloatArray:
+        # The rows below take a 0-d value or a (n,) vector as they are (numpy's broadcast_to
+        # costs more than the whole compiled step on a handful of vehicles).
+        if a.shape == shape or a.ndim == 0:
+            return a if a.ndim <= 1 else a.reshape(n)
         return np.broadcast_to(a, shape).reshape(n)
 
     # Six state rows, advanced in place; the seventh receives the lateral acceleration [m/s^2].
@@ -184,6 +190,7 @@ def dca(
 
 
 _DEFAULT_AVOIDANCE = AvoidanceParams()
+_DEFAULT_THREAT = ThreatParams()
 _ROOM = 1.0 - 4.0 * np.finfo(np.float64).eps
 """`assist.friction.saturate`'s margin inside the friction circle (the same float)."""
 
@@ -374,6 +381,44 @@ def _advance_py(v: float, a: float, t_req: float) -> tuple[float, float]:  # pra
     return dx, v_t
 
 
+def _dca_one_py(
+    xr: float,
+    vf_in: float,
+    vp_in: float,
+    a_f: float,
+    a_p: float,
+    t_c_in: float,
+    given: bool,
+    delay: float,
+    cap: float,
+) -> float:  # pragma: no cover - runs compiled
+    """`assist.threat.dca` of one pair, operation for operation (the branches numpy computes
+    everywhere and selects with where are computed here only where selected: the same IEEE
+    operations, so the same values); the contact time is ``t_c_in`` if ``given``."""
+    vf = _max(vf_in, 0.0)
+    vp = _max(vp_in, 0.0)
+    gap = -xr
+    dxf, vf_t = _advance(vf, a_f, delay)
+    dxp, vp_t = _advance(vp, a_p, delay)
+    gap_t = gap - dxf + dxp
+    t_c = t_c_in if given else _contact_one(gap, vf, a_f, vp, a_p)
+    vr_t = vf_t - vp_t
+    dec_p = -a_p
+    if t_c <= delay:
+        res = cap
+    elif vf_t <= 0.0:
+        res = 0.0
+    elif a_p >= 0.0:
+        vr_pos = _max(vr_t, 0.0)
+        res = vr_pos * vr_pos / (2.0 * gap_t) - a_p
+    elif vr_t > 0.0 and 2.0 * gap_t * dec_p <= vr_t * vp_t:
+        res = vr_t * vr_t / (2.0 * gap_t) + dec_p
+    else:
+        s_p = vp_t * vp_t / (2.0 * dec_p)
+        res = vf_t * vf_t / (2.0 * (gap_t + s_p))
+    return _clip(res, -cap, cap)
+
+
 def _dca_kernel(
     xr: Any,
     vf_in: Any,
@@ -386,33 +431,97 @@ def _dca_kernel(
     cap: float,
     out: Any,
 ) -> None:  # pragma: no cover - runs compiled
-    """`assist.threat.dca` per pair, operation for operation (the branches numpy computes
-    everywhere and selects with where are computed here only where selected: the same
-    IEEE operations, so the same values)."""
+    """`assist.threat.dca` per pair."""
     for i in range(out.size):
-        vf = _max(vf_in[i], 0.0)
-        vp = _max(vp_in[i], 0.0)
-        a_f, a_p = af[i], ap[i]
+        out[i] = _dca_one(xr[i], vf_in[i], vp_in[i], af[i], ap[i], t_c_in[i], given, delay, cap)
+
+
+def compute_threat(
+    xr_m: ArrayLike,
+    yr_m: ArrayLike,
+    vf_mps: ArrayLike,
+    vp_mps: ArrayLike,
+    af_mps2: ArrayLike,
+    ap_mps2: ArrayLike,
+    vry_mps: ArrayLike,
+    ary_mps2: ArrayLike,
+    apy_mps2: ArrayLike,
+    wf_m: ArrayLike,
+    wp_m: ArrayLike,
+    params: ThreatParams = _DEFAULT_THREAT,
+) -> ThreatIndices:
+    """`assist.threat.compute_threat`, compiled as one pass per pair (contact time, DCA / ODCA,
+    PDCA, LACA right and left, TTC, THW): same arguments, same values to the last bit."""
+    flat, shape = _flat_inputs(
+        xr_m, yr_m, vf_mps, vp_mps, af_mps2, ap_mps2, vry_mps, ary_mps2, apy_mps2, wf_m, wp_m
+    )
+    out = np.empty((7, flat[0].size), dtype=np.float64)
+    p = params
+    _kernels()["threat"](
+        *flat, float(p.delay_brake_s), float(p.delay_steer_s), float(p.cap_mps2),
+        float(p.potential_decel_mps2), float(p.lateral_margin_m), out,
+    )  # fmt: skip
+    o, pd, right, left, ttc_s, thw_s, odca = (out[i].reshape(shape) for i in range(7))
+    return ThreatIndices(
+        dca=o, odca=odca, pdca=pd, laca_right=right, laca_left=left, ttc=ttc_s, thw=thw_s
+    )
+
+
+def _threat_kernel(
+    xr: Any,
+    yr: Any,
+    vf: Any,
+    vp: Any,
+    af: Any,
+    ap: Any,
+    vry: Any,
+    ary: Any,
+    apy: Any,
+    wf: Any,
+    wp: Any,
+    delay_b: float,
+    delay_s: float,
+    cap: float,
+    pot: float,
+    margin: float,
+    out: Any,
+) -> None:  # pragma: no cover - runs compiled
+    """`assist.threat.compute_threat` per pair: `contact_time`, `dca`, `pdca`, `laca`, `ttc`
+    and `thw`, operation for operation."""
+    for i in range(xr.size):
         gap = -xr[i]
-        dxf, vf_t = _advance(vf, a_f, delay)
-        dxp, vp_t = _advance(vp, a_p, delay)
-        gap_t = gap - dxf + dxp
-        t_c = t_c_in[i] if given else _contact_one(gap, vf, a_f, vp, a_p)
-        vr_t = vf_t - vp_t
-        dec_p = -a_p
-        if t_c <= delay:
-            res = cap
-        elif vf_t <= 0.0:
-            res = 0.0
-        elif a_p >= 0.0:
-            vr_pos = _max(vr_t, 0.0)
-            res = vr_pos * vr_pos / (2.0 * gap_t) - a_p
-        elif vr_t > 0.0 and 2.0 * gap_t * dec_p <= vr_t * vp_t:
-            res = vr_t * vr_t / (2.0 * gap_t) + dec_p
+        t_c = _contact_one(gap, vf[i], af[i], vp[i], ap[i])
+        o = _dca_one(xr[i], vf[i], vp[i], af[i], ap[i], t_c, True, delay_b, cap)
+        ap_assumed = _min(ap[i], -pot)
+        pd = _dca_one(xr[i], vf[i], vp[i], af[i], ap_assumed, 0.0, False, delay_b, cap)
+        # LACA (the steering delay; the contact time with the measured accelerations).
+        t = delay_s
+        half_w = 0.5 * (wf[i] + wp[i])
+        yr_t = yr[i] + vry[i] * t + 0.5 * ary[i] * t * t
+        vry_t = vry[i] + ary[i] * t
+        overlap = abs(yr_t) < half_w
+        if (not overlap) or (not math.isfinite(t_c)):
+            right = 0.0
+            left = 0.0
+        elif t_c <= t:
+            right = -cap
+            left = cap
         else:
-            s_p = vp_t * vp_t / (2.0 * dec_p)
-            res = vf_t * vf_t / (2.0 * (gap_t + s_p))
-        out[i] = _clip(res, -cap, cap)
+            tau = t_c - t
+            target = half_w + margin
+            right = apy[i] + 2.0 * (-target - yr_t - vry_t * tau) / (tau * tau)
+            left = apy[i] + 2.0 * (target - yr_t - vry_t * tau) / (tau * tau)
+        # TTC and THW at constant speeds.
+        vr = vf[i] - vp[i]
+        ttc_v = gap / vr if vr > 0.0 else math.inf
+        thw_v = gap / vf[i] if vf[i] > 0.0 else math.inf
+        out[0, i] = o
+        out[1, i] = pd
+        out[2, i] = _clip(right, -cap, cap)
+        out[3, i] = _clip(left, -cap, cap)
+        out[4, i] = 0.0 if gap <= 0.0 else ttc_v
+        out[5, i] = 0.0 if gap <= 0.0 else thw_v
+        out[6, i] = o
 
 
 def _max_py(a: float, b: float) -> float:  # pragma: no cover - runs compiled
@@ -434,12 +543,13 @@ _stop_time: Callable[[float, float], float] = _stop_time_py
 _segment_root: Callable[[float, float, float], float] = _segment_root_py
 _contact_one: Callable[[float, float, float, float, float], float] = _contact_one_py
 _advance: Callable[[float, float, float], tuple[float, float]] = _advance_py
+_dca_one: Callable[..., float] = _dca_one_py
 
 
 @functools.cache
 def _kernels() -> dict[str, Any]:
     """Compile the kernels (numba imported here, on first use)."""
-    global _max, _min, _clip, _stop_time, _segment_root, _contact_one, _advance
+    global _max, _min, _clip, _stop_time, _segment_root, _contact_one, _advance, _dca_one
     import numba
 
     # No fastmath: IEEE operations in the written order (no contraction into FMA, no
@@ -450,12 +560,14 @@ def _kernels() -> dict[str, Any]:
     _stop_time, _segment_root = inline(_stop_time_py), inline(_segment_root_py)
     _advance = inline(_advance_py)
     _contact_one = numba.njit(cache=True, error_model="numpy")(_contact_one_py)
+    _dca_one = numba.njit(cache=True, error_model="numpy")(_dca_one_py)
     jit = numba.njit(cache=True, error_model="numpy", nogil=True)
     return {
         "bicycle": jit(_bicycle_substeps),
         "contact": jit(_contact_kernel),
         "dca": jit(_dca_kernel),
         "avoidance": jit(_avoidance_kernel),
+        "threat": jit(_threat_kernel),
     }
 
 
@@ -467,6 +579,7 @@ def warm() -> None:
     dca(one, one, one, one, one, delay_s=0.2, cap_mps2=10.0)
     dca(one, one, one, one, one, delay_s=0.2, cap_mps2=10.0, contact_time_s=one)
     bicycle_step(BicycleState(*(one for _ in range(8))), 0.0, 0.0, 0.8, 0.1, VehicleParams())
+    compute_threat(-one, 0.0, one, one, one, one, 0.0, 0.0, 0.0, one, one)
     avoidance_step(
         active=[True, False], side=0, index_mps2=one, laca_right_mps2=-one, laca_left_mps2=one,
         xr_m=-one, mu=0.8,

@@ -58,7 +58,7 @@ from assist.guidance import (
     guidance_active,
     guidance_torque,
 )
-from assist.threat import ThreatIndices, ThreatParams, compute_threat, laca, pdca, thw, ttc
+from assist.threat import ThreatIndices, ThreatParams, laca, pdca, thw, ttc
 from assist.vehicle import (
     BicycleState,
     VehicleParams,
@@ -68,9 +68,9 @@ from assist.vehicle import (
     steering_wheel_gain,
 )
 from service.compiled import (  # assist's functions, compiled: the same values to the bit
-    KERNELS,
     avoidance_step,
     bicycle_step,
+    compute_threat,
     contact_time,
     dca,
 )
@@ -856,7 +856,6 @@ class TrafficRun:
             c["width"],
             np.where(has_leader, arr.width_m[li], 1.8),
             cfg.threat,
-            kernels=KERNELS,
         )
         resp = c["role"] == ROLE_RESPONDER
         mu = cfg.mu

@@ -100,20 +100,31 @@ def test_compiled_threat_indices_equal_assists_bit_for_bit():
     from service import compiled
 
     rng = np.random.default_rng(11)
-    seen_contact = seen_free = 0
+    seen_contact = seen_free = seen_steer = seen_in_delay = 0
     for trial in range(150):
         args = _pairs(rng, int(rng.integers(1, 2000)))
         xr, vf, vp, af, ap = args[0], args[2], args[3], args[4], args[5]
         t_ref = kinematics.contact_time(-xr, vf, af, vp, ap)
         assert _same_bits(compiled.contact_time(-xr, vf, af, vp, ap), t_ref)
-        params = threat.ThreatParams(delay_brake_s=float(rng.choice([0.0, 0.2, 0.5])))
+        params = threat.ThreatParams(
+            delay_brake_s=float(rng.choice([0.0, 0.2, 0.5])),
+            delay_steer_s=float(rng.choice([0.0, 0.2, 0.5])),
+            lateral_margin_m=float(rng.choice([0.0, 0.3])),
+        )
         ref = threat.compute_threat(*args, params)
-        fast = threat.compute_threat(*args, params, kernels=compiled.KERNELS)
+        # The compiled kernels inside assist's function, and the one-pass compiled function.
+        kernels = threat.compute_threat(*args, params, kernels=compiled.KERNELS)
+        whole = compiled.compute_threat(*args, params)
         for name in ref._fields:
-            assert _same_bits(getattr(fast, name), getattr(ref, name)), (trial, name)
+            assert _same_bits(getattr(kernels, name), getattr(ref, name)), (trial, name)
+            assert _same_bits(getattr(whole, name), getattr(ref, name)), (trial, name)
         seen_contact += int(np.count_nonzero(np.isfinite(t_ref) & (t_ref > 0)))
         seen_free += int(np.count_nonzero(ap >= 0))
+        steer = np.isfinite(ref.laca_right) & (np.abs(ref.laca_right) < params.cap_mps2)
+        seen_steer += int(np.count_nonzero(steer & (ref.laca_right != 0.0)))
+        seen_in_delay += int(np.count_nonzero(ref.laca_left == params.cap_mps2))
     assert seen_contact > 1000 and seen_free > 1000
+    assert seen_steer > 1000 and seen_in_delay > 100
 
 
 def test_warm_fills_the_cache_a_container_starts_with(tmp_path):
@@ -128,6 +139,8 @@ def test_warm_fills_the_cache_a_container_starts_with(tmp_path):
     index = sorted(p.name for p in tmp_path.rglob("*.nbi"))
     assert any("_bicycle_substeps" in n for n in index)
     assert any("_dca_kernel" in n for n in index) and any("_contact_kernel" in n for n in index)
+    assert any("_threat_kernel" in n for n in index)
+    assert any("_avoidance_kernel" in n for n in index)
 
 
 def _avoidance_batch(rng: np.random.Generator, n: int, trial: int) -> dict[str, object]:
