@@ -79,12 +79,14 @@ def bicycle_step(
     return BicycleState(x, y, psi, vx, vy, r, np.asarray(ax_eff, np.float64), ay)
 
 
-def _flat_inputs(*values: ArrayLike) -> tuple[list[FloatArray], tuple[int, ...]]:
-    """The inputs broadcast together as C-contiguous, writable float64 vectors (one compiled
-    specialisation for every caller: numba compiles read-only arrays separately), and the
-    broadcast shape."""
+def _flat_inputs(
+    *values: ArrayLike, also: tuple[tuple[int, ...], ...] = ()
+) -> tuple[list[FloatArray], tuple[int, ...]]:
+    """The inputs broadcast together (and with the shapes ``also``, of a caller's other
+    inputs) as C-contiguous, writable float64 vectors (one compiled specialisation for every
+    caller: numba compiles read-only arrays separately), and the broadcast shape."""
     arrays = [as_float(v) for v in values]
-    shape = np.broadcast_shapes(*(a.shape for a in arrays))
+    shape = np.broadcast_shapes(*(a.shape for a in arrays), *also)
     flat = [
         a.reshape(-1)
         if a.shape == shape and a.flags.c_contiguous and a.flags.writeable
@@ -211,11 +213,11 @@ def avoidance_step(
 ) -> AvoidanceCommand:
     """`assist.avoidance.avoidance_step`, compiled: same arguments, same values to the last bit;
     every field has the shape of all inputs broadcast together."""
-    others = np.broadcast_shapes(*(np.shape(a) for a in (active, side, has_leader)),
-                                 np.shape(free_right), np.shape(free_left))  # fmt: skip
+    others = (active, side, has_leader, free_right, free_left)
     floats, shape = _flat_inputs(
-        index_mps2, laca_right_mps2, laca_left_mps2, xr_m, mu, np.zeros(others)
-    )
+        index_mps2, laca_right_mps2, laca_left_mps2, xr_m, mu,
+        also=tuple(np.shape(a) for a in others),
+    )  # fmt: skip
     n = floats[0].size
 
     def flat(a: ArrayLike, dtype: Any) -> Any:
@@ -231,7 +233,7 @@ def avoidance_step(
     ints = np.empty((2, n), dtype=np.int8)  # side, mode
     out = np.empty((2, n), dtype=np.float64)  # ax, ay commands [m/s^2]
     _kernels()["avoidance"](
-        *floats[:5], was, flat(has_leader, np.bool_), flat(free_right, np.bool_),
+        *floats, was, flat(has_leader, np.bool_), flat(free_right, np.bool_),
         flat(free_left, np.bool_), side_in, started, running, ints, out,
         float(params.activation_factor), G_MPS2, _ROOM,
     )  # fmt: skip
@@ -455,15 +457,15 @@ def compute_threat(
     flat, shape = _flat_inputs(
         xr_m, yr_m, vf_mps, vp_mps, af_mps2, ap_mps2, vry_mps, ary_mps2, apy_mps2, wf_m, wp_m
     )
-    out = np.empty((7, flat[0].size), dtype=np.float64)
+    out = np.empty((6, flat[0].size), dtype=np.float64)
     p = params
     _kernels()["threat"](
         *flat, float(p.delay_brake_s), float(p.delay_steer_s), float(p.cap_mps2),
         float(p.potential_decel_mps2), float(p.lateral_margin_m), out,
     )  # fmt: skip
-    o, pd, right, left, ttc_s, thw_s, odca = (out[i].reshape(shape) for i in range(7))
+    o, pd, right, left, ttc_s, thw_s = (out[i].reshape(shape) for i in range(6))
     return ThreatIndices(
-        dca=o, odca=odca, pdca=pd, laca_right=right, laca_left=left, ttc=ttc_s, thw=thw_s
+        dca=o, odca=o.copy(), pdca=pd, laca_right=right, laca_left=left, ttc=ttc_s, thw=thw_s
     )
 
 
@@ -521,7 +523,6 @@ def _threat_kernel(
         out[3, i] = _clip(left, -cap, cap)
         out[4, i] = 0.0 if gap <= 0.0 else ttc_v
         out[5, i] = 0.0 if gap <= 0.0 else thw_v
-        out[6, i] = o
 
 
 def _max_py(a: float, b: float) -> float:  # pragma: no cover - runs compiled
