@@ -1,4 +1,5 @@
-"""Compiled forms of `assist` functions for the run's hot path, equal to them bit for bit.
+"""Compiled forms of `assist` functions (and of the run's event geometry) for the run's hot
+path, equal to them bit for bit.
 
 `assist/` states the physics in numpy over arrays of vehicles. Where a function is called on
 a handful of vehicles many times a step, numpy's per-call cost (~1 us an operation) is the
@@ -6,8 +7,9 @@ whole cost: `assist.vehicle.bicycle_step` makes ~700 numpy calls a control step 
 sub-steps of ~35 operations) on the 4-8 vehicles of a hazard event, ~0.8 ms. Here the same
 operations, in the same order, run compiled by numba as one loop over the vehicles per
 sub-step: ~25 us a call. Likewise `compute_threat` (contact time, DCA / ODCA, PDCA, LACA,
-TTC and THW of a pair in one pass) and `avoidance_step` (the automatic avoidance law with its
-friction-circle saturation). The numpy form stays the definition; tests compare the two on
+TTC and THW of a pair in one pass), `avoidance_step` (the automatic avoidance law with its
+friction-circle saturation) and `path_and_sides` (each event vehicle's obstacle and free
+sides, `service.event_geometry`). The numpy form stays the definition; tests compare the two on
 every branch, bit for bit (signed zeros included), and run results do not change.
 That holds for finite inputs (the runs have no others): where a NaN goes in, a NaN comes out
 where numpy gives one, but its sign bit may differ when two NaNs meet in one operation.
@@ -36,6 +38,8 @@ from assist.vehicle import (
     BicycleState,
     VehicleParams,
 )
+from service import event_geometry
+from service.event_geometry import PathAndSides
 
 
 def bicycle_step(
@@ -525,6 +529,127 @@ def _threat_kernel(
         out[5, i] = 0.0 if gap <= 0.0 else thw_v
 
 
+def path_and_sides(
+    x_m: FloatArray,
+    y_m: FloatArray,
+    hx: FloatArray,
+    hy: FloatArray,
+    length_m: FloatArray,
+    width_m: FloatArray,
+    speed_mps: FloatArray,
+    o_x_m: FloatArray,
+    o_y_m: FloatArray,
+    u_x: FloatArray,
+    u_y: FloatArray,
+    xf_m: FloatArray,
+    yf_m: FloatArray,
+    ego_width_m: FloatArray,
+    ego_length_m: FloatArray,
+    lane_width_m: FloatArray,
+    ego_row: np.ndarray,
+) -> PathAndSides:
+    """`service.event_geometry.path_and_sides` compiled (one pass over the vehicles per
+    controlled vehicle, no (K, N) arrays): same arguments, same values to the last bit."""
+    k = len(ego_row)
+    n_v = (x_m, y_m, hx, hy, length_m, width_m, speed_mps)
+    k_v = (o_x_m, o_y_m, u_x, u_y, xf_m, yf_m, ego_width_m, ego_length_m, lane_width_m)
+    veh = [np.ascontiguousarray(a, dtype=np.float64) for a in n_v]
+    ego = [
+        np.ascontiguousarray(a if np.shape(a) == (k,) else np.broadcast_to(a, (k,)), np.float64)
+        for a in k_v
+    ]
+    rows = np.ascontiguousarray(ego_row, dtype=np.int64)
+    out = np.empty((4, k), dtype=np.float64)
+    iout = np.empty((4, k), dtype=np.int64)
+    g = event_geometry
+    _kernels()["path_sides"](
+        *veh, *ego, rows, float(g.LATERAL_PATH_MARGIN_M), float(g.ADJACENT_BEHIND_M),
+        float(g.SIDE_MIN_OFFSET_M), float(g.SIDE_AHEAD_CAP_M), float(g.SIDE_AHEAD_NO_LEADER_M),
+        float(g.SIDE_PAST_OBSTACLE_M), out, iout,
+    )  # fmt: skip
+    return PathAndSides(
+        iout[0], iout[1] != 0, out[0], out[1], out[2], out[3], iout[2] != 0, iout[3] != 0
+    )
+
+
+def _path_sides_kernel(
+    x: Any,
+    y: Any,
+    hx: Any,
+    hy: Any,
+    length: Any,
+    width: Any,
+    speed: Any,
+    ox: Any,
+    oy: Any,
+    ux: Any,
+    uy: Any,
+    xf: Any,
+    yf: Any,
+    ew: Any,
+    elen: Any,
+    lw: Any,
+    me: Any,
+    margin: float,
+    behind: float,
+    side_min: float,
+    ahead_cap: float,
+    ahead_none: float,
+    past: float,
+    out: Any,
+    iout: Any,
+) -> None:  # pragma: no cover - runs compiled
+    n = x.size
+    for i in range(me.size):
+        oxi, oyi, uxi, uyi, xfi, yfi, ewi = ox[i], oy[i], ux[i], uy[i], xf[i], yf[i], ew[i]
+        # Obstacle: the first vehicle with the smallest dx among those in path (numpy's argmin
+        # over a row of dx, inf where not in path; row 0 when none is).
+        best = np.inf
+        bj = 0
+        for j in range(n):
+            if j == me[i]:
+                continue
+            rx = x[j] - length[j] * hx[j] - oxi
+            ry = y[j] - length[j] * hy[j] - oyi
+            dx = (rx * uxi + ry * uyi) - xfi
+            dy = yfi - (-rx * uyi + ry * uxi)
+            if abs(dy) < 0.5 * (ewi + width[j]) + margin and dx > -0.5 and dx < best:
+                best = dx
+                bj = j
+        has = math.isfinite(best)
+        gap = best if has else np.inf
+        rx = x[bj] - length[bj] * hx[bj] - oxi
+        ry = y[bj] - length[bj] * hy[bj] - oyi
+        out[0, i] = gap
+        out[1, i] = -rx * uyi + ry * uxi
+        out[2, i] = speed[bj] * (hx[bj] * uxi + hy[bj] * uyi)
+        out[3, i] = speed[bj] * (-hx[bj] * uyi + hy[bj] * uxi)
+        iout[0, i] = bj
+        iout[1, i] = 1 if has else 0
+        # Sides: any other vehicle overlapping the stretch, beside the ego within the band.
+        ahead = (gap if gap < ahead_cap else ahead_cap) if has else ahead_none
+        lo = xfi - elen[i] - behind
+        hi = xfi + ahead + past
+        left = 0
+        right = 0
+        for j in range(n):
+            if j == me[i] or (has and j == bj):
+                continue
+            rx = x[j] - length[j] * hx[j] - oxi
+            ry = y[j] - length[j] * hy[j] - oyi
+            s_front = (x[j] - oxi) * uxi + (y[j] - oyi) * uyi
+            s_rear = rx * uxi + ry * uyi
+            if s_front > lo and s_rear < hi:
+                lat = (-rx * uyi + ry * uxi) - yfi
+                band = lw[i] + 0.5 * (ewi + width[j])
+                if lat > side_min and lat < band:
+                    left = 1
+                if lat < -side_min and lat > -band:
+                    right = 1
+        iout[2, i] = left
+        iout[3, i] = right
+
+
 def _max_py(a: float, b: float) -> float:  # pragma: no cover - runs compiled
     return a if (a > b or a != a) else b
 
@@ -569,6 +694,7 @@ def _kernels() -> dict[str, Any]:
         "dca": jit(_dca_kernel),
         "avoidance": jit(_avoidance_kernel),
         "threat": jit(_threat_kernel),
+        "path_sides": jit(_path_sides_kernel),
     }
 
 
@@ -584,4 +710,8 @@ def warm() -> None:
     avoidance_step(
         active=[True, False], side=0, index_mps2=one, laca_right_mps2=-one, laca_left_mps2=one,
         xr_m=-one, mu=0.8,
+    )  # fmt: skip
+    path_and_sides(
+        one, one, one, 0.0 * one, one, one, one, 0.0 * one, 0.0 * one, one, 0.0 * one, one,
+        0.0 * one, one, one, one, np.arange(2),
     )  # fmt: skip

@@ -73,16 +73,18 @@ from service.compiled import (  # assist's functions, compiled: the same values 
     compute_threat,
     contact_time,
     dca,
+    path_and_sides,
 )
+from service.event_geometry import PathAndSides
 from service.scenario import PairPattern, Scenario, write_route_file
 from service.sumo_adapter import SumoSim, VehicleArrays
 
 ROLE_HAZARD = 0
+_SIDE_NONE = int(Side.NONE)
+_CONFLICT = int(CooperationState.CONFLICT)
+"""Plain ints of the enums compared with arrays every control step (numpy compares an enum
+member through a slow path)."""
 ROLE_RESPONDER = 1
-LATERAL_PATH_MARGIN_M = 0.3
-"""Extra lateral clearance within which a vehicle ahead counts as being in the ego's path [m]."""
-ADJACENT_BEHIND_M = 10.0
-"""How far behind the ego's rear a vehicle in the target lane still blocks that side [m]."""
 STOPPED_MPS = 0.1
 """Speed below which a vehicle counts as stopped [m/s]."""
 MONITOR_BATCH_ROWS = 2048
@@ -796,23 +798,6 @@ class TrafficRun:
         self._control(arr, index, self.sim.time_s)
 
     # ------------------------------------------------------------------ control
-    def _frame(self, arr: VehicleArrays) -> dict[str, np.ndarray]:
-        """All vehicles in every controlled vehicle's frame: arrays of shape (K, N)."""
-        c = self.ctl
-        hx, hy = arr.heading()
-        ux, uy = c["u_x"][:, None], c["u_y"][:, None]
-        rx = arr.x_m[None, :] - arr.length_m[None, :] * hx[None, :] - c["o_x"][:, None]
-        ry = arr.y_m[None, :] - arr.length_m[None, :] * hy[None, :] - c["o_y"][:, None]
-        fx = arr.x_m[None, :] - c["o_x"][:, None]
-        fy = arr.y_m[None, :] - c["o_y"][:, None]
-        return {
-            "s_rear": rx * ux + ry * uy,
-            "d_rear": -rx * uy + ry * ux,
-            "s_front": fx * ux + fy * uy,
-            "v_long": arr.speed_mps[None, :] * (hx[None, :] * ux + hy[None, :] * uy),
-            "v_lat": arr.speed_mps[None, :] * (-hx[None, :] * uy + hy[None, :] * ux),
-        }
-
     def _control(self, arr: VehicleArrays, index: dict[str, int], t: float) -> None:
         cfg, c, veh, dt = self.cfg, self.ctl, self.cfg.vehicle, self.dt
         k = len(c)
@@ -820,32 +805,29 @@ class TrafficRun:
         st = c.bicycle()
         xf, yf = front_position(st, veh)
         vlat = front_lateral_velocity(st, veh)
-        fr = self._frame(arr)
-        # Obstacle ahead in each controlled vehicle's path.
-        width_sum = c["width"][:, None] + arr.width_m[None, :]
-        dx = fr["s_rear"] - xf[:, None]
-        dy = yf[:, None] - fr["d_rear"]
-        in_path = (np.abs(dy) < 0.5 * width_sum + LATERAL_PATH_MARGIN_M) & (dx > -0.5)
-        in_path[np.arange(k), me] = False
-        dxm = np.where(in_path, dx, np.inf)
-        li = np.argmin(dxm, axis=1)
-        has_leader = np.isfinite(dxm[np.arange(k), li])
-        gap = np.where(has_leader, dxm[np.arange(k), li], np.inf)
+        # Obstacle ahead in each controlled vehicle's path, and vehicles beside it.
+        hx, hy = arr.heading()
+        geo = path_and_sides(
+            arr.x_m, arr.y_m, hx, hy, arr.length_m, arr.width_m, arr.speed_mps,
+            c["o_x"], c["o_y"], c["u_x"], c["u_y"], xf, yf, c["width"], c["length"],
+            c["lane_w"], me,
+        )  # fmt: skip
+        li, has_leader, gap = geo.leader, geo.has_leader, geo.gap_m
         # Leader quantities (controlled leaders report their model values).
         ctl_pos = {v: i for i, v in enumerate(c.vid)}
         lead_ids = [arr.ids[j] for j in li]
         lead_ctl = np.array([ctl_pos.get(v, -1) for v in lead_ids])
         lc = np.maximum(lead_ctl, 0)
         vf_model = st.vx_mps * np.cos(st.psi_rad)
-        vp = np.where(lead_ctl >= 0, vf_model[lc], fr["v_long"][np.arange(k), li])
-        vpy = np.where(lead_ctl >= 0, vlat[np.maximum(lead_ctl, 0)], fr["v_lat"][np.arange(k), li])
+        vp = np.where(lead_ctl >= 0, vf_model[lc], geo.v_long_mps)
+        vpy = np.where(lead_ctl >= 0, vlat[np.maximum(lead_ctl, 0)], geo.v_lat_mps)
         ap = np.where(lead_ctl >= 0, st.ax_mps2[np.maximum(lead_ctl, 0)], arr.accel_at(li))
         ay_front = (vlat - c["vy_prev"]) / dt
         apy = np.where(lead_ctl >= 0, ay_front[np.maximum(lead_ctl, 0)], 0.0)
         vf = st.vx_mps * np.cos(st.psi_rad)
         idx = compute_threat(
             np.where(has_leader, -gap, -1e3),
-            np.where(has_leader, yf - fr["d_rear"][np.arange(k), li], 0.0),
+            np.where(has_leader, yf - geo.d_rear_m, 0.0),
             vf,
             np.where(has_leader, vp, vf),
             st.ax_mps2,
@@ -861,7 +843,7 @@ class TrafficRun:
         mu = cfg.mu
         lim = mu * G_MPS2
         # Free space beside the ego: the side's lane exists and no other vehicle is there.
-        free_left, free_right = self._free_sides(arr, c, fr, me, li, has_leader, xf, yf, gap)
+        free_left, free_right = self._free_sides(arr, me, geo)
         # Automatic avoidance.
         acting = resp & c["equipped"] & (cfg.variant in ("auto", "guided")) & cfg.auto_avoidance
         index_v = idx.dca if cfg.avoidance.activation_index is ActivationIndex.DCA else idx.odca
@@ -952,10 +934,10 @@ class TrafficRun:
         c["m_decel"] = np.maximum(c["m_decel"], -st.ax_mps2)
         c["m_lat"] = np.maximum(c["m_lat"], np.abs(st.ay_mps2))
         c["m_auto"] = c["m_auto"] + (cmd.started & acting)
-        first_side = (c["m_side"] == Side.NONE) & auto & (cmd.side != Side.NONE)
+        first_side = (c["m_side"] == _SIDE_NONE) & auto & (cmd.side != _SIDE_NONE)
         c["m_side"] = np.where(first_side, cmd.side, c["m_side"]).astype(np.int8)
         c["m_guid"] = c["m_guid"] + (g_on & ~c["guid_prev"])
-        c["m_conflict"] = c["m_conflict"] + (g_on & (coop == CooperationState.CONFLICT))
+        c["m_conflict"] = c["m_conflict"] + (g_on & (coop == _CONFLICT))
         first = np.isnan(c["m_response_t"]) & dcmd.responding
         c["m_response_t"] = np.where(first, t, c["m_response_t"])
         self.stats["laca_max_mps2"] = max(
@@ -984,7 +966,7 @@ class TrafficRun:
         c["guid_prev"] = g_on
         c["vy_prev"] = vlat
         c["av_active"] = cmd.active & acting
-        c["av_side"] = np.where(acting, cmd.side, Side.NONE).astype(np.int8)
+        c["av_side"] = np.where(acting, cmd.side, _SIDE_NONE).astype(np.int8)
         c.set_driver_state(dstate)
         c.set_bicycle(new)
         self._place(arr, me, new)
@@ -1024,42 +1006,17 @@ class TrafficRun:
         )
 
     def _free_sides(
-        self,
-        arr: VehicleArrays,
-        c: _Table,
-        fr: dict[str, np.ndarray],
-        me: np.ndarray,
-        li: np.ndarray,
-        has_leader: np.ndarray,
-        xf: np.ndarray,
-        yf: np.ndarray,
-        gap: np.ndarray,
+        self, arr: VehicleArrays, me: np.ndarray, geo: PathAndSides
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Whether each side has a lane and no vehicle in conflict in the space to move into.
-
-        A vehicle blocks a side when its rear-centre lateral offset from the ego lies between
-        0.3 m and one lane width plus the two half widths on that side, and its longitudinal
-        extent overlaps the stretch from ADJACENT_BEHIND_M behind the ego's rear to 5 m past the
-        obstacle's rear.
-        """
-        k = len(c)
-        where = [self.sim.edge_and_lane(arr.ids[j], arr.lane_of(j)) for j in me]
+        """Whether each side has a lane and no vehicle in the space to move into (left, right;
+        see `service.event_geometry` for what blocks a side)."""
+        where = [self.sim.edge_and_lane(arr.ids[j], arr.lane_of(j)) for j in me.tolist()]
         lane_idx = np.array([lane for _, lane in where])
         n_lanes = np.array([self.sim.lane_count(edge) for edge, _ in where])
-        ahead = np.where(has_leader, np.minimum(gap, 200.0), 50.0)
-        lo = xf - c["length"] - ADJACENT_BEHIND_M
-        hi = xf + ahead + 5.0
-        s_front = fr["s_front"]
-        s_rear = fr["s_rear"]
-        overlap_long = (s_front > lo[:, None]) & (s_rear < hi[:, None])
-        lat = fr["d_rear"] - yf[:, None]
-        band = c["lane_w"][:, None] + 0.5 * (c["width"][:, None] + arr.width_m[None, :])
-        mask_self = np.ones_like(overlap_long)
-        mask_self[np.arange(k), me] = False
-        mask_self[np.arange(k), li] &= ~has_leader
-        left_block = (overlap_long & mask_self & (lat > 0.3) & (lat < band)).any(axis=1)
-        right_block = (overlap_long & mask_self & (lat < -0.3) & (lat > -band)).any(axis=1)
-        return (lane_idx < n_lanes - 1) & ~left_block, (lane_idx > 0) & ~right_block
+        return (
+            (lane_idx < n_lanes - 1) & ~geo.left_blocked,
+            (lane_idx > 0) & ~geo.right_blocked,
+        )
 
     def _place(self, arr: VehicleArrays, me: np.ndarray, st: BicycleState) -> None:
         """Put every controlled vehicle where the model says, on the lane its position is in."""
@@ -1075,21 +1032,21 @@ class TrafficRun:
         d_now = -(arr.x_m[me] - c["o_x"]) * uy + (arr.y_m[me] - c["o_y"]) * ux
         lat_now = np.array([self.sim.lateral_offset(vid) for vid in c.vid])
         lat_next = lat_now + (yf - d_now)
-        shift = np.rint(lat_next / c["lane_w"]).astype(np.int64)
+        shift = np.rint(lat_next / c["lane_w"]).astype(np.int64).tolist()
+        x_l, y_l, angle_l, v_l = x.tolist(), y.tolist(), angle.tolist(), st.vx_mps.tolist()
         failed: list[int] = []
-        for i, vid in enumerate(c.vid):
-            j = me[i]
-            edge, lane_now = self.sim.edge_and_lane(vid, arr.lane_of(int(j)))
+        for i, (vid, j) in enumerate(zip(c.vid, me.tolist(), strict=True)):
+            edge, lane_now = self.sim.edge_and_lane(vid, arr.lane_of(j))
             n = self.sim.lane_count(edge)
-            lane = int(np.clip(lane_now + shift[i], 0, n - 1))
+            lane = min(max(lane_now + shift[i], 0), n - 1)
             ok = self.sim.place(
                 vid,
                 edge_id=edge,
                 lane_index=lane,
-                x_m=float(x[i]),
-                y_m=float(y[i]),
-                angle_deg=float(angle[i]),
-                speed_mps=float(st.vx_mps[i]),
+                x_m=x_l[i],
+                y_m=y_l[i],
+                angle_deg=angle_l[i],
+                speed_mps=v_l[i],
             )
             if not ok:
                 failed.append(i)

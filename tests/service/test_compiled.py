@@ -141,6 +141,7 @@ def test_warm_fills_the_cache_a_container_starts_with(tmp_path):
     assert any("_dca_kernel" in n for n in index) and any("_contact_kernel" in n for n in index)
     assert any("_threat_kernel" in n for n in index)
     assert any("_avoidance_kernel" in n for n in index)
+    assert any("_path_sides_kernel" in n for n in index)
 
 
 def _avoidance_batch(rng: np.random.Generator, n: int, trial: int) -> dict[str, object]:
@@ -218,3 +219,73 @@ def test_compiled_avoidance_step_broadcasts_like_the_numpy_form():
         ref = numpy_avoidance.avoidance_step(**kw)  # type: ignore[arg-type]
         for name, a, b in zip(fast._fields, fast, ref, strict=True):
             assert _equal(a, b), (name, a, b)
+
+
+def _event_scene(rng: np.random.Generator) -> tuple[np.ndarray, ...]:
+    """A random motorway stretch: N vehicles on three 3.5 m lanes (some between lanes), K of
+    them controlled, each with a road frame a little off the road's own and its front-end
+    centre near (or, in some scenes, away from) where SUMO has it."""
+    n = int(rng.integers(1, 40))
+    k = int(rng.integers(1, min(n, 8) + 1))
+    x = rng.uniform(0.0, 300.0, n)
+    lane = rng.integers(-1, 2, n).astype(float)
+    y = 3.5 * lane + rng.normal(0.0, 0.6 if rng.random() < 0.5 else 0.05, n)
+    ang = rng.normal(0.0, 0.05, n)
+    length, width = rng.uniform(3.5, 12.0, n), rng.uniform(1.6, 2.6, n)
+    speed = rng.uniform(0.0, 40.0, n)
+    me = rng.choice(n, k, replace=False)
+    th = rng.normal(0.0, 0.02, k)
+    ux, uy = np.cos(th), np.sin(th)
+    ox, oy = x[me] - rng.uniform(0.0, 50.0, k), y[me] + rng.normal(0.0, 1.0, k)
+    xf = (x[me] - ox) * ux + (y[me] - oy) * uy
+    yf = -(x[me] - ox) * uy + (y[me] - oy) * ux
+    if rng.random() < 0.3:
+        xf = xf + rng.normal(0.0, 2.0, k)
+    return (
+        x, y, np.cos(ang), np.sin(ang), length, width, speed, ox, oy, ux, uy, xf, yf,
+        width[me], length[me], np.full(k, 3.5), me,
+    )  # fmt: skip
+
+
+def test_compiled_path_and_sides_equal_the_numpy_form_bit_for_bit():
+    from service import compiled
+    from service import event_geometry as numpy_form
+
+    rng = np.random.default_rng(11)
+    leaders = alone = left = right = clear = 0
+    for _ in range(1500):
+        scene = _event_scene(rng)
+        a = numpy_form.path_and_sides(*scene)
+        b = compiled.path_and_sides(*scene)
+        for name, u, v in zip(a._fields, a, b, strict=True):
+            assert u.dtype == v.dtype and u.shape == v.shape, name
+            same = _same_bits(u, v) if u.dtype == np.float64 else np.array_equal(u, v)
+            assert same, (name, u, v)
+        leaders += int(a.has_leader.sum())
+        alone += int((~a.has_leader).sum())
+        left += int(a.left_blocked.sum())
+        right += int(a.right_blocked.sum())
+        clear += int((~a.left_blocked & ~a.right_blocked).sum())
+    # Every branch was taken many times: an obstacle or none, each side blocked, both clear.
+    assert min(leaders, alone, left, right, clear) > 200, (leaders, alone, left, right, clear)
+
+
+def test_path_and_sides_finds_the_nearest_vehicle_ahead_and_the_occupied_side():
+    from service import compiled
+
+    # Ego at x = 100 m in the middle lane, heading +x; a car 30 m ahead in its lane, one 60 m
+    # ahead, one beside it in the left lane, one far behind in the right lane.
+    x = np.array([100.0, 134.5, 164.5, 103.0, 20.0])  # front bumpers [m]
+    y = np.array([0.0, 0.2, 0.0, 3.5, -3.5])
+    one, zero = np.ones(5), np.zeros(5)
+    length, width = np.full(5, 4.5), np.full(5, 1.8)
+    speed = np.array([30.0, 20.0, 25.0, 30.0, 30.0])
+    got = compiled.path_and_sides(
+        x, y, one, zero, length, width, speed, np.array([0.0]), np.array([0.0]),
+        np.array([1.0]), np.array([0.0]), np.array([100.0]), np.array([0.0]),
+        np.array([1.8]), np.array([4.5]), np.array([3.5]), np.array([0]),
+    )  # fmt: skip
+    assert got.has_leader[0] and got.leader[0] == 1
+    assert got.gap_m[0] == 134.5 - 4.5 - 100.0
+    assert got.v_long_mps[0] == 20.0 and got.v_lat_mps[0] == 0.0
+    assert got.left_blocked[0] and not got.right_blocked[0]

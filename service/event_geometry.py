@@ -1,0 +1,136 @@
+"""What each vehicle of a hazard event sees: the obstacle in its path and whether a side is free.
+
+Every step of an event, each controlled vehicle (few: the event's participants) looks at every
+vehicle of the step (all N) in its own road frame: origin ``(o_x, o_y)`` [m] and unit vector
+``(u_x, u_y)`` along the road at the event's start, so that ``s`` is the distance along the road
+[m] and ``d`` the lateral offset, positive to the left [m] (SPEC.md's conventions).
+
+- **Obstacle**: the nearest vehicle whose rear-bumper centre is ahead of the ego's front
+  (``s_rear - xf > -0.5 m``) and laterally within half the two widths plus
+  `LATERAL_PATH_MARGIN_M` of the ego's front-end centre; ``gap`` is ``s_rear - xf`` [m]
+  (``inf``, and ``has_leader`` false, when there is none).
+- **Free sides**: a vehicle blocks a side when its rear-centre lateral offset from the ego's
+  front lies between 0.3 m and one lane width plus the two half widths on that side, and its
+  longitudinal extent overlaps the stretch from `ADJACENT_BEHIND_M` behind the ego's rear to
+  5 m past the obstacle's rear (the obstacle itself and the ego never block).
+
+`path_and_sides` states this in numpy over (K, N) arrays: the definition.
+`service.compiled.path_and_sides` is the same arithmetic in the same order, compiled (one
+pass over the vehicles per ego instead of ~40 numpy calls on (K, N) arrays); tests compare the
+two bit for bit and the runs use the compiled one.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from assist._types import FloatArray
+
+LATERAL_PATH_MARGIN_M = 0.3
+"""Extra lateral clearance [m] beyond the two half widths for a vehicle to count as in path."""
+ADJACENT_BEHIND_M = 10.0
+"""How far behind the ego's rear [m] an adjacent-lane vehicle still blocks that side."""
+SIDE_MIN_OFFSET_M = 0.3
+"""Lateral offset [m] below which a vehicle is not beside the ego but in its lane."""
+SIDE_AHEAD_CAP_M = 200.0
+"""The stretch checked beside the ego reaches at most this far ahead of its front [m]..."""
+SIDE_AHEAD_NO_LEADER_M = 50.0
+"""...and this far when nothing is in its path [m]."""
+SIDE_PAST_OBSTACLE_M = 5.0
+"""How far past the obstacle's rear [m] the checked stretch reaches."""
+
+
+class PathAndSides(NamedTuple):
+    """Per controlled vehicle (shape (K,))."""
+
+    leader: np.ndarray
+    """Row (in the step's arrays) of the obstacle ahead; 0 where there is none (int64)."""
+    has_leader: np.ndarray
+    """Whether there is an obstacle ahead (bool)."""
+    gap_m: FloatArray
+    """Obstacle rear minus ego front along the road [m]; inf where there is none."""
+    d_rear_m: FloatArray
+    """Lateral offset of the obstacle's rear-bumper centre [m] (row 0's where there is none)."""
+    v_long_mps: FloatArray
+    """Obstacle's velocity along the road [m/s] (row 0's where there is none)."""
+    v_lat_mps: FloatArray
+    """Obstacle's velocity across the road, positive left [m/s] (row 0's where none)."""
+    left_blocked: np.ndarray
+    """A vehicle occupies the space to the ego's left (bool)."""
+    right_blocked: np.ndarray
+    """A vehicle occupies the space to the ego's right (bool)."""
+
+
+def path_and_sides(
+    x_m: FloatArray,
+    y_m: FloatArray,
+    hx: FloatArray,
+    hy: FloatArray,
+    length_m: FloatArray,
+    width_m: FloatArray,
+    speed_mps: FloatArray,
+    o_x_m: FloatArray,
+    o_y_m: FloatArray,
+    u_x: FloatArray,
+    u_y: FloatArray,
+    xf_m: FloatArray,
+    yf_m: FloatArray,
+    ego_width_m: FloatArray,
+    ego_length_m: FloatArray,
+    lane_width_m: FloatArray,
+    ego_row: np.ndarray,
+) -> PathAndSides:
+    """Obstacle and blocked sides of each controlled vehicle (numpy; see the module docstring).
+
+    Vehicles (N,): front-bumper centre ``x_m, y_m`` [m], unit heading ``hx, hy``, length,
+    width [m], speed [m/s]. Controlled vehicles (K,): road frame ``o_x_m, o_y_m, u_x, u_y``,
+    front-end centre ``xf_m, yf_m`` in it [m], width, length and lane width [m], and their own
+    row ``ego_row`` in the vehicles' arrays.
+    """
+    k = len(ego_row)
+    ux, uy = u_x[:, None], u_y[:, None]
+    rx = x_m[None, :] - length_m[None, :] * hx[None, :] - o_x_m[:, None]
+    ry = y_m[None, :] - length_m[None, :] * hy[None, :] - o_y_m[:, None]
+    fx = x_m[None, :] - o_x_m[:, None]
+    fy = y_m[None, :] - o_y_m[:, None]
+    s_rear = rx * ux + ry * uy
+    d_rear = -rx * uy + ry * ux
+    s_front = fx * ux + fy * uy
+    v_long = speed_mps[None, :] * (hx[None, :] * ux + hy[None, :] * uy)
+    v_lat = speed_mps[None, :] * (-hx[None, :] * uy + hy[None, :] * ux)
+    # Obstacle ahead in each controlled vehicle's path.
+    width_sum = ego_width_m[:, None] + width_m[None, :]
+    dx = s_rear - xf_m[:, None]
+    dy = yf_m[:, None] - d_rear
+    in_path = (np.abs(dy) < 0.5 * width_sum + LATERAL_PATH_MARGIN_M) & (dx > -0.5)
+    in_path[np.arange(k), ego_row] = False
+    dxm = np.where(in_path, dx, np.inf)
+    li = np.argmin(dxm, axis=1)
+    has_leader = np.isfinite(dxm[np.arange(k), li])
+    gap = np.where(has_leader, dxm[np.arange(k), li], np.inf)
+    # Vehicles beside the ego over the stretch it would move along.
+    ahead = np.where(has_leader, np.minimum(gap, SIDE_AHEAD_CAP_M), SIDE_AHEAD_NO_LEADER_M)
+    lo = xf_m - ego_length_m - ADJACENT_BEHIND_M
+    hi = xf_m + ahead + SIDE_PAST_OBSTACLE_M
+    overlap_long = (s_front > lo[:, None]) & (s_rear < hi[:, None])
+    lat = d_rear - yf_m[:, None]
+    band = lane_width_m[:, None] + 0.5 * (ego_width_m[:, None] + width_m[None, :])
+    others = np.ones_like(overlap_long)
+    others[np.arange(k), ego_row] = False
+    others[np.arange(k), li] &= ~has_leader
+    near = overlap_long & others
+    left = (near & (lat > SIDE_MIN_OFFSET_M) & (lat < band)).any(axis=1)
+    right = (near & (lat < -SIDE_MIN_OFFSET_M) & (lat > -band)).any(axis=1)
+    rows = np.arange(k)
+    return PathAndSides(
+        li.astype(np.int64),
+        has_leader,
+        gap,
+        d_rear[rows, li],
+        v_long[rows, li],
+        v_lat[rows, li],
+        np.asarray(left),
+        np.asarray(right),
+    )
