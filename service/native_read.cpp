@@ -35,7 +35,7 @@ void split(const char* joined, long n_bytes, std::vector<std::string>& out) {
 extern "C" {
 
 // Interface version (the Python side checks it after loading a cached build).
-int fsr_version() { return 1; }
+int fsr_version() { return 2; }
 
 // The step's vehicle ids, NUL-separated; returns how many were read.
 long fsr_set_ids(const char* joined, long n_bytes) {
@@ -59,6 +59,21 @@ int fsr_speed_pos(double* speed, double* pos) {
         for (long i = 0; i < n; ++i) {
             speed[i] = libsumo::Vehicle::getSpeed(g_ids[i]);
             pos[i] = libsumo::Vehicle::getLanePosition(g_ids[i]);
+        }
+    } catch (...) {
+        return -1;
+    }
+    return 0;
+}
+
+// Speed [m/s], lane position [m] and acceleration [m/s^2] (SUMO's raw value) of every vehicle.
+int fsr_speed_pos_accel(double* speed, double* pos, double* accel) {
+    try {
+        const long n = static_cast<long>(g_ids.size());
+        for (long i = 0; i < n; ++i) {
+            speed[i] = libsumo::Vehicle::getSpeed(g_ids[i]);
+            pos[i] = libsumo::Vehicle::getLanePosition(g_ids[i]);
+            accel[i] = libsumo::Vehicle::getAcceleration(g_ids[i]);
         }
     } catch (...) {
         return -1;

@@ -32,7 +32,7 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 SOURCE = Path(__file__).with_name("native_read.cpp")
-VERSION = 1
+VERSION = 2
 """Interface version of `native_read.cpp` (`fsr_version`)."""
 _FLAGS = ["-O2", "-std=c++17", "-shared", "-fPIC"]
 _COMPILE_TIMEOUT_S = 300.0
@@ -144,6 +144,7 @@ def _open(path: Path) -> Any:
         "fsr_set_ids": [ctypes.c_char_p, _L],
         "fsr_set_lanes": [ctypes.c_char_p, _L],
         "fsr_speed_pos": [_P, _P],
+        "fsr_speed_pos_accel": [_P, _P, _P],
         "fsr_lane_codes": [_P],
         "fsr_accel": [_P, _L, _P],
         "fsr_geometry": [_P, _L, _P, _P],
@@ -204,6 +205,13 @@ class NativeReader:
         if self._lib.fsr_speed_pos(speed.ctypes.data, pos.ctypes.data) != 0:
             return None
         return speed, pos
+
+    def speed_pos_accel(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """Speed, lane position and acceleration (SUMO's raw value) of every vehicle."""
+        speed, pos, accel = np.empty(self.n), np.empty(self.n), np.empty(self.n)
+        if self._lib.fsr_speed_pos_accel(speed.ctypes.data, pos.ctypes.data, accel.ctypes.data):
+            return None
+        return speed, pos, accel
 
     def lane_codes(self, fill: int) -> np.ndarray | None:
         code = np.full(self.n, fill, dtype=np.int64)

@@ -138,9 +138,11 @@ class VehicleArrays:
         n = len(ids)
         self._accel = np.zeros(n) if accel_mps2 is None else accel_mps2
         self._accel_known = np.full(n, accel_mps2 is not None)
+        self._accel_all = accel_mps2 is not None
         self._xy = xy_m
         self._angle = angle_deg
         self._lane_id: list[str] | None = None
+        self._heading: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def n(self) -> int:
@@ -168,7 +170,7 @@ class VehicleArrays:
         """Acceleration [m/s^2] of the vehicles in ``rows`` (0 where SUMO has none yet)."""
         rows = np.asarray(rows, dtype=np.int64)
         known = self._accel_known
-        if not known[rows].all():
+        if not self._accel_all and not known[rows].all():
             want = np.zeros(known.size, dtype=np.bool_)
             want[rows] = True
             missing = np.flatnonzero(want & ~known)  # sorted, each row once
@@ -229,9 +231,11 @@ class VehicleArrays:
             self._geometry()
 
     def heading(self) -> tuple[np.ndarray, np.ndarray]:
-        """Unit heading vectors (hx, hy) from the SUMO angles."""
-        a = np.radians(self.angle_deg)
-        return np.sin(a), np.cos(a)
+        """Unit heading vectors (hx, hy) from the SUMO angles (computed once a step)."""
+        if self._heading is None:
+            a = np.radians(self.angle_deg)
+            self._heading = (np.sin(a), np.cos(a))
+        return self._heading
 
 
 class _LazyReader:
@@ -379,6 +383,9 @@ class SumoSim:
         self._ids_version = 0
         """Counts changes of `_alive` (the native reader is given the ids again after one)."""
         self.step_length_s = step_length_s
+        self.read_accel = False
+        """Read every vehicle's acceleration with the step (in C++, where available) instead of
+        on first use by row: cheaper when most steps need most of them (monitoring)."""
         self._lane_counts: dict[str, int] = {}
         self._sumo_pairs: set[tuple[str, str]] = set()
         self.departed: list[str] = []
@@ -496,10 +503,18 @@ class SumoSim:
             slots = np.array(self._alive_slots, dtype=np.int64)
             nat = self._native
             got = None
+            accel = None
             if nat is not None:
                 if nat.version != self._ids_version:
                     nat.set_ids(ids, self._ids_version)
-                got = nat.speed_pos()
+                if self.read_accel:
+                    three = nat.speed_pos_accel()
+                    if three is not None:
+                        got, raw = three[:2], three[2]
+                        # SUMO reports -2^30 for values it does not have (a first step).
+                        accel = np.where(raw < -1e6, 0.0, raw)
+                else:
+                    got = nat.speed_pos()
             if got is None:
                 got = g.floats(g.speed, ids), g.floats(g.lane_position, ids)
             speed, pos = got
@@ -514,6 +529,7 @@ class SumoSim:
                 length_m=self._length_m[slots],
                 width_m=self._width_m[slots],
                 reader=_StepReader(g, ids, nat, self._ids_version),
+                accel_mps2=accel,
             )
         self._last = arr
         return arr

@@ -87,6 +87,10 @@ member through a slow path)."""
 ROLE_RESPONDER = 1
 STOPPED_MPS = 0.1
 """Speed below which a vehicle counts as stopped [m/s]."""
+READ_ALL_ACCEL_FROM = 0.05
+"""From this penetration rate on, every vehicle's acceleration is read with the step (one C++
+loop with speed and position, ~60 ns a vehicle) rather than by row for the monitored vehicles
+and their leaders (~25 us of Python a step plus ~60 ns a row); the values are the same."""
 MONITOR_BATCH_ROWS = 2048
 """Monitoring (ODCA and TTC of every equipped vehicle) is computed over several steps at once,
 up to this many (ego, leader) rows: numpy's per-call cost dominates at a few hundred rows, and
@@ -356,6 +360,7 @@ class TrafficRun:
         )
         try:
             self.sim = sim
+            sim.read_accel = self.cfg.penetration_rate >= READ_ALL_ACCEL_FROM
             if s.pair_study is not None:
                 self._insert_pairs(first_pair, n_pairs)
             n_steps = round(s.duration_s / self.dt)

@@ -58,12 +58,17 @@ def test_native_reads_equal_the_python_getters_bit_for_bit(tmp_path: Path) -> No
         assert sim._native is not None, "the C++ reader should build on this machine"
         g = sim._get
         checked = 0
+        read_all = 0
         for step in range(700):
             sim.step()
+            sim.read_accel = step % 2 == 1  # every vehicle's acceleration with the step
             arr = sim.read()
             ids = arr.ids
             if not ids:
                 continue
+            if sim.read_accel:
+                np.testing.assert_array_equal(arr.accel_at(np.arange(arr.n)), g.accel(ids))
+                read_all += 1
             # Every step: speed, lane position, lane codes.
             np.testing.assert_array_equal(arr.speed_mps, np.maximum(g.floats(g.speed, ids), 0.0))
             np.testing.assert_array_equal(arr.lane_pos_m, g.floats(g.lane_position, ids))
@@ -83,7 +88,7 @@ def test_native_reads_equal_the_python_getters_bit_for_bit(tmp_path: Path) -> No
                 np.testing.assert_array_equal(arr.angle_deg, ang_all)
                 np.testing.assert_array_equal(arr.accel_mps2, g.accel(ids))
                 checked += 1
-        assert checked >= 50 and arr.n > 50  # a real, busy motorway was compared
+        assert checked >= 50 and read_all >= 300 and arr.n > 50  # a real, busy motorway
     finally:
         sim.close()
 
