@@ -711,6 +711,9 @@ def warm() -> None:
         active=[True, False], side=0, index_mps2=one, laca_right_mps2=-one, laca_left_mps2=one,
         xr_m=-one, mu=0.8,
     )  # fmt: skip
+    from service import row_encoder
+
+    row_encoder.warm()  # the telemetry's row writer
     path_and_sides(
         one, one, one, 0.0 * one, one, one, one, 0.0 * one, 0.0 * one, one, 0.0 * one, one,
         0.0 * one, one, one, one, np.arange(2),

@@ -59,6 +59,7 @@ base configuration; only the ``FLEETSAFE_ZENOH_*`` settings set explicitly overr
 from __future__ import annotations
 
 import atexit
+import functools
 import json
 import logging
 import math
@@ -75,6 +76,8 @@ from urllib.parse import quote, unquote
 import numpy as np
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from service.row_encoder import KIND_BOOL, KIND_COOP, KIND_FLOAT, KIND_STR, RowEncoder
 
 if TYPE_CHECKING:
     import zenoh
@@ -118,6 +121,18 @@ _MAX_TOKEN_CACHE = 200_000
 _JOIN_S = 2.0
 
 _ENC = json.JSONEncoder(separators=(",", ":"), allow_nan=False).encode
+
+
+@functools.cache
+def _row_encoder() -> RowEncoder:
+    kinds = {
+        name: KIND_STR if name in _STR_FIELDS else KIND_BOOL if name in _BOOL_FIELDS
+        else KIND_COOP if name == "cooperation_state" else KIND_FLOAT
+        for name in VEHICLE_FIELDS
+    }  # fmt: skip
+    enc = RowEncoder(VEHICLE_FIELDS, kinds)
+    assert tuple(enc.by_kind[KIND_FLOAT]) == FLOAT_FIELDS
+    return enc
 
 
 # --------------------------------------------------------------------------- keys
@@ -354,7 +369,8 @@ def _float_token_columns(v: Mapping[str, Any], idx: np.ndarray) -> list[list[str
     f = np.empty((len(FLOAT_FIELDS), idx.size))
     for j, name in enumerate(FLOAT_FIELDS):
         f[j] = np.asarray(v[name], dtype=np.float64)[idx]
-    r = np.round(f, FLOAT_DECIMALS)
+    with np.errstate(over="ignore", invalid="ignore"):
+        r = np.round(f, FLOAT_DECIMALS)
     r = np.where(np.isfinite(r), r, f)  # rounding overflows only for |x| > 1e304
     fin = np.isfinite(f)
     if fin.all():
@@ -585,6 +601,31 @@ class RunTelemetry:
         return out
 
     def _rows(self, v: Mapping[str, Any], idx: np.ndarray) -> list[str]:
+        """One JSON object per selected vehicle, written by `service.row_encoder` (compiled;
+        the same bytes as `_rows_py`, which writes the rows it flags)."""
+        enc = _row_encoder()
+        whole = idx.size == len(v["vehicle"])  # idx is sorted and unique: every row, in order
+
+        def column(name: str, dtype: Any) -> np.ndarray:
+            a = np.asarray(v[name], dtype=dtype)
+            return a if whole else a[idx]
+
+        ii = idx.tolist()
+        strs = [self._str_tokens(_take(v[name], ii)) for name in enc.by_kind[KIND_STR]]
+        floats = np.empty((len(FLOAT_FIELDS), idx.size))
+        for j, name in enumerate(enc.by_kind[KIND_FLOAT]):
+            floats[j] = column(name, np.float64)
+        bools = np.empty((len(_BOOL_FIELDS), idx.size), dtype=np.bool_)
+        for j, name in enumerate(enc.by_kind[KIND_BOOL]):
+            bools[j] = column(name, np.bool_)
+        rows, slow = enc.encode(strs, floats, bools, column("cooperation_state", np.float64))
+        if slow.any():
+            at = np.flatnonzero(slow)
+            for i, row in zip(at.tolist(), self._rows_py(v, idx[at]), strict=True):
+                rows[i] = row
+        return rows
+
+    def _rows_py(self, v: Mapping[str, Any], idx: np.ndarray) -> list[str]:
         """One JSON object per selected vehicle: each column encoded once, rows by template."""
         ii = idx.tolist()
         floats = iter(_float_token_columns(v, idx))

@@ -142,6 +142,7 @@ def test_warm_fills_the_cache_a_container_starts_with(tmp_path):
     assert any("_threat_kernel" in n for n in index)
     assert any("_avoidance_kernel" in n for n in index)
     assert any("_path_sides_kernel" in n for n in index)
+    assert any("_encode_rows_py" in n for n in index)
 
 
 def _avoidance_batch(rng: np.random.Generator, n: int, trial: int) -> dict[str, object]:
