@@ -89,11 +89,15 @@ def run_bench(quick: bool, repeat: int, only: list[str] | None = None) -> dict[s
 
             _log("fleetsafe runs: penetration x telemetry")
             runs, breakdowns, floors = measure_runs(quick, repeat, plain_sumo_timer(ref, tmp))
-            fig["plain_sumo_in_rounds_s"] = figure(floors)
-            floor = fig["plain_sumo_in_rounds_s"]["median"]
+            fig["plain_sumo_paired_s"] = figure(floors)
             for r in runs:
-                r["ratio"] = _ratio(r["median"], floor)
-                r["ssm_over_this"] = _ratio(fig["ssm_sumo_s"]["median"], r["median"])
+                # The median of each run over the plain sumo timed right before it.
+                pairs = [w / f for w, f in zip(r["samples"], r["floor_s"], strict=True)]
+                r["ratio"] = figure(pairs)["median"]
+                r["ratio_samples"] = [round(x, 3) for x in pairs]
+                # Both against their own floors (the SSM device's is timed next to it).
+                r["ssm_over_this"] = _ratio(fig["ssm_sumo_s"]["ratio"], r["ratio"])
+                r["ssm_over_this_wall"] = _ratio(fig["ssm_sumo_s"]["median"], r["median"])
             fig["fleetsafe_runs"] = runs
             fig["breakdown_cpu_s"] = breakdowns
         if "campaign" in sections:
@@ -179,11 +183,12 @@ def print_table(results: dict[str, Any]) -> None:
     t.add_row("plain sumo", f"{base:.2f}", "1.00", "the floor (timed with the SSM device)")
     s = fig["ssm_sumo_s"]
     t.add_row("sumo + SSM device (TTC DRAC PET)", f"{s['median']:.2f}", f"{s['ratio']:.2f}", "")
-    if "plain_sumo_in_rounds_s" in fig:
-        f = fig["plain_sumo_in_rounds_s"]
+    if "plain_sumo_paired_s" in fig:
+        f = fig["plain_sumo_paired_s"]
         t.add_row(
-            "plain sumo, between the runs", f"{f['median']:.2f}", "1.00",
-            "the floor of the fleetsafe ratios (timed at the start of every round)",
+            "plain sumo, before each run", f"{f['median']:.2f}", "1.00",
+            f"the floors of the fleetsafe ratios ({min(f['samples']):.2f}-"
+            f"{max(f['samples']):.2f} s); a ratio is the median of run / the floor before it",
         )  # fmt: skip
     for r in fig.get("fleetsafe_runs", []):
         t.add_row(

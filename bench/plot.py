@@ -26,9 +26,11 @@ def plot_results(results: dict[str, Any], path: Path) -> Path:
     import matplotlib.pyplot as plt
 
     fig_data = results["figures"]
-    # The runs' floor is plain sumo timed between them (older files: at the start only).
+    # The runs' floor is plain sumo timed before each run (older files: between rounds, or at
+    # the start only); a run's ratio is its own (the median of run / the floor before it).
     first = float(fig_data["plain_sumo_s"]["median"])
-    floor = float(fig_data.get("plain_sumo_in_rounds_s", {}).get("median") or first)
+    paired = fig_data.get("plain_sumo_paired_s") or fig_data.get("plain_sumo_in_rounds_s") or {}
+    floor = float(paired.get("median") or first)
     runs = fig_data.get("fleetsafe_runs", [])
     labels: list[str] = []
     values: list[float] = []
@@ -48,7 +50,7 @@ def plot_results(results: dict[str, Any], path: Path) -> Path:
     for r in sorted(runs, key=lambda r: (r["penetration"], order.index(r["telemetry"]))):
         labels.append(f"p={r['penetration']:g}, telemetry {r['telemetry']}")
         values.append(float(r["median"]))
-        ratios.append(float(r["median"]) / floor)
+        ratios.append(float(r.get("ratio") or float(r["median"]) / floor))
         colours.append(TELEMETRY_COLOURS.get(r["telemetry"], "#55a868"))
     fig, ax = plt.subplots(figsize=(8.5, 0.38 * len(labels) + 1.6))
     y = list(range(len(labels)))[::-1]

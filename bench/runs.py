@@ -52,9 +52,10 @@ def measure_runs(
 ) -> tuple[list[dict[str, Any]], list[dict[str, Any]], list[float]]:
     """One figure per (penetration, telemetry): run wall time, samples published/received; the
     CPU-time split of one more run of each `BREAKDOWN` configuration; and, when ``floor`` is
-    given (a plain-sumo timer), its time measured at the start of every round, so that each
-    run's ratio is taken against the floor of the same minutes (this machine's speed drifts by
-    tens of percent within an invocation)."""
+    given (a plain-sumo timer), plain sumo timed right before every run (each figure's
+    ``floor_s``, the same order as its samples, and all of them returned), so that each run's
+    ratio is taken against the floor of the same seconds: this machine's speed drifts by tens
+    of percent within an invocation, and within a round of runs."""
     from service.telemetry import TelemetrySettings, endpoint_owner
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -79,9 +80,10 @@ def measure_runs(
         child.stdin.write(json.dumps(job) + "\n")
         floors: list[float] = []
         for rep in range(repeat):
-            if floor is not None:
-                floors.append(floor())
             for p, t in configs:
+                fl = floor() if floor is not None else None
+                if fl is not None:
+                    floors.append(fl)
                 counter.take()
                 child.stdin.write(json.dumps({"penetration": p, "telemetry": t, "rep": rep}) + "\n")
                 child.stdin.flush()
@@ -91,6 +93,7 @@ def measure_runs(
                 res = json.loads(line)
                 time.sleep(0.3 if t != "off" else 0.0)  # samples still in flight
                 res["received_samples"], res["received_steps"] = counter.take()
+                res["floor_s"] = fl
                 samples[(p, t)].append(res)
         breakdowns = []
         for p, t in BREAKDOWN[1:2] if quick else BREAKDOWN:
@@ -121,6 +124,7 @@ def measure_runs(
                 published_samples=rs[0]["published_samples"],
                 received_samples=rs[0]["received_samples"],
                 telemetry_step_s=figure([r["telemetry_step_s"] for r in rs])["median"],
+                floor_s=[round(r["floor_s"], 4) for r in rs if r["floor_s"] is not None],
             )
         )
     return out, breakdowns, floors

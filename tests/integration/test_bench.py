@@ -32,15 +32,16 @@ def test_quick_bench_writes_every_figure_with_ratios_to_plain_sumo(tmp_path: Pat
     base = fig["plain_sumo_s"]["median"]
     assert base > 0 and len(fig["plain_sumo_s"]["samples"]) == 1
     assert math.isclose(fig["ssm_sumo_s"]["ratio"], fig["ssm_sumo_s"]["median"] / base)
-    # The runs' floor: plain sumo timed again at the start of every round of runs.
-    floor = fig["plain_sumo_in_rounds_s"]
-    assert len(floor["samples"]) == 1 and floor["median"] > 0
+    # The runs' floors: plain sumo timed right before every run (12 configurations, once).
+    floor = fig["plain_sumo_paired_s"]
+    assert len(floor["samples"]) == 12 and min(floor["samples"]) > 0
     runs = {(x["penetration"], x["telemetry"]): x for x in fig["fleetsafe_runs"]}
     assert set(runs) == {
         (p, t) for p in (0.0, 0.1, 0.5, 1.0) for t in ("off", "default", "everything")
     }
     for (p, t), x in runs.items():
-        assert x["median"] > 0 and math.isclose(x["ratio"], x["median"] / floor["median"]), (p, t)
+        assert x["median"] > 0 and len(x["floor_s"]) == 1 and x["floor_s"][0] in floor["samples"]
+        assert math.isclose(x["ratio"], x["samples"][0] / x["floor_s"][0]), (p, t)
         assert x["hazards"] >= 1  # the tiny scenario still exercises hazard events
         if t == "off":
             assert x["published_samples"] == 0 and x["received_samples"] == 0
