@@ -54,7 +54,7 @@ def bicycle_step(
     to the last bit; every field has the shape of all inputs broadcast together."""
     fields = [as_float(v) for v in state[:6]]
     mu_a, delta_in, ax_in = as_float(mu), as_float(delta_rad), as_float(ax_cmd_mps2)
-    shape = np.broadcast_shapes(*(f.shape for f in fields), mu_a.shape, delta_in.shape, ax_in.shape)
+    shape = _broadcast_shape({f.shape for f in fields}, mu_a.shape, delta_in.shape, ax_in.shape)
     n = math.prod(shape)
 
     def flat(a: FloatArray) -> FloatArray:
@@ -83,6 +83,16 @@ def bicycle_step(
     return BicycleState(x, y, psi, vx, vy, r, np.asarray(ax_eff, np.float64), ay)
 
 
+def _broadcast_shape(shapes: set[tuple[int, ...]], *more: tuple[int, ...]) -> tuple[int, ...]:
+    """np.broadcast_shapes of the shapes, without calling it when there is one shape besides
+    scalars' (the usual case here, where it costs more than a compiled kernel)."""
+    shapes = shapes.union(more)
+    shapes.discard(())
+    if len(shapes) <= 1:
+        return shapes.pop() if shapes else ()
+    return tuple(np.broadcast_shapes(*shapes))
+
+
 def _flat_inputs(
     *values: ArrayLike, also: tuple[tuple[int, ...], ...] = ()
 ) -> tuple[list[FloatArray], tuple[int, ...]]:
@@ -90,10 +100,13 @@ def _flat_inputs(
     inputs) as C-contiguous, writable float64 vectors (one compiled specialisation for every
     caller: numba compiles read-only arrays separately), and the broadcast shape."""
     arrays = [as_float(v) for v in values]
-    shape = np.broadcast_shapes(*(a.shape for a in arrays), *also)
+    shape = _broadcast_shape({a.shape for a in arrays}, *also)
+    n = math.prod(shape)
     flat = [
         a.reshape(-1)
         if a.shape == shape and a.flags.c_contiguous and a.flags.writeable
+        else np.full(n, a)
+        if a.ndim == 0
         else np.array(np.broadcast_to(a, shape), dtype=np.float64, order="C").reshape(-1)
         for a in arrays
     ]
