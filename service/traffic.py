@@ -58,7 +58,7 @@ from assist.guidance import (
     guidance_active,
     guidance_torque,
 )
-from assist.threat import ThreatIndices, ThreatParams, laca, pdca, thw, ttc
+from assist.threat import ThreatParams, ttc
 from assist.vehicle import (
     BicycleState,
     VehicleParams,
@@ -225,37 +225,6 @@ def monitor_odca_ttc(
     return odca, ttc(xr, vf_mps, vp_mps), t_c
 
 
-def monitor_rest(
-    gap_m: np.ndarray,
-    vf_mps: np.ndarray,
-    vp_mps: np.ndarray,
-    af_mps2: np.ndarray,
-    ap_mps2: np.ndarray,
-    wf_m: np.ndarray,
-    wp_m: np.ndarray,
-    odca: np.ndarray,
-    ttc_s: np.ndarray,
-    t_c: np.ndarray,
-    params: ThreatParams,
-) -> ThreatIndices:
-    """The remaining indices of `monitor_odca_ttc`'s pairs: with it, exactly
-    ``compute_threat(-gap, 0, vf, vp, af, ap, 0, 0, 0, wf, wp, params)`` (a test checks)."""
-    xr = -gap_m
-    p_dca = pdca(
-        xr, vf_mps, vp_mps, af_mps2, ap_mps2, delay_s=params.delay_brake_s,
-        cap_mps2=params.cap_mps2, potential_decel_mps2=params.potential_decel_mps2, dca_fn=dca,
-    )  # fmt: skip
-    right, left = laca(
-        xr, 0.0, vf_mps, vp_mps, af_mps2, ap_mps2, 0.0, 0.0, 0.0, wf_m, wp_m,
-        delay_s=params.delay_steer_s, cap_mps2=params.cap_mps2,
-        lateral_margin_m=params.lateral_margin_m, contact_time_s=t_c,
-    )  # fmt: skip
-    return ThreatIndices(
-        dca=odca, odca=odca.copy(), pdca=p_dca, laca_right=right, laca_left=left, ttc=ttc_s,
-        thw=thw(xr, vf_mps),
-    )  # fmt: skip
-
-
 class _Monitored:
     """This step's monitored pairs: rows ``sel`` of the step's arrays and their leaders
     ``ld``, the inputs of the indices and ODCA / TTC (the rest is computed for published rows
@@ -265,7 +234,6 @@ class _Monitored:
         self.sel, self.ld, self.inputs = sel, ld, inputs
         self.odca: np.ndarray | None = None
         self.ttc: np.ndarray | None = None
-        self.t_c: np.ndarray | None = None
 
 
 class TrafficRun:
@@ -456,8 +424,8 @@ class TrafficRun:
         tel = self.tel
         if tel is not None and tel.needs_threat(self.step_count):
             mon = self._mon = _Monitored(sel, ld, inputs)
-            odca, ttc_s, t_c = self._flush_monitor()
-            mon.odca, mon.ttc, mon.t_c = odca[-k:], ttc_s[-k:], t_c[-k:]
+            odca, ttc_s, _ = self._flush_monitor()
+            mon.odca, mon.ttc = odca[-k:], ttc_s[-k:]
         elif self._pending_rows >= MONITOR_BATCH_ROWS:
             self._flush_monitor()
 
@@ -533,12 +501,14 @@ class TrafficRun:
             at[mon.sel] = np.arange(mon.sel.size)
             pos = at[rows]
             out = np.flatnonzero(pos >= 0)  # published rows that are monitored
-            if out.size and mon.t_c is not None:
+            if out.size:
                 j = pos[out]
                 gap, vf, vp, af, ap = (a[j] for a in mon.inputs)
-                idx = monitor_rest(
-                    gap, vf, vp, af, ap, arr.width_m[mon.sel[j]], arr.width_m[mon.ld[j]],
-                    mon.odca[j], mon.ttc[j], mon.t_c[j], self.cfg.threat,
+                # Every index of the published pairs (compiled: ODCA and TTC are the
+                # monitoring's values, the rest computed for these rows only).
+                idx = compute_threat(
+                    -gap, 0.0, vf, vp, af, ap, 0.0, 0.0, 0.0, arr.width_m[mon.sel[j]],
+                    arr.width_m[mon.ld[j]], self.cfg.threat,
                 )  # fmt: skip
                 for name in ("dca", "odca", "pdca", "laca_right", "laca_left", "ttc"):
                     v["ttc_s" if name == "ttc" else name][out] = getattr(idx, name)

@@ -86,11 +86,13 @@ def test_plot_refuses_a_file_that_is_not_bench_results(tmp_path: Path) -> None:
 
 
 def test_split_monitoring_indices_equal_compute_threat() -> None:
-    # Monitoring computes ODCA/TTC for every pair and the other indices only for published
-    # rows; together they must be exactly compute_threat's values (ties, stops, contact in the
-    # delay, negative gaps, zero speeds included).
+    # Monitoring computes ODCA/TTC for every pair, and every index (compiled compute_threat)
+    # only for published rows; its ODCA/TTC must be exactly compute_threat's values (ties,
+    # stops, contact in the delay, negative gaps, zero speeds included), and the published
+    # rows' indices those of the whole batch.
     from assist.threat import ThreatParams, compute_threat
-    from service.traffic import TRAFFIC_LATERAL_MARGIN_M, monitor_odca_ttc, monitor_rest
+    from service import compiled
+    from service.traffic import TRAFFIC_LATERAL_MARGIN_M, monitor_odca_ttc
 
     rng = np.random.default_rng(7)
     n = 4000
@@ -102,17 +104,16 @@ def test_split_monitoring_indices_equal_compute_threat() -> None:
     wf, wp = rng.uniform(1.6, 2.2, n), rng.uniform(1.6, 2.6, n)
     for params in (ThreatParams(), ThreatParams(lateral_margin_m=TRAFFIC_LATERAL_MARGIN_M)):
         ref = compute_threat(-gap, 0.0, vf, vp, af, ap, 0.0, 0.0, 0.0, wf, wp, params)
-        odca, ttc, t_c = monitor_odca_ttc(gap, vf, vp, af, ap, params)
-        split = monitor_rest(gap, vf, vp, af, ap, wf, wp, odca, ttc, t_c, params)
-        for name in ref._fields:
-            np.testing.assert_array_equal(getattr(split, name), getattr(ref, name), err_msg=name)
+        odca, ttc, _ = monitor_odca_ttc(gap, vf, vp, af, ap, params)
+        np.testing.assert_array_equal(odca, ref.odca)
+        np.testing.assert_array_equal(ttc, ref.ttc)
         # Row subsets (published rows only) give the same values as the whole batch.
         j = rng.choice(n, 50, replace=False)
-        sub = monitor_rest(
-            gap[j], vf[j], vp[j], af[j], ap[j], wf[j], wp[j], odca[j], ttc[j], t_c[j], params
+        sub = compiled.compute_threat(
+            -gap[j], 0.0, vf[j], vp[j], af[j], ap[j], 0.0, 0.0, 0.0, wf[j], wp[j], params
         )
-        np.testing.assert_array_equal(sub.laca_left, ref.laca_left[j])
-        np.testing.assert_array_equal(sub.pdca, ref.pdca[j])
+        for name in ref._fields:
+            np.testing.assert_array_equal(getattr(sub, name), getattr(ref, name)[j], name)
     assert (ref.odca == 10.0).any() and (ref.odca == 0.0).any()  # the cap and stop branches ran
 
 
