@@ -13,9 +13,9 @@ motorway, 5 km, 5400 veh/h, 600 s at 0.1 s steps, hazard model on):
 6. the REST API under 20 concurrent clients submitting and polling (p50 / p99 latency).
 
 Every figure is the median of ``--repeat`` repetitions; every fleetsafe time is also given as a
-ratio to (1) of the same invocation: (1) is timed next to (2) for the SSM ratio, and again at
-the start of every round of (3) for the fleetsafe ratios (``plain_sumo_in_rounds_s``), since
-this machine's speed drifts within an invocation. Results go to ``bench/results.json`` and a
-table.
+ratio to (1) of the same invocation: (1) is timed next to (2) for the SSM ratio, and again
+right before every run of (3), each run's ratio taken against the floor before it
+(``plain_sumo_paired_s``), since this machine's speed drifts within an invocation. Results go
+to ``bench/results.json`` and a table.
 Benchmarks are not tests: the suite only checks that ``--quick`` (a tiny scenario) runs.
 """

@@ -58,12 +58,12 @@ def _encode_rows_py(  # pragma: no cover - runs compiled
                 pos += 1
             k = kind[f]
             c = col[f]
-            if k == 0:  # a JSON string token (quoted, escaped) or null, from the blob
+            if k == KIND_STR:  # a JSON string token (quoted, escaped) or null, from the blob
                 s = c * m + i
                 for b in range(soff[s], soff[s + 1]):
                     out[pos] = sblob[b]
                     pos += 1
-            elif k == 1:
+            elif k == KIND_FLOAT:
                 x = floats[c, i]
                 if not np.isfinite(x):
                     for ch in (110, 117, 108, 108):  # null
@@ -101,7 +101,7 @@ def _encode_rows_py(  # pragma: no cover - runs compiled
                 for d in range(last + 1):
                     out[pos] = fd[d]
                     pos += 1
-            elif k == 2:
+            elif k == KIND_BOOL:
                 if bools[c, i]:
                     for ch in (116, 114, 117, 101):  # true
                         out[pos] = ch
@@ -110,7 +110,7 @@ def _encode_rows_py(  # pragma: no cover - runs compiled
                     for ch in (102, 97, 108, 115, 101):  # false
                         out[pos] = ch
                         pos += 1
-            else:
+            else:  # KIND_COOP
                 a_c = coop[i]
                 if a_c >= 1.0 and a_c <= 4.0 and np.rint(a_c) == a_c:
                     out[pos] = 48 + int(a_c)

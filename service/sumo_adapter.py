@@ -238,6 +238,12 @@ class VehicleArrays:
         return self._heading
 
 
+def sumo_accel(raw: np.ndarray) -> np.ndarray:
+    """Accelerations [m/s^2] as SUMO reports them, 0 where it has none (it reports -2^30 for
+    values it does not have, e.g. a vehicle's first step)."""
+    return np.where(raw < -1e6, 0.0, raw)
+
+
 class _LazyReader:
     """Per-vehicle libsumo getters over lists of ids, into arrays (C-level map, no Python
     frame per vehicle: the SWIG functions are called directly)."""
@@ -261,9 +267,7 @@ class _LazyReader:
         return np.fromiter(map(fn, ids), dtype=np.float64, count=len(ids))
 
     def accel(self, ids: list[str]) -> np.ndarray:
-        a = self.floats(self.acceleration, ids)
-        # SUMO reports -2^30 for values it does not have (e.g. a vehicle's first step).
-        return np.where(a < -1e6, 0.0, a)
+        return sumo_accel(self.floats(self.acceleration, ids))
 
     def geometry(self, ids: list[str], *, angles: bool = True) -> tuple[np.ndarray, np.ndarray]:
         n = len(ids)
@@ -295,8 +299,7 @@ class _StepReader:
         a = nat.accel(rows) if nat is not None else None
         if a is None:
             return self._get.accel([self._ids[i] for i in rows.tolist()])
-        # SUMO reports -2^30 for values it does not have (e.g. a vehicle's first step).
-        return np.where(a < -1e6, 0.0, a)
+        return sumo_accel(a)
 
     def geometry(
         self, rows: np.ndarray | None, *, angles: bool = True
@@ -510,9 +513,7 @@ class SumoSim:
                 if self.read_accel:
                     three = nat.speed_pos_accel()
                     if three is not None:
-                        got, raw = three[:2], three[2]
-                        # SUMO reports -2^30 for values it does not have (a first step).
-                        accel = np.where(raw < -1e6, 0.0, raw)
+                        got, accel = three[:2], sumo_accel(three[2])
                 else:
                     got = nat.speed_pos()
             if got is None:
@@ -591,8 +592,7 @@ class SumoSim:
             lane_internal=self._lane_internal,
             length_m=self._length_m[slots],
             width_m=self._width_m[slots],
-            # SUMO reports -2^30 for values it does not have (e.g. a vehicle's first step).
-            accel_mps2=np.where(accel < -1e6, 0.0, accel),
+            accel_mps2=sumo_accel(accel),
             xy_m=pos,
             angle_deg=np.array([v[c.VAR_ANGLE] for v in vals], dtype=np.float64),
         )

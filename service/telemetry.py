@@ -612,10 +612,10 @@ class RunTelemetry:
 
         ii = idx.tolist()
         strs = [self._str_tokens(_take(v[name], ii)) for name in enc.by_kind[KIND_STR]]
-        floats = np.empty((len(FLOAT_FIELDS), idx.size))
+        floats = np.empty((len(enc.by_kind[KIND_FLOAT]), idx.size))
         for j, name in enumerate(enc.by_kind[KIND_FLOAT]):
             floats[j] = column(name, np.float64)
-        bools = np.empty((len(_BOOL_FIELDS), idx.size), dtype=np.bool_)
+        bools = np.empty((len(enc.by_kind[KIND_BOOL]), idx.size), dtype=np.bool_)
         for j, name in enumerate(enc.by_kind[KIND_BOOL]):
             bools[j] = column(name, np.bool_)
         rows, slow = enc.encode(strs, floats, bools, column("cooperation_state", np.float64))

@@ -80,11 +80,11 @@ from service.scenario import PairPattern, Scenario, write_route_file
 from service.sumo_adapter import SumoSim, VehicleArrays
 
 ROLE_HAZARD = 0
+ROLE_RESPONDER = 1
 _SIDE_NONE = int(Side.NONE)
 _CONFLICT = int(CooperationState.CONFLICT)
 """Plain ints of the enums compared with arrays every control step (numpy compares an enum
 member through a slow path)."""
-ROLE_RESPONDER = 1
 STOPPED_MPS = 0.1
 """Speed below which a vehicle counts as stopped [m/s]."""
 READ_ALL_ACCEL_FROM = 0.05
