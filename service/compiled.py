@@ -711,6 +711,11 @@ def _kernels() -> dict[str, Any]:
     }
 
 
+def warm_threat() -> None:
+    """Load the kernel `compute_threat` runs (compiled, or from numba's cache)."""
+    _kernels()
+
+
 def warm() -> None:
     """Compile every kernel now (or load it from numba's cache): a Docker build calls this so
     that containers start with the cache filled."""

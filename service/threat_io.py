@@ -119,12 +119,26 @@ def _chunks(n: int, rows_per_chunk: int) -> list[slice]:
 
 
 PARALLEL_ROWS = 200_000
-"""Batches of at least this many rows are computed in row chunks on several threads (numpy
-releases the GIL); the indices are elementwise, so the result is the same as in one piece."""
+"""Batches of at least this many rows are computed in row chunks on several threads (the
+compiled kernel releases the GIL); the indices are elementwise, so the result is the same as
+in one piece."""
+
+COMPILED_ROWS = 20_000
+"""Batches of at least this many rows go through `service.compiled.compute_threat` (one
+compiled pass per pair, the same values to the last bit as `assist.threat.compute_threat`;
+~0.11 s for 10^6 rows on one core against 0.66-1.05 s for numpy's). Smaller ones stay with
+numpy: importing numba and loading the cached kernel (~0.5 s) would cost more than it saves."""
 
 
-def _compute_chunk(cols: dict[str, np.ndarray], params: ThreatParams) -> dict[str, np.ndarray]:
-    idx = compute_threat(*(cols[c] for c in REQUIRED_COLUMNS), params)
+def _compute_chunk(
+    cols: dict[str, np.ndarray], params: ThreatParams, *, compiled: bool = False
+) -> dict[str, np.ndarray]:
+    if compiled:
+        from service.compiled import compute_threat as compiled_threat
+
+        idx = compiled_threat(*(cols[c] for c in REQUIRED_COLUMNS), params)
+    else:
+        idx = compute_threat(*(cols[c] for c in REQUIRED_COLUMNS), params)
     out = {name: np.asarray(getattr(idx, name)) for name in OUTPUT_COLUMNS}
     limit = cols["mu"] * G_MPS2
     out["brake_insufficient"] = idx.odca > limit
@@ -135,15 +149,25 @@ def _compute_chunk(cols: dict[str, np.ndarray], params: ThreatParams) -> dict[st
 def compute_pairs(cols: dict[str, np.ndarray], params: ThreatParams) -> dict[str, np.ndarray]:
     """The output columns for validated numeric inputs."""
     n = len(cols["xr"])
+    compiled = n >= COMPILED_ROWS
+    if compiled:
+        from service.compiled import warm_threat
+
+        warm_threat()  # compiled or loaded once here, not by several threads at once
     workers = _threads()
     if n < PARALLEL_ROWS or workers == 1:
-        return _compute_chunk(cols, params)
+        return _compute_chunk(cols, params, compiled=compiled)
     from concurrent.futures import ThreadPoolExecutor
 
     parts = _chunks(n, -(-n // workers))
     with ThreadPoolExecutor(workers) as pool:
         outs = list(
-            pool.map(lambda sl: _compute_chunk({k: v[sl] for k, v in cols.items()}, params), parts)
+            pool.map(
+                lambda sl: _compute_chunk(
+                    {k: v[sl] for k, v in cols.items()}, params, compiled=compiled
+                ),
+                parts,
+            )
         )
     return {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
 

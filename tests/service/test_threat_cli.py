@@ -150,3 +150,33 @@ def test_integers_beyond_64_bits_are_numbers_and_ragged_rows_name_their_line(tmp
     src.write_text(f"{HEADER}\n{ROW}\n{ROW},3,4\n")
     proc = run_cli("--input", str(src), "--output", str(dst))
     assert proc.returncode == 2 and "line 3" in proc.stderr and not dst.exists()
+
+
+@pytest.mark.parametrize("threaded", [False, True])
+def test_large_batches_take_the_compiled_kernel_with_the_same_bits(monkeypatch, threaded):
+    """From COMPILED_ROWS rows on, the batch goes through service.compiled (in row chunks on
+    threads from PARALLEL_ROWS): every output column equals numpy's compute_threat bit for bit,
+    the flags included."""
+    from service import compiled, threat_io
+
+    n = threat_io.COMPILED_ROWS + 123
+    if threaded:
+        monkeypatch.setattr(threat_io, "PARALLEL_ROWS", n // 3)
+        monkeypatch.setattr(threat_io, "_threads", lambda: 3)
+    pairs = random_pairs(n, seed=5)
+    cols = {c: pairs[c].to_numpy(copy=True) for c in REQUIRED_COLUMNS}
+    cols["xr"][::97] = 0.5  # the leader's rear behind the ego's front: contact now
+    cols["vf"][::89] = 0.0
+    cols["mu"] = np.full(n, 0.6)
+    calls = []
+    real = compiled.compute_threat
+    monkeypatch.setattr(compiled, "compute_threat", lambda *a: calls.append(1) or real(*a))
+    params = ThreatParams(delay_brake_s=0.3)
+    out = threat_io.compute_pairs(cols, params)
+    assert len(calls) == (3 if threaded else 1)
+    expected = compute_threat(*(cols[c] for c in REQUIRED_COLUMNS), params)
+    for name in threat_io.OUTPUT_COLUMNS:
+        got, want = out[name], getattr(expected, name)
+        assert got.tobytes() == np.asarray(want, dtype=np.float64).tobytes(), name
+    lim = 0.6 * 9.8
+    np.testing.assert_array_equal(out["brake_insufficient"], expected.odca > lim)
