@@ -5,6 +5,9 @@ motorway, 5 km, 5400 veh/h, 600 s at 0.1 s steps, hazard model on):
 
 1. plain `sumo` on the same network, demand, step length and collision settings (the floor);
 2. SUMO's SSM device (TTC, DRAC, PET) on every vehicle;
+   and two bare libsumo clients on the same route file (`bench.client_floor`): the step alone,
+   and the step with every vehicle's state read as fleetsafe reads it: what any in-process
+   client pays before doing work of its own;
 3. fleetsafe runs (variant ``guided``: the whole assist) at penetration 0, 0.1, 0.5 and 1 with
    telemetry off, on with the default publish policy, and on for every vehicle every step, one
    subscriber each time;

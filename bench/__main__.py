@@ -19,7 +19,7 @@ from typing import Any
 
 from bench.common import ROOT, figure, load_average, machine
 
-SECTIONS = ("sumo", "runs", "campaign", "threat", "api")
+SECTIONS = ("sumo", "client", "runs", "campaign", "threat", "api")
 SCHEMA = "fleetsafe.bench/1"
 TARGETS = {
     "ratio_p1_default": 2.0,
@@ -84,6 +84,13 @@ def run_bench(quick: bool, repeat: int, only: list[str] | None = None) -> dict[s
         fig.update(measure_sumo(ref, tmp, repeat))
         base = fig["plain_sumo_s"]["median"]
         fig["ssm_sumo_s"]["ratio"] = _ratio(fig["ssm_sumo_s"]["median"], base)
+        if "client" in sections:
+            from bench.client_floor import measure_client_floor
+
+            _log("libsumo clients: the step alone, and the step with every vehicle read")
+            fig["libsumo_client"] = measure_client_floor(
+                ref, tmp, repeat, plain_sumo_timer(ref, tmp)
+            )
         if "runs" in sections:
             from bench.runs import measure_runs
 
@@ -190,6 +197,15 @@ def print_table(results: dict[str, Any]) -> None:
             f"the floors of the fleetsafe ratios ({min(f['samples']):.2f}-"
             f"{max(f['samples']):.2f} s); a ratio is the median of run / the floor before it",
         )  # fmt: skip
+    client = fig.get("libsumo_client")
+    if client:
+        for mode, what in (("step", "simulationStep only"), ("read", "step + read every vehicle")):
+            c = client[mode]
+            t.add_row(
+                f"libsumo client: {what}", f"{c['median']:.2f}", f"{c['ratio']:.2f}",
+                "no fleetsafe work, no hazards: what any in-process client pays"
+                if mode == "read" else "",
+            )  # fmt: skip
     for r in fig.get("fleetsafe_runs", []):
         t.add_row(
             f"fleetsafe p={r['penetration']:g} telemetry {r['telemetry']}",

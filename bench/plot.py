@@ -17,7 +17,8 @@ TELEMETRY_COLOURS = {"off": "#4c72b0", "default": "#dd8452", "everything": "#c44
 
 
 def plot_results(results: dict[str, Any], path: Path) -> Path:
-    """Horizontal bars [s] of plain sumo (the floor), the SSM device and every fleetsafe run
+    """Horizontal bars [s] of plain sumo (the floor), the SSM device, the bare libsumo clients
+    (`bench.client_floor`: what any in-process client pays) and every fleetsafe run
     configuration (grouped by penetration, coloured by telemetry), with lines at the 1.3x and
     2x targets; writes ``path`` (PNG) and returns it."""
     import matplotlib
@@ -46,6 +47,14 @@ def plot_results(results: dict[str, Any], path: Path) -> Path:
         values.append(float(ssm["median"]))
         ratios.append(float(ssm["median"]) / first)
         colours.append("#8c8c8c")
+    client = fig_data.get("libsumo_client") or {}
+    for mode, text in (("step", "libsumo client: step only"),
+                       ("read", "libsumo client: step + read every vehicle")):  # fmt: skip
+        if mode in client:
+            labels.append(text)
+            values.append(float(client[mode]["median"]))
+            ratios.append(float(client[mode]["ratio"]))
+            colours.append("#b0b0b0")
     order = list(TELEMETRY_COLOURS)
     for r in sorted(runs, key=lambda r: (r["penetration"], order.index(r["telemetry"]))):
         labels.append(f"p={r['penetration']:g}, telemetry {r['telemetry']}")

@@ -32,6 +32,15 @@ def test_quick_bench_writes_every_figure_with_ratios_to_plain_sumo(tmp_path: Pat
     base = fig["plain_sumo_s"]["median"]
     assert base > 0 and len(fig["plain_sumo_s"]["samples"]) == 1
     assert math.isclose(fig["ssm_sumo_s"]["ratio"], fig["ssm_sumo_s"]["median"] / base)
+    # The bare libsumo clients, each against the plain sumo timed before it; the reading one
+    # reads every vehicle every step: as many vehicle-steps as a run of the same demand (the
+    # run's hazards, in the last 10 s, change its traffic a little).
+    client = fig["libsumo_client"]
+    for mode in ("step", "read"):
+        c = client[mode]
+        assert c["median"] > 0 and len(c["floor_s"]) == 1
+        assert math.isclose(c["ratio"], c["samples"][0] / c["floor_s"][0]), mode
+    assert 0.8 < client["read"]["vehicle_steps"] / runs_vehicle_steps(fig) < 1.2
     # The runs' floors: plain sumo timed right before every run (12 configurations, once).
     floor = fig["plain_sumo_paired_s"]
     assert len(floor["samples"]) == 12 and min(floor["samples"]) > 0
@@ -72,6 +81,15 @@ def test_quick_bench_writes_every_figure_with_ratios_to_plain_sumo(tmp_path: Pat
     # The run figures drawn next to the JSON.
     png = out.with_suffix(".png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+
+
+def runs_vehicle_steps(fig: dict) -> int:
+    """Vehicle-steps of the run at penetration 0 with telemetry off (the same traffic as the
+    clients' until the first hazard)."""
+    return next(
+        x["vehicle_steps"] for x in fig["fleetsafe_runs"]
+        if x["penetration"] == 0.0 and x["telemetry"] == "off"
+    )  # fmt: skip
 
 
 def test_plot_refuses_a_file_that_is_not_bench_results(tmp_path: Path) -> None:
