@@ -11,6 +11,11 @@ TTC and THW of a pair in one pass), `avoidance_step` (the automatic avoidance la
 friction-circle saturation) and `path_and_sides` (each event vehicle's obstacle and free
 sides, `service.event_geometry`). The numpy form stays the definition; tests compare the two on
 every branch, bit for bit (signed zeros included), and run results do not change.
+`control_commands` and `control_measures` are the event vehicles' whole control step around
+the bicycle model (`service.traffic.TrafficRun._control_py` is its numpy definition: ~50
+numpy calls and ten assist functions, ~0.55 ms a step on 4-8 vehicles, against ~0.3 ms with
+these two kernels, the bicycle model on their rows, and what stays with numpy); a test runs
+both on dense hazards and compares every event row, sample and run event bit for bit.
 That holds for finite inputs (the runs have no others): where a NaN goes in, a NaN comes out
 where numpy gives one, but its sign bit may differ when two NaNs meet in one operation.
 
@@ -23,13 +28,14 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from assist._types import ArrayLike, FloatArray, as_float
 from assist.avoidance import AvoidanceCommand, AvoidanceParams, Mode, Side
 from assist.constants import G_MPS2
+from assist.guidance import CooperationState
 from assist.threat import ThreatIndices, ThreatKernels, ThreatParams
 from assist.vehicle import (
     KINEMATIC_BELOW_MPS,
@@ -329,6 +335,10 @@ def _avoidance_kernel(
 _SIDE_NONE, _SIDE_RIGHT, _SIDE_LEFT = int(Side.NONE), int(Side.RIGHT), int(Side.LEFT)
 _MODE_MANUAL, _MODE_STEER = int(Mode.MANUAL), int(Mode.AUTO_STEER)
 _MODE_BRAKE = int(Mode.AUTO_BRAKE)
+_COOP_AGREED = int(CooperationState.DRIVER_LEADS_AGREED)
+_COOP_CONFLICT = int(CooperationState.CONFLICT)
+_COOP_SYSTEM = int(CooperationState.SYSTEM_LEADS)
+_COOP_NONE = int(CooperationState.NO_LEAD)
 
 
 KERNELS = ThreatKernels(contact_time=contact_time, dca=dca)
@@ -663,6 +673,441 @@ def _path_sides_kernel(
         iout[3, i] = right
 
 
+# ---------------------------------------------------------------- the event control step
+# `service.traffic.TrafficRun._control` in two compiled parts around the bicycle model: the
+# commands (front lateral velocity, leader quantities, `compute_threat`, `avoidance_step`,
+# `guidance_active`, `guidance_torque`, `driver_step`, `steering_interaction`,
+# `steer_for_lateral_accel`) and the cooperation state with the run's measures. What calls
+# exp, hypot or arctan2 stays with numpy (`conflict_gain`, `utilisation`, `workload`, the
+# hazard vehicles' scripted path): numpy's SIMD forms of those differ from libm's in the last
+# bit for a few percent of the values. sin, cos and sqrt agree.
+
+CONTROL_PARAMS = (
+    "mu",
+    "lim",
+    "acting",
+    "guided",
+    "delay_brake",
+    "delay_steer",
+    "cap",
+    "potential",
+    "margin",
+    "factor",
+    "alpha_lim",
+    "beta_lim",
+    "torque_gain",
+    "torque_max",
+    "cg_to_front",
+    "wheelbase",
+    "stability",
+    "steering_ratio",
+    "brake_light",
+    "ttc_perceive",
+    "torque_perceive",
+    "jerk_dt",
+    "lane_width",
+    "k_s",
+    "eps1",
+    "eps2",
+    "dt",
+)
+"""The scalars of `control_commands` and `control_measures`, in the order of their vector."""
+(
+    _C_MU, _C_LIM, _C_ACTING, _C_GUIDED, _C_DELAY_B, _C_DELAY_S, _C_CAP, _C_POT, _C_MARGIN,
+    _C_FACTOR, _C_ALPHA_LIM, _C_BETA_LIM, _C_TGAIN, _C_TMAX, _C_DCG, _C_WB, _C_STAB, _C_RATIO,
+    _C_BLT, _C_TTCP, _C_TORQP, _C_JERK_DT, _C_LANE_W, _C_KS, _C_EPS1, _C_EPS2, _C_DT,
+) = range(len(CONTROL_PARAMS))  # fmt: skip
+
+COMMAND_FLOATS = (
+    "ax", "delta", "dca", "pdca", "laca_right", "laca_left", "ttc", "tau", "tau_c", "vlat",
+    "stimulus_time", "haptic_time", "ax_driver",
+)  # fmt: skip
+"""Rows of `control_commands`' float output."""
+COMMAND_FLAGS = ("g_on", "auto", "acting", "running", "started", "ended", "responding")
+"""Rows of its boolean output (and one int8 row: the avoidance side)."""
+
+
+def control_params(
+    *,
+    mu: float,
+    acting: bool,
+    guided: bool,
+    threat: ThreatParams,
+    avoidance: AvoidanceParams,
+    guidance: Any,
+    vehicle: VehicleParams,
+    population: Any,
+    dt_s: float,
+) -> FloatArray:
+    """The scalar vector of a run's control step (`CONTROL_PARAMS`), each value computed as
+    the numpy definition computes it (``alpha * limit`` is the product of the same floats)."""
+    lim = mu * G_MPS2
+    limit = np.float64(mu) * G_MPS2
+    values = {
+        "mu": mu, "lim": lim, "acting": float(acting), "guided": float(guided),
+        "delay_brake": threat.delay_brake_s, "delay_steer": threat.delay_steer_s,
+        "cap": threat.cap_mps2, "potential": threat.potential_decel_mps2,
+        "margin": threat.lateral_margin_m, "factor": avoidance.activation_factor,
+        "alpha_lim": guidance.alpha * limit, "beta_lim": guidance.beta * limit,
+        "torque_gain": guidance.torque_gain_nm_per_rad, "torque_max": guidance.torque_max_nm,
+        "cg_to_front": vehicle.cg_to_front_m, "wheelbase": vehicle.wheelbase_m,
+        "stability": vehicle.stability_factor_s2pm2, "steering_ratio": vehicle.steering_ratio,
+        "brake_light": population.brake_light_threshold_mps2,
+        "ttc_perceive": population.ttc_perceive_s,
+        "torque_perceive": population.torque_perceive_nm,
+        "jerk_dt": population.brake_jerk_mps3 * dt_s, "lane_width": population.lane_width_m,
+        "k_s": population.steering_stiffness_nm_per_rad, "eps1": guidance.eps1_nm2,
+        "eps2": guidance.eps2_nm2, "dt": dt_s,
+    }  # fmt: skip
+    return np.array([float(values[name]) for name in CONTROL_PARAMS], dtype=np.float64)
+
+
+class ControlCommands(NamedTuple):
+    """One control step's commands (`control_commands`)."""
+
+    floats: FloatArray
+    """Rows `COMMAND_FLOATS`, one value per controlled vehicle."""
+    flags: np.ndarray
+    """Rows `COMMAND_FLAGS` (bool)."""
+    side: np.ndarray
+    """The avoidance side (int8, `assist.avoidance.Side`)."""
+    bicycle_rows: FloatArray
+    """(7, K): the bicycle model's state rows x, y, psi, vx, vy, r and a row for ay."""
+    bicycle_par: FloatArray
+    """(5, K): clipped ax command, clipped wheel angle, its tangent (empty), mu, mu g."""
+
+
+def control_commands(
+    arrays: tuple[np.ndarray, ...], t_s: float, params: FloatArray
+) -> ControlCommands:
+    """The commands of a control step (`_commands_kernel`; ``arrays`` its arguments ``x`` to
+    ``yf``, each of shape (K,))."""
+    k = arrays[0].size
+    out = ControlCommands(
+        np.empty((len(COMMAND_FLOATS), k)), np.empty((len(COMMAND_FLAGS), k), dtype=np.bool_),
+        np.empty(k, dtype=np.int8), np.empty((7, k)), np.empty((5, k)),
+    )  # fmt: skip
+    _kernels()["commands"](*arrays, float(t_s), params, *out)
+    return out
+
+
+def bicycle_step_rows(
+    cmd: ControlCommands, vx0_mps: FloatArray, dt_s: float, vehicle: VehicleParams
+) -> BicycleState:
+    """`bicycle_step` of the control step's commands, on the rows `control_commands` laid out
+    (the same values as `bicycle_step(state, ax, delta, mu, dt_s, vehicle)`)."""
+    buf, par = cmd.bicycle_rows, cmd.bicycle_par
+    np.tan(par[1], out=par[2])
+    _kernels()["bicycle"](buf, par, *_constants(vehicle, dt_s))
+    ax_eff = (buf[3] - vx0_mps) / dt_s
+    return BicycleState(buf[0], buf[1], buf[2], buf[3], buf[4], buf[5], ax_eff, buf[6])
+
+
+def control_measures(
+    commands: ControlCommands,
+    arrays: tuple[np.ndarray, ...],
+    t_s: float,
+    params: FloatArray,
+    columns: tuple[np.ndarray, ...],
+) -> tuple[np.ndarray, float]:
+    """The cooperation state of every controlled vehicle and the step's largest chosen |LACA|
+    (`_measures_kernel`; ``arrays`` its inputs ``has`` to ``w_das``, ``columns`` the table's
+    columns it updates in place, ``m_min_gap`` to ``av_side``)."""
+    fo, bo, side = commands.floats, commands.flags, commands.side
+    coop = np.empty(fo.shape[1], dtype=np.int8)
+    laca_max = _kernels()["measures"](fo, bo, side, *arrays, float(t_s), params, *columns, coop)
+    return coop, float(laca_max)
+
+
+def _wheel_gain_py(v: float, stab: float, wb: float) -> float:  # pragma: no cover - compiled
+    """`assist.vehicle.wheel_gain` of one speed."""
+    v2 = v * v
+    return v2 / ((1.0 + stab * v2) * wb)
+
+
+_wheel_gain: Callable[[float, float, float], float] = _wheel_gain_py
+
+
+def _commands_kernel(
+    x: Any,
+    y: Any,
+    psi: Any,
+    vx: Any,
+    vy: Any,
+    r: Any,
+    ax_st: Any,
+    ay_st: Any,
+    vy_prev: Any,
+    width: Any,
+    role: Any,
+    equipped: Any,
+    av_active: Any,
+    av_side: Any,
+    gain: Any,
+    d_start: Any,
+    rt: Any,
+    hrt: Any,
+    brake_level: Any,
+    evades: Any,
+    evasion_side: Any,
+    lat_max: Any,
+    k_arm: Any,
+    stim_prev: Any,
+    felt_prev: Any,
+    ax_prev: Any,
+    brake_at: Any,
+    duration: Any,
+    decel: Any,
+    has: Any,
+    gap: Any,
+    d_rear: Any,
+    v_long: Any,
+    v_lat: Any,
+    lead_ctl: Any,
+    accel_li: Any,
+    width_li: Any,
+    free_l: Any,
+    free_r: Any,
+    yf: Any,
+    t: float,
+    p: Any,
+    fo: Any,
+    bo: Any,
+    side_out: Any,
+    buf: Any,
+    par: Any,
+) -> None:  # pragma: no cover - runs compiled
+    """`TrafficRun._control_py` from the leader quantities to the commands, operation for
+    operation, per controlled vehicle; ``buf`` and ``par`` receive the bicycle model's state
+    rows and its per-vehicle command rows as `bicycle_step` lays them out (all but the
+    tangent, which numpy takes: see `bicycle_step`)."""
+    k = x.size
+    dcg, dt, mu, lim = p[_C_DCG], p[_C_DT], p[_C_MU], p[_C_LIM]
+    vlat = np.empty(k)
+    ay_front = np.empty(k)
+    vf = np.empty(k)
+    for i in range(k):
+        c, s = math.cos(psi[i]), math.sin(psi[i])
+        vlat[i] = vx[i] * s + (vy[i] + dcg * r[i]) * c
+        ay_front[i] = (vlat[i] - vy_prev[i]) / dt
+        vf[i] = vx[i] * c
+    # compute_threat's inputs (controlled leaders report their model values).
+    xr = np.empty(k)
+    yr = np.empty(k)
+    vp_in = np.empty(k)
+    ap_in = np.empty(k)
+    vry = np.empty(k)
+    ary = np.empty(k)
+    apy = np.empty(k)
+    wp = np.empty(k)
+    ap_m = np.empty(k)
+    for i in range(k):
+        j = lead_ctl[i]
+        lc = j if j > 0 else 0
+        own = j >= 0
+        vp = vf[lc] if own else v_long[i]
+        vpy = vlat[lc] if own else v_lat[i]
+        ap = ax_st[lc] if own else accel_li[i]
+        apy[i] = ay_front[lc] if own else 0.0
+        h = has[i]
+        xr[i] = -gap[i] if h else -1e3
+        yr[i] = yf[i] - d_rear[i] if h else 0.0
+        vp_in[i] = vp if h else vf[i]
+        ap_in[i] = ap if h else 0.0
+        vry[i] = vlat[i] - vpy if h else 0.0
+        ary[i] = ay_front[i] - apy[i] if h else 0.0
+        wp[i] = width_li[i] if h else 1.8
+        ap_m[i] = ap_in[i]
+    idx = np.empty((6, k))
+    _threat_k(
+        xr, yr, vf, vp_in, ax_st, ap_in, vry, ary, apy, width, wp, p[_C_DELAY_B],
+        p[_C_DELAY_S], p[_C_CAP], p[_C_POT], p[_C_MARGIN], idx,
+    )  # fmt: skip
+    # Automatic avoidance.
+    acting = np.empty(k, dtype=np.bool_)
+    was = np.empty(k, dtype=np.bool_)
+    index_v = np.empty(k)
+    xr_av = np.empty(k)
+    mu_v = np.full(k, mu)
+    for i in range(k):
+        acting[i] = role[i] == 1 and equipped[i] and p[_C_ACTING] != 0.0
+        was[i] = av_active[i] and acting[i]
+        index_v[i] = idx[0, i] if acting[i] else -np.inf
+        xr_av[i] = -gap[i] if has[i] else 1.0
+    started = np.empty(k, dtype=np.bool_)
+    running = np.empty(k, dtype=np.bool_)
+    ints = np.empty((2, k), dtype=np.int8)
+    cmd = np.empty((2, k))
+    _avoid_k(
+        index_v, idx[2], idx[3], xr_av, mu_v, was, has, free_r, free_l, av_side, started,
+        running, ints, cmd, p[_C_FACTOR], G_MPS2, _ROOM,
+    )  # fmt: skip
+    wb, stab, ratio = p[_C_WB], p[_C_STAB], p[_C_RATIO]
+    for i in range(k):
+        resp = role[i] == 1
+        auto = running[i] and acting[i]
+        right, left, pd, ttc_i = idx[2, i], idx[3, i], idx[1, i], idx[4, i]
+        # Haptic guidance (toward the feasible side with the smaller |LACA|).
+        guiding = resp and equipped[i] and p[_C_GUIDED] != 0.0 and has[i] and not auto
+        need = _min(abs(right), abs(left))
+        g_on = guiding and (need > p[_C_ALPHA_LIM]) and (pd > p[_C_BETA_LIM])
+        r_ok = free_r[i] and (abs(right) <= abs(left))
+        target = right if (r_ok or not free_l[i]) else left
+        g_on = g_on and (free_l[i] or free_r[i])
+        g_sw = _wheel_gain(_max(vx[i], 1.0), stab, wb) / ratio
+        tau0 = _clip(p[_C_TGAIN] * (target / g_sw), -p[_C_TMAX], p[_C_TMAX])
+        tau = gain[i] * tau0 if g_on else 0.0
+        # Human driver.
+        lead_a = ap_m[i] if has[i] else 0.0
+        ttc_d = ttc_i if has[i] else np.inf
+        visual = (lead_a < -p[_C_BLT]) or (ttc_d < p[_C_TTCP])
+        haptic = abs(tau) > p[_C_TORQP]
+        stim = t if (math.isinf(stim_prev[i]) and visual) else stim_prev[i]
+        felt = t if (math.isinf(felt_prev[i]) and haptic) else felt_prev[i]
+        respond_at = _min(stim + rt[i], felt + hrt[i])
+        responding = t >= respond_at
+        target_b = -_min(brake_level[i], mu * G_MPS2)
+        ramp = _max(_min(ax_prev[i], 0.0) - p[_C_JERK_DT], target_b)
+        ax_d = ramp if responding else 0.0
+        yo = yf[i] - d_start[i]
+        vyl = vlat[i]
+        lw = p[_C_LANE_W]
+        lane_keep = np.rint((yo + 1.0 * vyl) / lw) * lw
+        y_target = evasion_side[i] * lw if (responding and evades[i]) else lane_keep
+        ay_i = _clip(1.0 * (y_target - yo) - 1.8 * vyl, -lat_max[i], lat_max[i])
+        di = ay_i / g_sw
+        share = tau / (p[_C_KS] + k_arm[i])
+        delta_sw = di + share
+        tau_c = p[_C_KS] * di - k_arm[i] * share
+        delta_driver = delta_sw / ratio
+        # Scripted hazard vehicles brake; responders follow the avoidance law or the driver.
+        braking = (t >= brake_at[i]) and (t < brake_at[i] + duration[i])
+        ax_h = -_min(decel[i], lim) if braking else 0.0
+        v_s = _max(vx[i], KINEMATIC_BELOW_MPS)
+        ay_c = cmd[1, i]
+        d_auto = _clip(
+            (ay_c + 0.5 * (ay_c - ay_st[i])) / _wheel_gain(v_s, stab, wb),
+            -MAX_WHEEL_ANGLE_RAD, MAX_WHEEL_ANGLE_RAD,
+        )  # fmt: skip
+        if resp:
+            ax = cmd[0, i] if auto else ax_d
+            delta = d_auto if auto else delta_driver
+        else:
+            ax = ax_h
+            delta = 0.0
+        fo[0, i] = _max(ax, -lim)
+        fo[1, i] = delta
+        buf[0, i], buf[1, i], buf[2, i] = x[i], y[i], psi[i]
+        buf[3, i], buf[4, i], buf[5, i] = vx[i], vy[i], r[i]
+        par[3, i] = mu
+        par[4, i] = mu * G_MPS2
+        par[1, i] = _clip(delta, -MAX_WHEEL_ANGLE_RAD, MAX_WHEEL_ANGLE_RAD)
+        par[0, i] = _clip(fo[0, i], -par[4, i], par[4, i])
+        fo[2, i] = idx[0, i]
+        fo[3, i] = pd
+        fo[4, i] = right
+        fo[5, i] = left
+        fo[6, i] = ttc_i
+        fo[7, i] = tau
+        fo[8, i] = tau_c
+        fo[9, i] = vyl
+        fo[10, i] = stim
+        fo[11, i] = felt
+        fo[12, i] = ax_d
+        bo[0, i] = g_on
+        bo[1, i] = auto
+        bo[2, i] = acting[i]
+        bo[3, i] = running[i]
+        bo[4, i] = started[i]
+        bo[5, i] = was[i] and not running[i]
+        bo[6, i] = responding
+        side_out[i] = ints[0, i]
+
+
+def _measures_kernel(
+    fo: Any,
+    bo: Any,
+    side: Any,
+    has: Any,
+    gap: Any,
+    role: Any,
+    ax_st: Any,
+    ay_st: Any,
+    u: Any,
+    wl: Any,
+    w_c: Any,
+    w_das: Any,
+    t: float,
+    p: Any,
+    m_min_gap: Any,
+    m_min_ttc: Any,
+    m_odca: Any,
+    m_pdca: Any,
+    m_laca: Any,
+    m_util_max: Any,
+    m_util_sum: Any,
+    m_work_max: Any,
+    m_work_sum: Any,
+    m_n: Any,
+    m_decel: Any,
+    m_lat: Any,
+    m_auto: Any,
+    m_side: Any,
+    m_guid: Any,
+    m_conflict: Any,
+    m_response_t: Any,
+    guid_prev: Any,
+    vy_prev: Any,
+    av_active: Any,
+    av_side: Any,
+    coop_out: Any,
+) -> float:  # pragma: no cover - runs compiled
+    """The cooperation state, the measures and the avoidance state of `_control_py`, per
+    controlled vehicle (the table's columns updated in place); returns the step's largest
+    chosen |LACA| of a responder with an obstacle ahead (0 when none)."""
+    eps1, eps2 = p[_C_EPS1], p[_C_EPS2]
+    laca_max = 0.0
+    for i in range(fo.shape[1]):
+        # cooperation_state
+        leads = (w_c[i] > eps1) and (w_c[i] >= w_das[i])
+        if leads:
+            coop = _COOP_CONFLICT if w_das[i] < -eps2 else _COOP_AGREED
+        else:
+            coop = _COOP_SYSTEM if w_das[i] > eps1 else _COOP_NONE
+        coop_out[i] = coop
+        g_on, auto, acting, running, started = bo[0, i], bo[1, i], bo[2, i], bo[3, i], bo[4, i]
+        ahead = has[i] and gap[i] > 0.0
+        ttc_i, odca, pd = fo[6, i], fo[2, i], fo[3, i]
+        chosen = _min(abs(fo[4, i]), abs(fo[5, i]))
+        if ahead:
+            m_min_gap[i] = _min(m_min_gap[i], gap[i])
+            m_min_ttc[i] = _min(m_min_ttc[i], ttc_i)
+            m_odca[i] = _max(m_odca[i], odca)
+            m_pdca[i] = _max(m_pdca[i], pd)
+            m_laca[i] = _max(m_laca[i], chosen)
+        m_util_max[i] = _max(m_util_max[i], u[i])
+        m_util_sum[i] = m_util_sum[i] + u[i]
+        m_work_max[i] = _max(m_work_max[i], wl[i])
+        m_work_sum[i] = m_work_sum[i] + wl[i]
+        m_n[i] = m_n[i] + 1.0
+        m_decel[i] = _max(m_decel[i], -ax_st[i])
+        m_lat[i] = _max(m_lat[i], abs(ay_st[i]))
+        m_auto[i] = m_auto[i] + (1.0 if (started and acting) else 0.0)
+        if m_side[i] == _SIDE_NONE and auto and side[i] != _SIDE_NONE:
+            m_side[i] = side[i]
+        m_guid[i] = m_guid[i] + (1.0 if (g_on and not guid_prev[i]) else 0.0)
+        m_conflict[i] = m_conflict[i] + (1.0 if (g_on and coop == _COOP_CONFLICT) else 0.0)
+        if math.isnan(m_response_t[i]) and bo[6, i]:
+            m_response_t[i] = t
+        v = chosen if (ahead and role[i] == 1) else 0.0
+        laca_max = v if i == 0 else _max(laca_max, v)
+        guid_prev[i] = g_on
+        vy_prev[i] = fo[9, i]
+        av_active[i] = running and acting
+        av_side[i] = side[i] if acting else _SIDE_NONE
+    return laca_max
+
+
 def _max_py(a: float, b: float) -> float:  # pragma: no cover - runs compiled
     return a if (a > b or a != a) else b
 
@@ -683,12 +1128,15 @@ _segment_root: Callable[[float, float, float], float] = _segment_root_py
 _contact_one: Callable[[float, float, float, float, float], float] = _contact_one_py
 _advance: Callable[[float, float, float], tuple[float, float]] = _advance_py
 _dca_one: Callable[..., float] = _dca_one_py
+_threat_k: Callable[..., None] = _threat_kernel
+_avoid_k: Callable[..., None] = _avoidance_kernel
 
 
 @functools.cache
 def _kernels() -> dict[str, Any]:
     """Compile the kernels (numba imported here, on first use)."""
     global _max, _min, _clip, _stop_time, _segment_root, _contact_one, _advance, _dca_one
+    global _threat_k, _avoid_k, _wheel_gain
     import numba
 
     # No fastmath: IEEE operations in the written order (no contraction into FMA, no
@@ -700,8 +1148,9 @@ def _kernels() -> dict[str, Any]:
     _advance = inline(_advance_py)
     _contact_one = numba.njit(cache=True, error_model="numpy")(_contact_one_py)
     _dca_one = numba.njit(cache=True, error_model="numpy")(_dca_one_py)
+    _wheel_gain = inline(_wheel_gain_py)
     jit = numba.njit(cache=True, error_model="numpy", nogil=True)
-    return {
+    kernels = {
         "bicycle": jit(_bicycle_substeps),
         "contact": jit(_contact_kernel),
         "dca": jit(_dca_kernel),
@@ -709,11 +1158,32 @@ def _kernels() -> dict[str, Any]:
         "threat": jit(_threat_kernel),
         "path_sides": jit(_path_sides_kernel),
     }
+    # The control step calls the threat and avoidance kernels (compiled first).
+    _threat_k, _avoid_k = kernels["threat"], kernels["avoidance"]
+    kernels["commands"] = jit(_commands_kernel)
+    kernels["measures"] = jit(_measures_kernel)
+    return kernels
 
 
 def warm_threat() -> None:
     """Load the kernel `compute_threat` runs (compiled, or from numba's cache)."""
     _kernels()
+
+
+def _warm_control() -> None:
+    """The control step's kernels, on the column types a run passes them (f float64, b bool,
+    s int8 side, I int64)."""
+    by_kind = {
+        "f": np.ones(2), "b": np.zeros(2, dtype=np.bool_), "s": np.zeros(2, dtype=np.int8),
+        "I": np.zeros(2, dtype=np.int64),
+    }  # fmt: skip
+
+    def arrays(kinds: str) -> tuple[np.ndarray, ...]:
+        return tuple(by_kind[c].copy() for c in kinds)
+
+    par = np.ones(len(CONTROL_PARAMS))
+    commands = control_commands(arrays("ffffffffffIbbsfffffbsffffffffbffffIffbbf"), 0.0, par)
+    control_measures(commands, arrays("bfIffffff"), 0.0, par, arrays("fffffffffffffsfffbfbs"))
 
 
 def warm() -> None:
@@ -729,6 +1199,7 @@ def warm() -> None:
         active=[True, False], side=0, index_mps2=one, laca_right_mps2=-one, laca_left_mps2=one,
         xr_m=-one, mu=0.8,
     )  # fmt: skip
+    _warm_control()
     from service import row_encoder
 
     row_encoder.warm()  # the telemetry's row writer

@@ -70,8 +70,12 @@ from assist.vehicle import (
 from service.compiled import (  # assist's functions, compiled: the same values to the bit
     avoidance_step,
     bicycle_step,
+    bicycle_step_rows,
     compute_threat,
     contact_time,
+    control_commands,
+    control_measures,
+    control_params,
     dca,
     path_and_sides,
 )
@@ -250,6 +254,8 @@ class TrafficRun:
         self._eq_slot = np.zeros(1024, dtype=np.bool_)
         """Equipped flag by the adapter's vehicle slot (per-step lookups without a dict)."""
         self._last_ctl: dict[str, Any] | None = None
+        self._ctl_params: np.ndarray | None = None
+        """The scalars of the compiled control step (`service.compiled.control_params`)."""
         s = cfg.scenario
         self.dt = s.step_length_s
         self.pop: DriverPopulation = s.driver_population()
@@ -773,13 +779,21 @@ class TrafficRun:
         self._control(arr, index, self.sim.time_s)
 
     # ------------------------------------------------------------------ control
-    def _control(self, arr: VehicleArrays, index: dict[str, int], t: float) -> None:
-        cfg, c, veh, dt = self.cfg, self.ctl, self.cfg.vehicle, self.dt
-        k = len(c)
+    compiled_control = True
+    """Whether `_control` runs the compiled control step (`service.compiled.control_commands`
+    and `control_measures`) or `_control_py`, its numpy definition (the same values to the
+    bit; the tests run both)."""
+
+    def _control_geometry(
+        self, arr: VehicleArrays, index: dict[str, int]
+    ) -> tuple[np.ndarray, BicycleState, np.ndarray, PathAndSides, np.ndarray]:
+        """Rows of the controlled vehicles, their model state, front-end lateral positions
+        [m], the obstacles ahead and free sides, and the row of each obstacle in the table
+        (-1: not controlled)."""
+        c = self.ctl
         me = np.array([index[v] for v in c.vid])
         st = c.bicycle()
-        xf, yf = front_position(st, veh)
-        vlat = front_lateral_velocity(st, veh)
+        xf, yf = front_position(st, self.cfg.vehicle)
         # Obstacle ahead in each controlled vehicle's path, and vehicles beside it.
         hx, hy = arr.heading()
         geo = path_and_sides(
@@ -787,11 +801,139 @@ class TrafficRun:
             c["o_x"], c["o_y"], c["u_x"], c["u_y"], xf, yf, c["width"], c["length"],
             c["lane_w"], me,
         )  # fmt: skip
+        row_ctl = np.full(arr.n, -1, dtype=np.int64)
+        row_ctl[me] = np.arange(len(c))
+        return me, st, yf, geo, row_ctl[geo.leader]
+
+    def _pseudo_work(
+        self, tau_c: np.ndarray, tau: np.ndarray, vlat: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """This step's pseudo-powers into the windows; the windows' pseudo-works (w_c, w_das)."""
+        c = self.ctl
+        p_c = c["pw_c"].copy()
+        p_das = c["pw_das"].copy()
+        slot = self.ctl_head % self.window_steps
+        p_c[:, slot] = tau_c * vlat
+        p_das[:, slot] = tau * vlat
+        self.ctl_head += 1
+        c["pw_c"], c["pw_das"] = p_c, p_das
+        return p_c.sum(axis=1) * self.dt, p_das.sum(axis=1) * self.dt
+
+    def _control(self, arr: VehicleArrays, index: dict[str, int], t: float) -> None:
+        """One control step of the event vehicles, compiled (see `_control_py`, the numpy
+        definition: the same operations on the same values)."""
+        if not self.compiled_control:
+            self._control_py(arr, index, t)
+            return
+        cfg, c, veh, dt = self.cfg, self.ctl, self.cfg.vehicle, self.dt
+        me, st, yf, geo, lead_ctl = self._control_geometry(arr, index)
+        li, has_leader, gap = geo.leader, geo.has_leader, geo.gap_m
+        free_left, free_right = self._free_sides(arr, me, geo)
+        if self._ctl_params is None:
+            self._ctl_params = control_params(
+                mu=cfg.mu, acting=cfg.variant in ("auto", "guided") and cfg.auto_avoidance,
+                guided=cfg.variant == "guided", threat=cfg.threat, avoidance=cfg.avoidance,
+                guidance=cfg.guidance, vehicle=veh, population=self.pop, dt_s=dt,
+            )  # fmt: skip
+        par = self._ctl_params
+        cc = c.cols
+        commands = control_commands(
+            (
+                *st, cc["vy_prev"], cc["width"], cc["role"], cc["equipped"], cc["av_active"],
+                cc["av_side"], cc["gain"], cc["d_start"], cc["t_reaction_time_s"],
+                cc["t_haptic_reaction_s"], cc["t_brake_level_mps2"], cc["t_evades"],
+                cc["t_evasion_side"], cc["t_evasion_lat_accel_mps2"],
+                cc["t_arm_stiffness_nm_per_rad"], cc["d_stimulus_time_s"], cc["d_haptic_time_s"],
+                cc["d_ax_mps2"], cc["brake_at"], cc["duration"], cc["decel"], has_leader, gap,
+                geo.d_rear_m, geo.v_long_mps, geo.v_lat_mps, lead_ctl, arr.accel_at(li),
+                arr.width_m[li], free_left, free_right, yf,
+            ),
+            t,
+            par,
+        )  # fmt: skip
+        fo, bo, side = commands.floats, commands.flags, commands.side
+        resp = cc["role"] == ROLE_RESPONDER
+        new = bicycle_step_rows(commands, st.vx_mps, dt, veh)
+        new = self._script_hazard_lateral(new, t + dt, ~resp)
+        tau, vlat = fo[7], fo[9]
+        w_c, w_das = self._pseudo_work(fo[8], tau, vlat)
+        g_on = bo[0]
+        c["gain"] = np.where(g_on, conflict_gain(w_c, w_das, cfg.guidance), 1.0)
+        u = utilisation(st.ax_mps2, st.ay_mps2, cfg.mu)
+        wl = workload(st.ax_mps2, st.ay_mps2)
+        measured = ("m_min_gap", "m_min_ttc", "m_odca", "m_pdca", "m_laca", "m_util_max",
+                    "m_util_sum", "m_work_max", "m_work_sum", "m_n", "m_decel", "m_lat",
+                    "m_auto", "m_side", "m_guid", "m_conflict", "m_response_t", "guid_prev",
+                    "vy_prev", "av_active", "av_side")  # fmt: skip
+        coop, laca_max = control_measures(
+            commands,
+            (has_leader, gap, cc["role"], st.ax_mps2, st.ay_mps2, u, wl, w_c, w_das),
+            t,
+            par,
+            tuple(cc[name] for name in measured),
+        )
+        self.stats["laca_max_mps2"] = max(self.stats["laca_max_mps2"], laca_max)
+        auto, acting = bo[1], bo[2]
+        self._control_report(
+            arr, li, has_leader, gap, (fo[2], fo[2].copy(), fo[3], fo[4], fo[5], fo[6]), u, tau,
+            g_on, coop, auto, bo[4] & acting, bo[5] & acting, side,
+        )  # fmt: skip
+        c.set_driver_state(DriverState(fo[10], fo[11], fo[12]))
+        c.set_bicycle(new)
+        self._place(arr, me, new)
+
+    def _control_report(
+        self,
+        arr: VehicleArrays,
+        li: np.ndarray,
+        has_leader: np.ndarray,
+        gap: np.ndarray,
+        indices: tuple[np.ndarray, ...],
+        u: np.ndarray,
+        tau: np.ndarray,
+        g_on: np.ndarray,
+        coop: np.ndarray,
+        auto: np.ndarray,
+        started: np.ndarray,
+        ended: np.ndarray,
+        side: np.ndarray,
+    ) -> None:
+        """The step's control values for telemetry (`_last_ctl`) and the interventions that
+        started or ended (run events); nothing without telemetry."""
+        if self.tel is None:
+            return
+        c = self.ctl
+        k = len(c)
+        dca_v, odca, pdca, right, left, ttc_s = indices
+        lead_ids = [arr.ids[j] for j in li]
+        mode = np.where(auto, "automatic", np.where(g_on, "guidance", "manual"))
+        self._last_ctl = {
+            "vid": list(c.vid),
+            "dca": dca_v, "odca": odca, "pdca": pdca,
+            "laca_right": right, "laca_left": left,
+            "ttc_s": np.where(has_leader, ttc_s, np.nan),
+            "gap_m": np.where(has_leader, gap, np.nan),
+            "utilisation": u, "guidance_torque_nm": tau,
+            "cooperation_state": np.where(g_on, coop, 0),
+            "mode": mode.tolist(),
+            "leader": [lead_ids[i] if has_leader[i] else None for i in range(k)],
+        }  # fmt: skip
+        for i in np.flatnonzero(started):
+            name = Side(int(side[i])).name.lower()
+            self._event(
+                "intervention_start", {"vehicle": c.vid[i], "leader": lead_ids[i], "side": name}
+            )
+        for i in np.flatnonzero(ended):
+            self._event("intervention_end", {"vehicle": c.vid[i]})
+
+    def _control_py(self, arr: VehicleArrays, index: dict[str, int], t: float) -> None:
+        """One control step of the event vehicles in numpy: the definition of `_control`."""
+        cfg, c, veh, dt = self.cfg, self.ctl, self.cfg.vehicle, self.dt
+        k = len(c)
+        me, st, yf, geo, lead_ctl = self._control_geometry(arr, index)
+        vlat = front_lateral_velocity(st, veh)
         li, has_leader, gap = geo.leader, geo.has_leader, geo.gap_m
         # Leader quantities (controlled leaders report their model values).
-        ctl_pos = {v: i for i, v in enumerate(c.vid)}
-        lead_ids = [arr.ids[j] for j in li]
-        lead_ctl = np.array([ctl_pos.get(v, -1) for v in lead_ids])
         lc = np.maximum(lead_ctl, 0)
         vf_model = st.vx_mps * np.cos(st.psi_rad)
         vp = np.where(lead_ctl >= 0, vf_model[lc], geo.v_long_mps)
@@ -880,16 +1022,8 @@ class TrafficRun:
         new = bicycle_step(st, ax, delta, mu, dt, veh)
         new = self._script_hazard_lateral(new, t + dt, ~resp)
         # Pseudo-work and conflict gain.
-        p_c = c["pw_c"].copy()
-        p_das = c["pw_das"].copy()
-        slot = self.ctl_head % self.window_steps
-        p_c[:, slot] = tau_c * vlat
-        p_das[:, slot] = tau * vlat
-        self.ctl_head += 1
-        w_c = p_c.sum(axis=1) * dt
-        w_das = p_das.sum(axis=1) * dt
+        w_c, w_das = self._pseudo_work(tau_c, tau, vlat)
         coop = cooperation_state(w_c, w_das, cfg.guidance)
-        c["pw_c"], c["pw_das"] = p_c, p_das
         c["gain"] = np.where(g_on, conflict_gain(w_c, w_das, cfg.guidance), 1.0)
         # Measures (responders).
         u = utilisation(st.ax_mps2, st.ay_mps2, mu)
@@ -918,26 +1052,11 @@ class TrafficRun:
         self.stats["laca_max_mps2"] = max(
             self.stats["laca_max_mps2"], float(np.max(np.where(ahead & resp, chosen, 0.0)))
         )
-        if self.tel is not None:
-            mode = np.where(auto, "automatic", np.where(g_on, "guidance", "manual"))
-            self._last_ctl = {
-                "vid": list(c.vid),
-                "dca": idx.dca, "odca": idx.odca, "pdca": idx.pdca,
-                "laca_right": idx.laca_right, "laca_left": idx.laca_left,
-                "ttc_s": np.where(has_leader, ttc, np.nan),
-                "gap_m": np.where(has_leader, gap, np.nan),
-                "utilisation": u, "guidance_torque_nm": tau,
-                "cooperation_state": np.where(g_on, coop, 0),
-                "mode": mode.tolist(),
-                "leader": [lead_ids[i] if has_leader[i] else None for i in range(k)],
-            }  # fmt: skip
-            for i in np.flatnonzero(cmd.started & acting):
-                side = Side(int(cmd.side[i])).name.lower()
-                self._event(
-                    "intervention_start", {"vehicle": c.vid[i], "leader": lead_ids[i], "side": side}
-                )
-            for i in np.flatnonzero(cmd.ended & acting):
-                self._event("intervention_end", {"vehicle": c.vid[i]})
+        self._control_report(
+            arr, li, has_leader, gap,
+            (idx.dca, idx.odca, idx.pdca, idx.laca_right, idx.laca_left, ttc), u, tau, g_on,
+            coop, auto, cmd.started & acting, cmd.ended & acting, cmd.side,
+        )  # fmt: skip
         c["guid_prev"] = g_on
         c["vy_prev"] = vlat
         c["av_active"] = cmd.active & acting

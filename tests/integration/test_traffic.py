@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pandas as pd
 import pytest
 from scipy import stats
@@ -196,3 +197,78 @@ def test_traci_and_libsumo_give_the_same_run():
     a = run(RunConfig(**base))
     b = run(RunConfig(**base, traci=True))
     pd.testing.assert_frame_equal(a.events, b.events)
+
+
+class _Recorder:
+    """Telemetry that selects every vehicle of every step and keeps what it is given."""
+
+    def __init__(self) -> None:
+        self.steps: list[dict] = []
+        self.events: list[tuple[str, dict]] = []
+
+    def wants_step(self, step_index, any_intervening=False):
+        return True
+
+    def needs_threat(self, step_index):
+        return True
+
+    def select(self, step_index, equipped, odca, ttc, intervening):
+        return np.arange(len(equipped))
+
+    def step(self, t_s, step_index, v, *, n_vehicles=None, selected=False):
+        self.steps.append({k: np.array(x, copy=True) for k, x in v.items()})
+
+    def event(self, kind, payload):
+        payload = json.loads(json.dumps(payload, default=str))
+        payload.get("summary", {}).pop("wall_time_s", None)  # run_end: the one clock reading
+        self.events.append((kind, payload))
+
+
+@pytest.mark.parametrize(
+    ("variant", "mu", "penetration", "auto_avoidance"),
+    [("guided", 0.8, 1.0, True), ("auto", 0.35, 0.5, True), ("guided", 0.5, 1.0, False)],
+)
+def test_compiled_control_step_equals_its_numpy_definition(
+    variant, mu, penetration, auto_avoidance
+):
+    """The compiled control step gives the numpy definition's values to the last bit: the
+    event rows, collisions, summary, every published sample and every run event of 70 s of
+    dense hazards (interventions, guidance, conflicts and collisions included)."""
+    from service.traffic import TrafficRun
+
+    s = with_overrides(load_scenario("motorway-hazards"), duration_s=70.0,
+                       hazard_rate_per_veh_h=40.0)  # fmt: skip
+    cfg = RunConfig(scenario=s, penetration_rate=penetration, mu=mu, variant=variant, seed=3,
+                    auto_avoidance=auto_avoidance)  # fmt: skip
+    out = {}
+    for compiled in (True, False):
+        rec = _Recorder()
+        tr = TrafficRun(cfg, rec)
+        tr.compiled_control = compiled
+        calls = []
+        py = tr._control_py
+        tr._control_py = lambda *a, py=py, calls=calls: calls.append(1) or py(*a)
+        res = tr.run()
+        assert (len(calls) > 0) is not compiled  # the path under test ran
+        out[compiled] = (res, rec)
+    (a, ra), (b, rb) = out[True], out[False]
+    assert len(a.events) >= 5 and a.summary["hazards"] >= 3
+    pd.testing.assert_frame_equal(a.events, b.events, check_exact=True)
+    pd.testing.assert_frame_equal(a.collisions, b.collisions, check_exact=True)
+    drop = {"wall_time_s"}
+    assert {k: v for k, v in a.summary.items() if k not in drop} == {
+        k: v for k, v in b.summary.items() if k not in drop
+    }
+    assert ra.events == rb.events
+    assert len(ra.steps) == len(rb.steps) > 0
+    for x, y in zip(ra.steps, rb.steps, strict=True):
+        assert x.keys() == y.keys()
+        for key in x:
+            assert x[key].dtype == y[key].dtype, key
+            if x[key].dtype.kind == "f":
+                assert x[key].tobytes() == y[key].tobytes(), key
+            else:
+                np.testing.assert_array_equal(x[key], y[key], err_msg=key)
+    if variant == "guided":
+        kinds = {k for k, _ in ra.events}
+        assert "hazard_start" in kinds
