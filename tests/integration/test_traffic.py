@@ -226,14 +226,20 @@ class _Recorder:
 
 @pytest.mark.parametrize(
     ("variant", "mu", "penetration", "auto_avoidance"),
-    [("guided", 0.8, 1.0, True), ("auto", 0.35, 0.5, True), ("guided", 0.5, 1.0, False)],
+    [
+        ("guided", 0.8, 1.0, True),
+        ("auto", 0.35, 0.5, True),
+        ("guided", 0.5, 1.0, False),
+        ("off", 0.8, 1.0, True),
+    ],
 )
 def test_compiled_control_step_equals_its_numpy_definition(
     variant, mu, penetration, auto_avoidance
 ):
     """The compiled control step gives the numpy definition's values to the last bit: the
     event rows, collisions, summary, every published sample and every run event of 70 s of
-    dense hazards (interventions, guidance, conflicts and collisions included)."""
+    dense hazards (interventions, guidance, conflicts and collisions included; and without
+    the assist, where only the human model drives)."""
     from service.traffic import TrafficRun
 
     s = with_overrides(load_scenario("motorway-hazards"), duration_s=70.0,
