@@ -612,12 +612,16 @@ class RunTelemetry:
 
         ii = idx.tolist()
         strs = [self._str_tokens(_take(v[name], ii)) for name in enc.by_kind[KIND_STR]]
-        floats = np.empty((len(enc.by_kind[KIND_FLOAT]), idx.size))
-        for j, name in enumerate(enc.by_kind[KIND_FLOAT]):
-            floats[j] = column(name, np.float64)
-        bools = np.empty((len(enc.by_kind[KIND_BOOL]), idx.size), dtype=np.bool_)
-        for j, name in enumerate(enc.by_kind[KIND_BOOL]):
-            bools[j] = column(name, np.bool_)
+        if whole:  # one call each (a field at a time costs ~1 us a field on a few rows)
+            floats = np.array([v[name] for name in enc.by_kind[KIND_FLOAT]], dtype=np.float64)
+            bools = np.array([v[name] for name in enc.by_kind[KIND_BOOL]], dtype=np.bool_)
+        else:
+            floats = np.empty((len(enc.by_kind[KIND_FLOAT]), idx.size))
+            for j, name in enumerate(enc.by_kind[KIND_FLOAT]):
+                floats[j] = column(name, np.float64)
+            bools = np.empty((len(enc.by_kind[KIND_BOOL]), idx.size), dtype=np.bool_)
+            for j, name in enumerate(enc.by_kind[KIND_BOOL]):
+                bools[j] = column(name, np.bool_)
         rows, slow = enc.encode(strs, floats, bools, column("cooperation_state", np.float64))
         if slow.any():
             at = np.flatnonzero(slow)
