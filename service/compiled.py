@@ -710,12 +710,15 @@ CONTROL_PARAMS = (
     "eps1",
     "eps2",
     "dt",
+    "kinematic_below",
+    "max_wheel_angle",
 )
 """The scalars of `control_commands` and `control_measures`, in the order of their vector."""
 (
     _C_MU, _C_LIM, _C_ACTING, _C_GUIDED, _C_DELAY_B, _C_DELAY_S, _C_CAP, _C_POT, _C_MARGIN,
     _C_FACTOR, _C_ALPHA_LIM, _C_BETA_LIM, _C_TGAIN, _C_TMAX, _C_DCG, _C_WB, _C_STAB, _C_RATIO,
     _C_BLT, _C_TTCP, _C_TORQP, _C_JERK_DT, _C_LANE_W, _C_KS, _C_EPS1, _C_EPS2, _C_DT,
+    _C_KIN, _C_MAX_WHEEL,
 ) = range(len(CONTROL_PARAMS))  # fmt: skip
 
 COMMAND_FLOATS = (
@@ -757,7 +760,8 @@ def control_params(
         "torque_perceive": population.torque_perceive_nm,
         "jerk_dt": population.brake_jerk_mps3 * dt_s, "lane_width": population.lane_width_m,
         "k_s": population.steering_stiffness_nm_per_rad, "eps1": guidance.eps1_nm2,
-        "eps2": guidance.eps2_nm2, "dt": dt_s,
+        "eps2": guidance.eps2_nm2, "dt": dt_s, "kinematic_below": KINEMATIC_BELOW_MPS,
+        "max_wheel_angle": MAX_WHEEL_ANGLE_RAD,
     }  # fmt: skip
     return np.array([float(values[name]) for name in CONTROL_PARAMS], dtype=np.float64)
 
@@ -839,7 +843,7 @@ def _commands_kernel(
     ay_st: Any,
     vy_prev: Any,
     width: Any,
-    role: Any,
+    resp: Any,
     equipped: Any,
     av_active: Any,
     av_side: Any,
@@ -878,9 +882,12 @@ def _commands_kernel(
     par: Any,
 ) -> None:  # pragma: no cover - runs compiled
     """`TrafficRun._control_py` from the leader quantities to the commands, operation for
-    operation, per controlled vehicle; ``buf`` and ``par`` receive the bicycle model's state
-    rows and its per-vehicle command rows as `bicycle_step` lays them out (all but the
-    tangent, which numpy takes: see `bicycle_step`)."""
+    operation, per controlled vehicle (the literals of the numpy functions, such as the
+    driver's lane-keeping gains 1.0 and 1.8 or `steer_for_lateral_accel`'s feedback gain 0.5,
+    are repeated here: the test that runs both forms guards them; named constants come in
+    ``p``, since numba freezes globals into its cache); ``buf`` and ``par`` receive the
+    bicycle model's state rows and its per-vehicle command rows as `bicycle_step` lays them
+    out (all but the tangent, which numpy takes: see `bicycle_step`)."""
     k = x.size
     dcg, dt, mu, lim = p[_C_DCG], p[_C_DT], p[_C_MU], p[_C_LIM]
     vlat = np.empty(k)
@@ -930,7 +937,7 @@ def _commands_kernel(
     xr_av = np.empty(k)
     mu_v = np.full(k, mu)
     for i in range(k):
-        acting[i] = role[i] == 1 and equipped[i] and p[_C_ACTING] != 0.0
+        acting[i] = resp[i] and equipped[i] and p[_C_ACTING] != 0.0
         was[i] = av_active[i] and acting[i]
         index_v[i] = idx[0, i] if acting[i] else -np.inf
         xr_av[i] = -gap[i] if has[i] else 1.0
@@ -944,11 +951,11 @@ def _commands_kernel(
     )  # fmt: skip
     wb, stab, ratio = p[_C_WB], p[_C_STAB], p[_C_RATIO]
     for i in range(k):
-        resp = role[i] == 1
+        responder = resp[i]
         auto = running[i] and acting[i]
         right, left, pd, ttc_i = idx[2, i], idx[3, i], idx[1, i], idx[4, i]
         # Haptic guidance (toward the feasible side with the smaller |LACA|).
-        guiding = resp and equipped[i] and p[_C_GUIDED] != 0.0 and has[i] and not auto
+        guiding = responder and equipped[i] and p[_C_GUIDED] != 0.0 and has[i] and not auto
         need = _min(abs(right), abs(left))
         g_on = guiding and (need > p[_C_ALPHA_LIM]) and (pd > p[_C_BETA_LIM])
         r_ok = free_r[i] and (abs(right) <= abs(left))
@@ -983,13 +990,13 @@ def _commands_kernel(
         # Scripted hazard vehicles brake; responders follow the avoidance law or the driver.
         braking = (t >= brake_at[i]) and (t < brake_at[i] + duration[i])
         ax_h = -_min(decel[i], lim) if braking else 0.0
-        v_s = _max(vx[i], KINEMATIC_BELOW_MPS)
+        v_s = _max(vx[i], p[_C_KIN])
         ay_c = cmd[1, i]
         d_auto = _clip(
             (ay_c + 0.5 * (ay_c - ay_st[i])) / _wheel_gain(v_s, stab, wb),
-            -MAX_WHEEL_ANGLE_RAD, MAX_WHEEL_ANGLE_RAD,
+            -p[_C_MAX_WHEEL], p[_C_MAX_WHEEL],
         )  # fmt: skip
-        if resp:
+        if responder:
             ax = cmd[0, i] if auto else ax_d
             delta = d_auto if auto else delta_driver
         else:
@@ -1001,7 +1008,7 @@ def _commands_kernel(
         buf[3, i], buf[4, i], buf[5, i] = vx[i], vy[i], r[i]
         par[3, i] = mu
         par[4, i] = mu * G_MPS2
-        par[1, i] = _clip(delta, -MAX_WHEEL_ANGLE_RAD, MAX_WHEEL_ANGLE_RAD)
+        par[1, i] = _clip(delta, -p[_C_MAX_WHEEL], p[_C_MAX_WHEEL])
         par[0, i] = _clip(fo[0, i], -par[4, i], par[4, i])
         fo[2, i] = idx[0, i]
         fo[3, i] = pd
@@ -1030,7 +1037,7 @@ def _measures_kernel(
     side: Any,
     has: Any,
     gap: Any,
-    role: Any,
+    resp: Any,
     ax_st: Any,
     ay_st: Any,
     u: Any,
@@ -1099,7 +1106,7 @@ def _measures_kernel(
         m_conflict[i] = m_conflict[i] + (1.0 if (g_on and coop == _COOP_CONFLICT) else 0.0)
         if math.isnan(m_response_t[i]) and bo[6, i]:
             m_response_t[i] = t
-        v = chosen if (ahead and role[i] == 1) else 0.0
+        v = chosen if (ahead and resp[i]) else 0.0
         laca_max = v if i == 0 else _max(laca_max, v)
         guid_prev[i] = g_on
         vy_prev[i] = fo[9, i]
@@ -1182,8 +1189,8 @@ def _warm_control() -> None:
         return tuple(by_kind[c].copy() for c in kinds)
 
     par = np.ones(len(CONTROL_PARAMS))
-    commands = control_commands(arrays("ffffffffffIbbsfffffbsffffffffbffffIffbbf"), 0.0, par)
-    control_measures(commands, arrays("bfIffffff"), 0.0, par, arrays("fffffffffffffsfffbfbs"))
+    commands = control_commands(arrays("ffffffffffbbbsfffffbsffffffffbffffIffbbf"), 0.0, par)
+    control_measures(commands, arrays("bfbffffff"), 0.0, par, arrays("fffffffffffffsfffbfbs"))
 
 
 def warm() -> None:

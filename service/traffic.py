@@ -180,6 +180,8 @@ class _Table:
         return self.cols[key]
 
     def __setitem__(self, key: str, value: np.ndarray) -> None:
+        # Stored as it is: the compiled control step updates some columns in place
+        # (`control_measures`), so no two columns may share one array.
         self.cols[key] = np.asarray(value)
 
     def bicycle(self) -> BicycleState:
@@ -837,9 +839,10 @@ class TrafficRun:
             )  # fmt: skip
         par = self._ctl_params
         cc = c.cols
+        resp = cc["role"] == ROLE_RESPONDER
         commands = control_commands(
             (
-                *st, cc["vy_prev"], cc["width"], cc["role"], cc["equipped"], cc["av_active"],
+                *st, cc["vy_prev"], cc["width"], resp, cc["equipped"], cc["av_active"],
                 cc["av_side"], cc["gain"], cc["d_start"], cc["t_reaction_time_s"],
                 cc["t_haptic_reaction_s"], cc["t_brake_level_mps2"], cc["t_evades"],
                 cc["t_evasion_side"], cc["t_evasion_lat_accel_mps2"],
@@ -852,7 +855,6 @@ class TrafficRun:
             par,
         )  # fmt: skip
         fo, bo, side = commands.floats, commands.flags, commands.side
-        resp = cc["role"] == ROLE_RESPONDER
         new = bicycle_step_rows(commands, st.vx_mps, dt, veh)
         new = self._script_hazard_lateral(new, t + dt, ~resp)
         tau, vlat = fo[7], fo[9]
@@ -867,7 +869,7 @@ class TrafficRun:
                     "vy_prev", "av_active", "av_side")  # fmt: skip
         coop, laca_max = control_measures(
             commands,
-            (has_leader, gap, cc["role"], st.ax_mps2, st.ay_mps2, u, wl, w_c, w_das),
+            (has_leader, gap, resp, st.ax_mps2, st.ay_mps2, u, wl, w_c, w_das),
             t,
             par,
             tuple(cc[name] for name in measured),

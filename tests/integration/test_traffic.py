@@ -11,6 +11,8 @@ import pandas as pd
 import pytest
 from scipy import stats
 
+from assist.avoidance import AvoidanceParams
+from assist.threat import ThreatParams
 from service.scenario import load_scenario, parse_scenario, with_overrides
 from service.studies.simulator import study1
 from service.sumo_adapter import SumoError, SumoSim
@@ -225,16 +227,17 @@ class _Recorder:
 
 
 @pytest.mark.parametrize(
-    ("variant", "mu", "penetration", "auto_avoidance"),
+    ("variant", "mu", "penetration", "auto_avoidance", "report_params"),
     [
-        ("guided", 0.8, 1.0, True),
-        ("auto", 0.35, 0.5, True),
-        ("guided", 0.5, 1.0, False),
-        ("off", 0.8, 1.0, True),
+        ("guided", 0.8, 1.0, True, False),
+        ("auto", 0.35, 0.5, True, False),
+        ("guided", 0.5, 1.0, False, False),
+        ("off", 0.8, 1.0, True, False),
+        ("guided", 0.7, 0.7, True, True),
     ],
 )
 def test_compiled_control_step_equals_its_numpy_definition(
-    variant, mu, penetration, auto_avoidance
+    variant, mu, penetration, auto_avoidance, report_params
 ):
     """The compiled control step gives the numpy definition's values to the last bit: the
     event rows, collisions, summary, every published sample and every run event of 70 s of
@@ -244,8 +247,11 @@ def test_compiled_control_step_equals_its_numpy_definition(
 
     s = with_overrides(load_scenario("motorway-hazards"), duration_s=70.0,
                        hazard_rate_per_veh_h=40.0)  # fmt: skip
+    extra = {}
+    if report_params:  # the report's DCA activation and its LACA without lateral margin
+        extra = {"threat": ThreatParams(), "avoidance": AvoidanceParams.numerical_study()}
     cfg = RunConfig(scenario=s, penetration_rate=penetration, mu=mu, variant=variant, seed=3,
-                    auto_avoidance=auto_avoidance)  # fmt: skip
+                    auto_avoidance=auto_avoidance, **extra)  # fmt: skip
     out = {}
     for compiled in (True, False):
         rec = _Recorder()
@@ -260,6 +266,9 @@ def test_compiled_control_step_equals_its_numpy_definition(
     (a, ra), (b, rb) = out[True], out[False]
     assert len(a.events) >= 5 and a.summary["hazards"] >= 3
     pd.testing.assert_frame_equal(a.events, b.events, check_exact=True)
+    for name in a.events.columns:  # the frames' check takes -0.0 for 0.0: compare the bits
+        if a.events[name].dtype.kind == "f":
+            assert a.events[name].to_numpy().tobytes() == b.events[name].to_numpy().tobytes()
     pd.testing.assert_frame_equal(a.collisions, b.collisions, check_exact=True)
     drop = {"wall_time_s"}
     assert {k: v for k, v in a.summary.items() if k not in drop} == {
