@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench.common import ROOT, figure, load_average, machine
+from bench.common import ROOT, figure, load_average, machine, paired_ratios
 
 SECTIONS = ("sumo", "client", "runs", "campaign", "threat", "api")
 SCHEMA = "fleetsafe.bench/1"
@@ -99,9 +99,7 @@ def run_bench(quick: bool, repeat: int, only: list[str] | None = None) -> dict[s
             fig["plain_sumo_paired_s"] = figure(floors)
             for r in runs:
                 # The median of each run over the plain sumo timed right before it.
-                pairs = [w / f for w, f in zip(r["samples"], r["floor_s"], strict=True)]
-                r["ratio"] = figure(pairs)["median"]
-                r["ratio_samples"] = [round(x, 3) for x in pairs]
+                r.update(paired_ratios(r["samples"], r["floor_s"]))
                 # Both against their own floors (the SSM device's is timed next to it).
                 r["ssm_over_this"] = _ratio(fig["ssm_sumo_s"]["ratio"], r["ratio"])
                 r["ssm_over_this_wall"] = _ratio(fig["ssm_sumo_s"]["median"], r["median"])

@@ -30,8 +30,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from bench.common import ROOT, figure
-from bench.reference import MU, SEED, Reference, _timeout_s, plain_sumo_timer, reference
+from bench.common import ROOT, figure, paired_ratios
+from bench.reference import MU, SEED, Reference, plain_sumo_timer, reference, sumo_timeout_s
 
 MODES = ("step", "read")
 
@@ -72,7 +72,7 @@ def _client_process(mode: str, ref: Reference, routes: Path) -> dict[str, float]
     if ref.quick:
         cmd.append("--quick")
     proc = subprocess.run(
-        cmd, capture_output=True, text=True, cwd=ROOT, timeout=_timeout_s(ref), check=False
+        cmd, capture_output=True, text=True, cwd=ROOT, timeout=sumo_timeout_s(ref), check=False
     )
     if proc.returncode != 0:
         raise RuntimeError(f"the {mode} client failed: {(proc.stderr or proc.stdout)[-2000:]}")
@@ -97,12 +97,8 @@ def measure_client_floor(
             vehicle_steps = max(vehicle_steps, r["vehicle_steps"])
     out: dict[str, Any] = {}
     for mode in MODES:
-        pairs = [w / f for w, f in zip(samples[mode], floors[mode], strict=True)]
         out[mode] = figure(
-            samples[mode],
-            floor_s=floors[mode],
-            ratio=figure(pairs)["median"],
-            ratio_samples=[round(x, 3) for x in pairs],
+            samples[mode], floor_s=floors[mode], **paired_ratios(samples[mode], floors[mode])
         )
     out["read"]["vehicle_steps"] = int(vehicle_steps)
     out["read_over_step_s"] = out["read"]["median"] - out["step"]["median"]

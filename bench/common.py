@@ -15,7 +15,10 @@ from service.topology import free_port
 from service.versions import dist_version
 
 ROOT = Path(__file__).resolve().parents[1]
-__all__ = ["ROOT", "figure", "free_port", "load_average", "machine", "median", "timed_run"]
+__all__ = [
+    "ROOT", "figure", "free_port", "load_average", "machine", "median", "paired_ratios",
+    "timed_run",
+]  # fmt: skip
 
 
 def median(values: Sequence[float]) -> float:
@@ -25,6 +28,13 @@ def median(values: Sequence[float]) -> float:
 def figure(samples: Sequence[float], **extra: Any) -> dict[str, Any]:
     """A timed figure: the median of the samples, the samples themselves, and extras."""
     return {"median": median(samples), "samples": [round(float(s), 4) for s in samples], **extra}
+
+
+def paired_ratios(samples: Sequence[float], floors: Sequence[float]) -> dict[str, Any]:
+    """Each sample over the floor timed right before it: their median (``ratio``) and each
+    quotient (``ratio_samples``)."""
+    pairs = [w / f for w, f in zip(samples, floors, strict=True)]
+    return {"ratio": median(pairs), "ratio_samples": [round(x, 3) for x in pairs]}
 
 
 def timed_run(cmd: list[str], *, env: dict[str, str] | None = None, timeout_s: float) -> float:

@@ -80,11 +80,11 @@ def plain_sumo_timer(ref: Reference, tmp: Path) -> Callable[[], float]:
     if not routes.exists():
         write_route_file(ref.scenario, routes, mu=MU)
     cmd = sumo_command(ref, routes)
-    timeout = _timeout_s(ref)
+    timeout = sumo_timeout_s(ref)
     return lambda: timed_run(cmd, timeout_s=timeout)
 
 
-def _timeout_s(ref: Reference) -> float:
+def sumo_timeout_s(ref: Reference) -> float:
     """How long one sumo run of the reference may take before the benchmark gives up [s]."""
     return 60.0 + 20.0 * ref.duration_s
 
@@ -93,7 +93,7 @@ def measure_sumo(ref: Reference, tmp: Path, repeat: int) -> dict[str, dict[str, 
     """Plain sumo and sumo with the SSM device on every vehicle, ``repeat`` times each
     (interleaved, so that a burst of load on the machine hits both alike)."""
     routes = write_route_file(ref.scenario, tmp / "routes.rou.xml", mu=MU)
-    timeout = _timeout_s(ref)
+    timeout = sumo_timeout_s(ref)
     plain_once = plain_sumo_timer(ref, tmp)
     plain: list[float] = []
     ssm: list[float] = []

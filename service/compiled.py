@@ -743,15 +743,15 @@ def control_params(
     dt_s: float,
 ) -> FloatArray:
     """The scalar vector of a run's control step (`CONTROL_PARAMS`), each value computed as
-    the numpy definition computes it (``alpha * limit`` is the product of the same floats)."""
+    the numpy definition computes it (``alpha * limit`` is the product of the same floats:
+    mu g is one double whether numpy or Python multiplies)."""
     lim = mu * G_MPS2
-    limit = np.float64(mu) * G_MPS2
     values = {
         "mu": mu, "lim": lim, "acting": float(acting), "guided": float(guided),
         "delay_brake": threat.delay_brake_s, "delay_steer": threat.delay_steer_s,
         "cap": threat.cap_mps2, "potential": threat.potential_decel_mps2,
         "margin": threat.lateral_margin_m, "factor": avoidance.activation_factor,
-        "alpha_lim": guidance.alpha * limit, "beta_lim": guidance.beta * limit,
+        "alpha_lim": guidance.alpha * lim, "beta_lim": guidance.beta * lim,
         "torque_gain": guidance.torque_gain_nm_per_rad, "torque_max": guidance.torque_max_nm,
         "cg_to_front": vehicle.cg_to_front_m, "wheelbase": vehicle.wheelbase_m,
         "stability": vehicle.stability_factor_s2pm2, "steering_ratio": vehicle.steering_ratio,
@@ -973,7 +973,7 @@ def _commands_kernel(
         felt = t if (math.isinf(felt_prev[i]) and haptic) else felt_prev[i]
         respond_at = _min(stim + rt[i], felt + hrt[i])
         responding = t >= respond_at
-        target_b = -_min(brake_level[i], mu * G_MPS2)
+        target_b = -_min(brake_level[i], lim)
         ramp = _max(_min(ax_prev[i], 0.0) - p[_C_JERK_DT], target_b)
         ax_d = ramp if responding else 0.0
         yo = yf[i] - d_start[i]
@@ -1007,7 +1007,7 @@ def _commands_kernel(
         buf[0, i], buf[1, i], buf[2, i] = x[i], y[i], psi[i]
         buf[3, i], buf[4, i], buf[5, i] = vx[i], vy[i], r[i]
         par[3, i] = mu
-        par[4, i] = mu * G_MPS2
+        par[4, i] = lim
         par[1, i] = _clip(delta, -p[_C_MAX_WHEEL], p[_C_MAX_WHEEL])
         par[0, i] = _clip(fo[0, i], -par[4, i], par[4, i])
         fo[2, i] = idx[0, i]

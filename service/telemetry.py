@@ -604,25 +604,15 @@ class RunTelemetry:
         """One JSON object per selected vehicle, written by `service.row_encoder` (compiled;
         the same bytes as `_rows_py`, which writes the rows it flags)."""
         enc = _row_encoder()
-        whole = idx.size == len(v["vehicle"])  # idx is sorted and unique: every row, in order
-
-        def column(name: str, dtype: Any) -> np.ndarray:
-            a = np.asarray(v[name], dtype=dtype)
-            return a if whole else a[idx]
-
         ii = idx.tolist()
         strs = [self._str_tokens(_take(v[name], ii)) for name in enc.by_kind[KIND_STR]]
-        if whole:  # one call each (a field at a time costs ~1 us a field on a few rows)
-            floats = np.array([v[name] for name in enc.by_kind[KIND_FLOAT]], dtype=np.float64)
-            bools = np.array([v[name] for name in enc.by_kind[KIND_BOOL]], dtype=np.bool_)
-        else:
-            floats = np.empty((len(enc.by_kind[KIND_FLOAT]), idx.size))
-            for j, name in enumerate(enc.by_kind[KIND_FLOAT]):
-                floats[j] = column(name, np.float64)
-            bools = np.empty((len(enc.by_kind[KIND_BOOL]), idx.size), dtype=np.bool_)
-            for j, name in enumerate(enc.by_kind[KIND_BOOL]):
-                bools[j] = column(name, np.bool_)
-        rows, slow = enc.encode(strs, floats, bools, column("cooperation_state", np.float64))
+        # Every field of a kind in one call (a field at a time costs ~1 us a field).
+        floats = np.array([v[name] for name in enc.by_kind[KIND_FLOAT]], dtype=np.float64)
+        bools = np.array([v[name] for name in enc.by_kind[KIND_BOOL]], dtype=np.bool_)
+        coop = np.asarray(v["cooperation_state"], dtype=np.float64)
+        if idx.size != len(v["vehicle"]):  # idx is sorted and unique: else every row, in order
+            floats, bools, coop = floats[:, idx], bools[:, idx], coop[idx]
+        rows, slow = enc.encode(strs, floats, bools, coop)
         if slow.any():
             at = np.flatnonzero(slow)
             for i, row in zip(at.tolist(), self._rows_py(v, idx[at]), strict=True):

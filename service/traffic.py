@@ -256,8 +256,6 @@ class TrafficRun:
         self._eq_slot = np.zeros(1024, dtype=np.bool_)
         """Equipped flag by the adapter's vehicle slot (per-step lookups without a dict)."""
         self._last_ctl: dict[str, Any] | None = None
-        self._ctl_params: np.ndarray | None = None
-        """The scalars of the compiled control step (`service.compiled.control_params`)."""
         s = cfg.scenario
         self.dt = s.step_length_s
         self.pop: DriverPopulation = s.driver_population()
@@ -274,6 +272,12 @@ class TrafficRun:
         self.collisions: list[dict[str, Any]] = []
         self.ctl_head = 0
         self.window_steps = max(1, round(cfg.guidance.window_s / self.dt))
+        self._ctl_params = control_params(
+            mu=cfg.mu, acting=cfg.variant in ("auto", "guided") and cfg.auto_avoidance,
+            guided=cfg.variant == "guided", threat=cfg.threat, avoidance=cfg.avoidance,
+            guidance=cfg.guidance, vehicle=cfg.vehicle, population=self.pop, dt_s=self.dt,
+        )  # fmt: skip
+        """The scalars of the compiled control step (`service.compiled.control_params`)."""
         self.stats = {
             "vehicle_km": 0.0,
             "odca_max_mps2": 0.0,
@@ -831,12 +835,6 @@ class TrafficRun:
         me, st, yf, geo, lead_ctl = self._control_geometry(arr, index)
         li, has_leader, gap = geo.leader, geo.has_leader, geo.gap_m
         free_left, free_right = self._free_sides(arr, me, geo)
-        if self._ctl_params is None:
-            self._ctl_params = control_params(
-                mu=cfg.mu, acting=cfg.variant in ("auto", "guided") and cfg.auto_avoidance,
-                guided=cfg.variant == "guided", threat=cfg.threat, avoidance=cfg.avoidance,
-                guidance=cfg.guidance, vehicle=veh, population=self.pop, dt_s=dt,
-            )  # fmt: skip
         par = self._ctl_params
         cc = c.cols
         resp = cc["role"] == ROLE_RESPONDER
@@ -854,12 +852,13 @@ class TrafficRun:
             t,
             par,
         )  # fmt: skip
-        fo, bo, side = commands.floats, commands.flags, commands.side
+        _, _, dca_v, pdca_v, right, left, ttc_v, tau, tau_c, vlat, stim, felt, ax_d = (
+            commands.floats  # rows COMMAND_FLOATS
+        )
+        g_on, auto, acting, _, started, ended, _ = commands.flags  # rows COMMAND_FLAGS
         new = bicycle_step_rows(commands, st.vx_mps, dt, veh)
         new = self._script_hazard_lateral(new, t + dt, ~resp)
-        tau, vlat = fo[7], fo[9]
-        w_c, w_das = self._pseudo_work(fo[8], tau, vlat)
-        g_on = bo[0]
+        w_c, w_das = self._pseudo_work(tau_c, tau, vlat)
         c["gain"] = np.where(g_on, conflict_gain(w_c, w_das, cfg.guidance), 1.0)
         u = utilisation(st.ax_mps2, st.ay_mps2, cfg.mu)
         wl = workload(st.ax_mps2, st.ay_mps2)
@@ -875,12 +874,11 @@ class TrafficRun:
             tuple(cc[name] for name in measured),
         )
         self.stats["laca_max_mps2"] = max(self.stats["laca_max_mps2"], laca_max)
-        auto, acting = bo[1], bo[2]
         self._control_report(
-            arr, li, has_leader, gap, (fo[2], fo[2].copy(), fo[3], fo[4], fo[5], fo[6]), u, tau,
-            g_on, coop, auto, bo[4] & acting, bo[5] & acting, side,
+            arr, li, has_leader, gap, (dca_v, dca_v.copy(), pdca_v, right, left, ttc_v), u, tau,
+            g_on, coop, auto, started & acting, ended & acting, commands.side,
         )  # fmt: skip
-        c.set_driver_state(DriverState(fo[10], fo[11], fo[12]))
+        c.set_driver_state(DriverState(stim, felt, ax_d))
         c.set_bicycle(new)
         self._place(arr, me, new)
 
