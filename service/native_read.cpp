@@ -9,6 +9,7 @@
 #include <libsumo/Lane.h>
 #include <libsumo/Vehicle.h>
 
+#include <algorithm>
 #include <string>
 #include <unordered_map>
 #include <vector>
@@ -35,7 +36,7 @@ void split(const char* joined, long n_bytes, std::vector<std::string>& out) {
 extern "C" {
 
 // Interface version (the Python side checks it after loading a cached build).
-int fsr_version() { return 2; }
+int fsr_version() { return 3; }
 
 // The step's vehicle ids, NUL-separated; returns how many were read.
 long fsr_set_ids(const char* joined, long n_bytes) {
@@ -46,58 +47,87 @@ long fsr_set_ids(const char* joined, long n_bytes) {
     return static_cast<long>(g_ids.size());
 }
 
-// The lanes whose vehicle lists `fsr_lane_codes` reads (code k = the k-th lane).
+// The lanes whose vehicle lists `fsr_lanes` reads (code k = the k-th lane).
 long fsr_set_lanes(const char* joined, long n_bytes) {
     split(joined, n_bytes, g_lanes);
     return static_cast<long>(g_lanes.size());
 }
 
-// Speed [m/s] and lane position [m] of every vehicle.
-int fsr_speed_pos(double* speed, double* pos) {
+// Lane codes, from the lanes' vehicle lists, of the `fsr_set_ids` rows whose lane positions [m]
+// are `pos`: each row's lane code (code k = the k-th lane of `fsr_set_lanes`; `fill` = on none
+// of them), and, where the lists give them, the rows sorted by (lane code, lane position) with
+// each row's same-lane leader (the next row of its lane in that order, -1: none). SUMO keeps a
+// lane's vehicles from its back to its front; the order is claimed (return 1) only when each row
+// is listed once and the positions strictly increase along each list. Rows on no lane at all
+// (SUMO took them off the network, lane "") keep `fill`, the code of "on no lane", which is
+// above every listed lane's: they come last, by position (ties by row, as a stable sort puts
+// them), one another's leaders as a sort would make them. Returns 0 when the order is not
+// claimed (`order` and `leader` mean nothing; rows still at `fill` may be on a lane the caller
+// has not listed), -2 when a lane lists a vehicle that is not among the ids, -1 when SUMO raised.
+int fsr_lanes(long long fill, const double* pos, long long* code, long long* order,
+              long long* leader) {
+    const long n = static_cast<long>(g_ids.size());
     try {
-        const long n = static_cast<long>(g_ids.size());
-        for (long i = 0; i < n; ++i) {
-            speed[i] = libsumo::Vehicle::getSpeed(g_ids[i]);
-            pos[i] = libsumo::Vehicle::getLanePosition(g_ids[i]);
-        }
-    } catch (...) {
-        return -1;
-    }
-    return 0;
-}
-
-// Speed [m/s], lane position [m] and acceleration [m/s^2] (SUMO's raw value) of every vehicle.
-int fsr_speed_pos_accel(double* speed, double* pos, double* accel) {
-    try {
-        const long n = static_cast<long>(g_ids.size());
-        for (long i = 0; i < n; ++i) {
-            speed[i] = libsumo::Vehicle::getSpeed(g_ids[i]);
-            pos[i] = libsumo::Vehicle::getLanePosition(g_ids[i]);
-            accel[i] = libsumo::Vehicle::getAcceleration(g_ids[i]);
-        }
-    } catch (...) {
-        return -1;
-    }
-    return 0;
-}
-
-// Lane code of every vehicle from the lanes' vehicle lists; rows on none of them keep `code`'s
-// value. Returns -2 when a lane lists a vehicle that is not among the ids.
-int fsr_lane_codes(long long* code) {
-    try {
+        for (long i = 0; i < n; ++i) code[i] = fill;
+        bool sorted = true;
+        long m = 0;
         const long n_lanes = static_cast<long>(g_lanes.size());
         for (long k = 0; k < n_lanes; ++k) {
             const std::vector<std::string> on = libsumo::Lane::getLastStepVehicleIDs(g_lanes[k]);
+            long prev = -1;
             for (const std::string& vid : on) {
                 auto it = g_row.find(vid);
                 if (it == g_row.end()) return -2;
-                code[it->second] = k;
+                const long row = it->second;
+                if (sorted) {
+                    // Listed before (its code is no longer the fill), out of order, or NaN.
+                    if (code[row] != fill || !(prev < 0 || pos[row] > pos[prev]) || m >= n) {
+                        sorted = false;
+                    } else {
+                        order[m++] = row;
+                        leader[row] = -1;
+                        if (prev >= 0) leader[prev] = row;
+                    }
+                }
+                prev = row;
+                code[row] = k;
             }
+        }
+        if (!sorted) return 0;
+        std::vector<long> off;  // rows on none of the listed lanes, in row order
+        for (long i = 0; i < n; ++i) {
+            if (code[i] != fill) continue;
+            if (!libsumo::Vehicle::getLaneID(g_ids[i]).empty() || pos[i] != pos[i]) return 0;
+            off.push_back(i);
+        }
+        std::stable_sort(off.begin(), off.end(), [pos](long a, long b) { return pos[a] < pos[b]; });
+        for (std::size_t j = 0; j < off.size(); ++j) {
+            order[m++] = off[j];
+            leader[off[j]] = j + 1 < off.size() ? off[j + 1] : -1;
+        }
+        return m == n ? 1 : 0;
+    } catch (...) {
+        return -1;
+    }
+}
+
+// One step's state of every vehicle: speed [m/s], lane position [m] and, when `accel` is not
+// null, acceleration [m/s^2] (SUMO's raw value); with `code`, `order` and `leader` then the
+// lanes as `fsr_lanes` gives them (and its return value). Returns 0, or -1 when SUMO raised.
+int fsr_read(long long fill, double* speed, double* pos, double* accel, long long* code,
+             long long* order, long long* leader) {
+    const long n = static_cast<long>(g_ids.size());
+    try {
+        for (long i = 0; i < n; ++i) {
+            speed[i] = libsumo::Vehicle::getSpeed(g_ids[i]);
+            pos[i] = libsumo::Vehicle::getLanePosition(g_ids[i]);
+            if (accel != nullptr) accel[i] = libsumo::Vehicle::getAcceleration(g_ids[i]);
         }
     } catch (...) {
         return -1;
     }
-    return 0;
+    if (code == nullptr || order == nullptr || leader == nullptr) return 0;
+    return fsr_lanes(fill, pos, code, order, leader);
 }
 
 // Acceleration [m/s^2] of the vehicles in `rows` (SUMO's raw value).

@@ -25,14 +25,14 @@ import shutil
 import subprocess
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 log = logging.getLogger(__name__)
 
 SOURCE = Path(__file__).with_name("native_read.cpp")
-VERSION = 2
+VERSION = 3
 """Interface version of `native_read.cpp` (`fsr_version`)."""
 _FLAGS = ["-O2", "-std=c++17", "-shared", "-fPIC"]
 _COMPILE_TIMEOUT_S = 300.0
@@ -143,9 +143,8 @@ def _open(path: Path) -> Any:
     for name, args in {
         "fsr_set_ids": [ctypes.c_char_p, _L],
         "fsr_set_lanes": [ctypes.c_char_p, _L],
-        "fsr_speed_pos": [_P, _P],
-        "fsr_speed_pos_accel": [_P, _P, _P],
-        "fsr_lane_codes": [_P],
+        "fsr_read": [ctypes.c_longlong, _P, _P, _P, _P, _P, _P],
+        "fsr_lanes": [ctypes.c_longlong, _P, _P, _P, _P],
         "fsr_accel": [_P, _L, _P],
         "fsr_geometry": [_P, _L, _P, _P],
     }.items():
@@ -179,6 +178,18 @@ def _joined(names: list[str]) -> bytes:
     return ("\0".join(names) + "\0").encode() if names else b""
 
 
+class StepRead(NamedTuple):
+    """What `NativeReader.read` read (see there)."""
+
+    speed: np.ndarray
+    pos: np.ndarray
+    accel: np.ndarray | None
+    code: np.ndarray | None
+    """Lane codes; rows on no listed lane hold the fill (final only where ``sorted`` is set)."""
+    sorted: tuple[np.ndarray, np.ndarray] | None
+    """(order, leader), where SUMO's lane lists gave them."""
+
+
 class NativeReader:
     """The step's vehicles read in C++: `set_ids` whenever the set changes, then reads by row.
 
@@ -200,24 +211,48 @@ class NativeReader:
         data = _joined(lanes)
         self._lib.fsr_set_lanes(data, len(data))
 
-    def speed_pos(self) -> tuple[np.ndarray, np.ndarray] | None:
-        speed, pos = np.empty(self.n), np.empty(self.n)
-        if self._lib.fsr_speed_pos(speed.ctypes.data, pos.ctypes.data) != 0:
+    def read(self, *, accel: bool, lanes: int | None) -> StepRead | None:
+        """Speed [m/s], lane position [m] and, with ``accel``, acceleration (SUMO's raw value)
+        of every row; with ``lanes`` (the code of "on no lane") also the lane codes and, where
+        SUMO's lane lists give them, the (lane, position) order and same-lane leaders (see
+        `fsr_read`). None when SUMO raised."""
+        n = self.n
+        speed, pos = np.empty(n), np.empty(n)
+        acc = np.empty(n) if accel else None
+        code = order = leader = None
+        if lanes is not None:
+            code, order, leader = (np.empty(n, dtype=np.int64) for _ in range(3))
+        got = self._lib.fsr_read(
+            0 if lanes is None else lanes,
+            speed.ctypes.data,
+            pos.ctypes.data,
+            None if acc is None else acc.ctypes.data,
+            None if code is None else code.ctypes.data,
+            None if order is None else order.ctypes.data,
+            None if leader is None else leader.ctypes.data,
+        )
+        if got < 0:
             return None
-        return speed, pos
+        sorted_ = (order, leader) if got == 1 and order is not None and leader is not None else None
+        return StepRead(speed, pos, acc, code, sorted_)
 
-    def speed_pos_accel(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """Speed, lane position and acceleration (SUMO's raw value) of every vehicle."""
-        speed, pos, accel = np.empty(self.n), np.empty(self.n), np.empty(self.n)
-        if self._lib.fsr_speed_pos_accel(speed.ctypes.data, pos.ctypes.data, accel.ctypes.data):
+    def lanes(
+        self, fill: int, pos: np.ndarray
+    ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray] | None] | None:
+        """The lanes part of `read` for given lane positions ``pos`` [m] (one per row): the
+        codes and, where the lists give them, (order, leader). None when SUMO raised or
+        ``pos`` is not one per row."""
+        n = self.n
+        pos = np.ascontiguousarray(pos, dtype=np.float64)
+        if pos.shape != (n,):
             return None
-        return speed, pos, accel
-
-    def lane_codes(self, fill: int) -> np.ndarray | None:
-        code = np.full(self.n, fill, dtype=np.int64)
-        if self._lib.fsr_lane_codes(code.ctypes.data) != 0:
+        code, order, leader = (np.empty(n, dtype=np.int64) for _ in range(3))
+        got = self._lib.fsr_lanes(
+            fill, pos.ctypes.data, code.ctypes.data, order.ctypes.data, leader.ctypes.data
+        )
+        if got < 0:
             return None
-        return code
+        return code, ((order, leader) if got == 1 else None)
 
     def accel(self, rows: np.ndarray) -> np.ndarray | None:
         rows = np.ascontiguousarray(rows, dtype=np.int64)

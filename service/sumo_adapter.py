@@ -112,6 +112,7 @@ class VehicleArrays:
         speed_mps: np.ndarray,
         lane_pos_m: np.ndarray,
         lane_code: np.ndarray,
+        lane_order: tuple[np.ndarray, np.ndarray] | None = None,
         lane_names: np.ndarray,
         lane_internal: np.ndarray,
         length_m: np.ndarray,
@@ -130,6 +131,11 @@ class VehicleArrays:
         """Position of the front bumper along the lane [m]."""
         self.lane_code = lane_code
         """Lane of each vehicle as an index into ``lane_names`` (same code, same lane)."""
+        self.lane_order = lane_order
+        """The rows sorted by (``lane_code``, ``lane_pos_m``) and each row's same-lane leader
+        (the next row of its lane in that order, -1: none), where SUMO's lane lists gave that
+        order (checked: each row once, positions strictly increasing along each lane); None:
+        not known (sort them)."""
         self._lane_names = lane_names
         self._lane_internal = lane_internal
         self.length_m = length_m
@@ -141,7 +147,6 @@ class VehicleArrays:
         self._accel_all = accel_mps2 is not None
         self._xy = xy_m
         self._angle = angle_deg
-        self._lane_id: list[str] | None = None
         self._heading: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
@@ -149,12 +154,10 @@ class VehicleArrays:
         return len(self.ids)
 
     # ------------------------------------------------------------------ lanes
-    @property
-    def lane_id(self) -> list[str]:
-        """SUMO lane id of every vehicle (``""`` when it is on no lane)."""
-        if self._lane_id is None:
-            self._lane_id = self._lane_names[self.lane_code].tolist()
-        return self._lane_id
+    def lane_ids_at(self, rows: np.ndarray) -> list[str]:
+        """SUMO lane id of the vehicles in ``rows`` (``""`` when one is on no lane)."""
+        out: list[str] = self._lane_names[self.lane_code[rows]].tolist()
+        return out
 
     def lane_of(self, i: int) -> str:
         """SUMO lane id of the vehicle in row ``i``."""
@@ -385,6 +388,10 @@ class SumoSim:
         """C++ bulk reads (`service.native_read`); None: the Python getters."""
         self._ids_version = 0
         """Counts changes of `_alive` (the native reader is given the ids again after one)."""
+        self._step_ids: list[str] = []
+        self._step_slots = np.zeros(0, dtype=np.int64)
+        self._step_ids_version = -1
+        """`_alive` and its slots as of `_step_ids_version` (what `read` hands out)."""
         self.step_length_s = step_length_s
         self.read_accel = False
         """Read every vehicle's acceleration with the step (in C++, where available) instead of
@@ -502,29 +509,38 @@ class SumoSim:
             arr = self._read_subscribed()
         else:
             g = self._get
-            ids = list(self._alive)
-            slots = np.array(self._alive_slots, dtype=np.int64)
+            if self._step_ids_version != self._ids_version:
+                # A new id list only when vehicles came or went (arrays of a step are read-only
+                # to their users, so unchanged steps share them).
+                self._step_ids = list(self._alive)
+                self._step_slots = np.array(self._alive_slots, dtype=np.int64)
+                self._step_ids_version = self._ids_version
+            ids, slots = self._step_ids, self._step_slots
             nat = self._native
+            n = len(ids)
+            lists = 2 * self._listed < n  # lane codes from the lanes' vehicle lists
             got = None
-            accel = None
             if nat is not None:
                 if nat.version != self._ids_version:
                     nat.set_ids(ids, self._ids_version)
-                if self.read_accel:
-                    three = nat.speed_pos_accel()
-                    if three is not None:
-                        got, accel = three[:2], sumo_accel(three[2])
-                else:
-                    got = nat.speed_pos()
+                got = nat.read(accel=self.read_accel, lanes=self._empty if lists else None)
+            accel = order = None
             if got is None:
-                got = g.floats(g.speed, ids), g.floats(g.lane_position, ids)
-            speed, pos = got
+                speed, pos = g.floats(g.speed, ids), g.floats(g.lane_position, ids)
+                code = self._lane_codes(ids, None)
+            else:
+                speed, pos = got.speed, got.pos
+                if got.accel is not None:
+                    accel = sumo_accel(got.accel)
+                order = got.sorted
+                code = got.code if order is not None else self._lane_codes(ids, got.code)
             arr = VehicleArrays(
                 ids=ids,
                 slot=slots,
                 speed_mps=np.maximum(speed, 0.0),
                 lane_pos_m=pos,
-                lane_code=self._lane_codes(ids),
+                lane_code=code,
+                lane_order=order,
                 lane_names=self._lane_names_arr,
                 lane_internal=self._lane_internal,
                 length_m=self._length_m[slots],
@@ -535,20 +551,15 @@ class SumoSim:
         self._last = arr
         return arr
 
-    def _lane_codes(self, ids: list[str]) -> np.ndarray:
+    def _lane_codes(self, ids: list[str], listed: np.ndarray | None) -> np.ndarray:
         """Lane code of every vehicle: from the lanes' vehicle lists when there are fewer lanes
-        than vehicles, else from each vehicle's lane id (both give the same codes)."""
+        than vehicles, else from each vehicle's lane id (both give the same codes). ``listed``:
+        the codes the C++ reader took from the lists (rows on none of them at "on no lane")."""
         g, n = self._get, len(ids)
         empty = self._empty
         if 2 * self._listed < n:
-            nat = self._native
-            got = (
-                nat.lane_codes(empty)
-                if nat is not None and nat.version == self._ids_version
-                else None
-            )
-            if got is not None:
-                code = got
+            if listed is not None:
+                code = listed
             else:
                 code = np.full(n, empty, dtype=np.int64)
                 row = dict(zip(ids, range(n), strict=True))

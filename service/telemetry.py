@@ -604,13 +604,17 @@ class RunTelemetry:
         """One JSON object per selected vehicle, written by `service.row_encoder` (compiled;
         the same bytes as `_rows_py`, which writes the rows it flags)."""
         enc = _row_encoder()
+        whole = idx.size == len(v["vehicle"])  # idx is sorted and unique: every row, in order
         ii = idx.tolist()
-        strs = [self._str_tokens(_take(v[name], ii)) for name in enc.by_kind[KIND_STR]]
+        strs = [
+            self._str_tokens(v[name] if whole and isinstance(v[name], list) else _take(v[name], ii))
+            for name in enc.by_kind[KIND_STR]
+        ]
         # Every field of a kind in one call (a field at a time costs ~1 us a field).
         floats = np.array([v[name] for name in enc.by_kind[KIND_FLOAT]], dtype=np.float64)
         bools = np.array([v[name] for name in enc.by_kind[KIND_BOOL]], dtype=np.bool_)
         coop = np.asarray(v["cooperation_state"], dtype=np.float64)
-        if idx.size != len(v["vehicle"]):  # idx is sorted and unique: else every row, in order
+        if not whole:
             floats, bools, coop = floats[:, idx], bools[:, idx], coop[idx]
         rows, slow = enc.encode(strs, floats, bools, coop)
         if slow.any():
@@ -704,7 +708,7 @@ class RunTelemetry:
         t_tok = _ENC(round(float(t_s), 6)) if math.isfinite(t_s) else "null"
         when = f'"time_s":{t_tok},"step_index":{int(step_index)},'
         rows = self._rows(dict(v, intervening=intervening), idx) if idx.size else []
-        vids = _take(v["vehicle"], idx.tolist())
+        vids = list(v["vehicle"]) if selected else _take(v["vehicle"], idx.tolist())
         threat_head = self._threat_head + when
         samples = [threat_head + r[1:] for r in rows]
         batch = self._step_head + when + f'"n_vehicles":{n},"vehicles":[' + ",".join(rows) + "]}"

@@ -409,6 +409,8 @@ class TrafficRun:
         n = arr.n
         if n == 0:
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        if arr.lane_order is not None:  # SUMO's lane lists, checked to be in this order
+            return arr.lane_order
         code = arr.lane_code
         order = np.lexsort((arr.lane_pos_m, code))
         leader = np.full(n, -1, dtype=np.int64)
@@ -485,10 +487,10 @@ class TrafficRun:
         nan = np.full(m, np.nan)
         x, y = arr.xy_at(rows)
         accel = arr.accel_at(rows)
-        ids = np.asarray(arr.ids, dtype=object)
+        ids = arr.ids
         v: dict[str, Any] = {
-            "vehicle": ids[rows].tolist(),
-            "lane": np.asarray(arr.lane_id, dtype=object)[rows].tolist(),
+            "vehicle": [ids[i] for i in rows.tolist()],
+            "lane": arr.lane_ids_at(rows),
             "x_m": x,
             "y_m": y,
             "speed_mps": arr.speed_mps[rows],
@@ -526,7 +528,7 @@ class TrafficRun:
                     v["ttc_s" if name == "ttc" else name][out] = getattr(idx, name)
                 v["gap_m"][out] = gap
                 leaders = np.full(m, None, dtype=object)
-                leaders[out] = ids[mon.ld[j]]
+                leaders[out] = [ids[i] for i in mon.ld[j].tolist()]
                 v["leader"] = leaders.tolist()
         if c is not None and ctl_rows:
             where = np.full(n, -1, dtype=np.int64)

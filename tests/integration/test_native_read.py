@@ -4,8 +4,11 @@ cannot be built."""
 
 from __future__ import annotations
 
+import contextlib
+import itertools
 import logging
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +16,7 @@ import pandas as pd
 import pytest
 
 from service import native_read
+from service.native_read import NativeReader
 from service.scenario import load_scenario, parse_scenario
 from service.sumo_adapter import SumoSim
 from service.traffic import RunConfig, run, write_route_file
@@ -52,6 +56,16 @@ def test_the_reader_builds_here_and_is_cached(tmp_path: Path) -> None:
     assert not [p for p in first.parent.iterdir() if p.name.startswith(".native_read-")]
 
 
+def _sorted_leaders(arr) -> tuple[np.ndarray, np.ndarray]:
+    """The rows sorted by (lane, position) and each one's same-lane leader, from the values."""
+    order = np.lexsort((arr.lane_pos_m, arr.lane_code))
+    leader = np.full(arr.n, -1, dtype=np.int64)
+    for a, b in itertools.pairwise(order.tolist()):
+        if arr.lane_code[a] == arr.lane_code[b]:
+            leader[a] = b
+    return order, leader
+
+
 def test_native_reads_equal_the_python_getters_bit_for_bit(tmp_path: Path) -> None:
     sim = _sim(tmp_path)
     try:
@@ -59,6 +73,7 @@ def test_native_reads_equal_the_python_getters_bit_for_bit(tmp_path: Path) -> No
         g = sim._get
         checked = 0
         read_all = 0
+        ordered = 0
         for step in range(700):
             sim.step()
             sim.read_accel = step % 2 == 1  # every vehicle's acceleration with the step
@@ -74,6 +89,14 @@ def test_native_reads_equal_the_python_getters_bit_for_bit(tmp_path: Path) -> No
             np.testing.assert_array_equal(arr.lane_pos_m, g.floats(g.lane_position, ids))
             lanes = [str(arr.lane_of(i)) for i in range(arr.n)]
             assert lanes == [g.lane_id(v) for v in ids]
+            # SUMO's lane lists, where they give it, are the (lane, position) sort of the rows,
+            # and the next vehicle of a lane list is the same-lane leader.
+            if arr.lane_order is not None:
+                order, leader = arr.lane_order
+                want_order, want_leader = _sorted_leaders(arr)
+                np.testing.assert_array_equal(order, want_order)
+                np.testing.assert_array_equal(leader, want_leader)
+                ordered += 1
             if step % 7 == 0:
                 # Lazy values by row (a shuffled subset) and for every vehicle.
                 rows = np.random.default_rng(step).permutation(arr.n)[: max(1, arr.n // 3)]
@@ -89,24 +112,81 @@ def test_native_reads_equal_the_python_getters_bit_for_bit(tmp_path: Path) -> No
                 np.testing.assert_array_equal(arr.accel_mps2, g.accel(ids))
                 checked += 1
         assert checked >= 50 and read_all >= 300 and arr.n > 50  # a real, busy motorway
+        assert ordered >= 600
+    finally:
+        sim.close()
+
+
+@contextlib.contextmanager
+def _stepped(tmp_path: Path, steps: int) -> Iterator[tuple[SumoSim, NativeReader]]:
+    """A simulation ``steps`` steps in, with its C++ reader; closed afterwards."""
+    sim = _sim(tmp_path)
+    try:
+        for _ in range(steps):
+            sim.step()
+        assert sim._native is not None, "the C++ reader should build on this machine"
+        yield sim, sim._native
     finally:
         sim.close()
 
 
 def test_rows_outside_the_ids_fall_back_instead_of_reading_memory(tmp_path: Path) -> None:
-    sim = _sim(tmp_path)
-    try:
-        for _ in range(200):
-            sim.step()
+    with _stepped(tmp_path, 200) as (sim, nat):
         arr = sim.read()
-        nat = sim._native
-        assert nat is not None and arr.n > 0
+        assert arr.n > 0
         assert nat.accel(np.array([arr.n])) is None
         assert nat.accel(np.array([-1])) is None
         assert nat.geometry(np.array([0, arr.n + 5])) is None
         assert nat.accel(np.array([0])) is not None
-    finally:
-        sim.close()
+
+
+def test_the_lane_order_is_given_only_where_the_positions_agree_with_it(tmp_path: Path) -> None:
+    with _stepped(tmp_path, 300) as (sim, nat):
+        arr = sim.read()
+        assert arr.n > 30 and arr.lane_order is not None
+        code, (order, leader) = nat.lanes(sim._empty, arr.lane_pos_m)
+        np.testing.assert_array_equal(code, arr.lane_code)
+        want_order, want_leader = _sorted_leaders(arr)
+        np.testing.assert_array_equal(order, want_order)
+        np.testing.assert_array_equal(leader, want_leader)
+        # Two vehicles of a lane at the same position, one lane's positions reversed, a NaN:
+        # the lists no longer give the sort of these positions, so no order is claimed.
+        lane0 = order[arr.lane_code[order] == arr.lane_code[order[0]]]
+        assert lane0.size >= 3
+        tie = arr.lane_pos_m.copy()
+        tie[lane0[1]] = tie[lane0[0]]
+        rev = arr.lane_pos_m.copy()
+        rev[lane0] = rev[lane0][::-1]
+        nan = arr.lane_pos_m.copy()
+        nan[lane0[-1]] = np.nan
+        for pos in (tie, rev, nan):
+            code_b, order_b = nat.lanes(sim._empty, pos)
+            np.testing.assert_array_equal(code_b, arr.lane_code)  # the codes do not change
+            assert order_b is None
+        assert nat.lanes(sim._empty, arr.lane_pos_m[:-1]) is None  # not one per row
+
+
+def test_vehicles_off_the_lanes_join_the_lane_order_as_the_whole_sort_places_them(
+    tmp_path: Path,
+) -> None:
+    import libsumo
+
+    with _stepped(tmp_path, 300) as (sim, _):
+        arr = sim.read()
+        ghosts = arr.ids[3:5]
+        for vid in ghosts:  # a move SUMO cannot map takes a vehicle off its lanes, not out
+            libsumo.vehicle.moveToXY(vid, "", -1, 1e5, 1e5, keepRoute=2)
+        for _ in range(3):
+            sim.step()
+            arr = sim.read()
+            rows = [arr.ids.index(v) for v in ghosts]
+            assert [arr.lane_of(i) for i in rows] == ["", ""]
+            assert arr.lane_order is not None
+            order, leader = arr.lane_order
+            want_order, want_leader = _sorted_leaders(arr)
+            np.testing.assert_array_equal(order, want_order)
+            np.testing.assert_array_equal(leader, want_leader)
+            assert set(order[-2:].tolist()) == set(rows)
 
 
 def _comparable(r) -> tuple[dict, pd.DataFrame]:
