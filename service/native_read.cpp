@@ -112,7 +112,8 @@ int fsr_lanes(long long fill, const double* pos, long long* code, long long* ord
 }
 
 // One step's state of every vehicle: speed [m/s], lane position [m] and, when `accel` is not
-// null, acceleration [m/s^2] (SUMO's raw value); with `code`, `order` and `leader` then the
+// null, acceleration [m/s^2] (0 where SUMO has none: it reports -2^30, as
+// `service.sumo_adapter.sumo_accel` replaces it); with `code`, `order` and `leader` then the
 // lanes as `fsr_lanes` gives them (and its return value). Returns 0, or -1 when SUMO raised.
 int fsr_read(long long fill, double* speed, double* pos, double* accel, long long* code,
              long long* order, long long* leader) {
@@ -121,7 +122,10 @@ int fsr_read(long long fill, double* speed, double* pos, double* accel, long lon
         for (long i = 0; i < n; ++i) {
             speed[i] = libsumo::Vehicle::getSpeed(g_ids[i]);
             pos[i] = libsumo::Vehicle::getLanePosition(g_ids[i]);
-            if (accel != nullptr) accel[i] = libsumo::Vehicle::getAcceleration(g_ids[i]);
+            if (accel != nullptr) {
+                const double a = libsumo::Vehicle::getAcceleration(g_ids[i]);
+                accel[i] = a < -1e6 ? 0.0 : a;
+            }
         }
     } catch (...) {
         return -1;

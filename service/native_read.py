@@ -212,10 +212,11 @@ class NativeReader:
         self._lib.fsr_set_lanes(data, len(data))
 
     def read(self, *, accel: bool, lanes: int | None) -> StepRead | None:
-        """Speed [m/s], lane position [m] and, with ``accel``, acceleration (SUMO's raw value)
-        of every row; with ``lanes`` (the code of "on no lane") also the lane codes and, where
-        SUMO's lane lists give them, the (lane, position) order and same-lane leaders (see
-        `fsr_read`). None when SUMO raised."""
+        """Speed [m/s], lane position [m] and, with ``accel``, acceleration [m/s^2] (0 where
+        SUMO has none, as `service.sumo_adapter.sumo_accel` gives it) of every row; with
+        ``lanes`` (the code of "on no lane") also the lane codes and, where SUMO's lane lists
+        give them, the (lane, position) order and same-lane leaders (see `fsr_read`). None
+        when SUMO raised."""
         n = self.n
         speed, pos = np.empty(n), np.empty(n)
         acc = np.empty(n) if accel else None

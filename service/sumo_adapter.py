@@ -143,8 +143,8 @@ class VehicleArrays:
         self._reader = reader
         n = len(ids)
         self._accel = np.zeros(n) if accel_mps2 is None else accel_mps2
-        self._accel_known = np.full(n, accel_mps2 is not None)
         self._accel_all = accel_mps2 is not None
+        self._accel_known = None if self._accel_all else np.zeros(n, dtype=np.bool_)
         self._xy = xy_m
         self._angle = angle_deg
         self._heading: tuple[np.ndarray, np.ndarray] | None = None
@@ -172,20 +172,21 @@ class VehicleArrays:
     def accel_at(self, rows: np.ndarray) -> np.ndarray:
         """Acceleration [m/s^2] of the vehicles in ``rows`` (0 where SUMO has none yet)."""
         rows = np.asarray(rows, dtype=np.int64)
-        known = self._accel_known
-        if not self._accel_all and not known[rows].all():
+        known = self._accel_known  # None: all of them
+        if known is not None and not known[rows].all():
             want = np.zeros(known.size, dtype=np.bool_)
             want[rows] = True
             missing = np.flatnonzero(want & ~known)  # sorted, each row once
             self._accel[missing] = self._reader_now().accel(missing)
-            self._accel_known[missing] = True
+            known[missing] = True
         return self._accel[rows]
 
     @property
     def accel_mps2(self) -> np.ndarray:
         """Acceleration [m/s^2] of every vehicle (0 where SUMO has none yet)."""
-        if not self._accel_known.all():
-            self.accel_at(np.flatnonzero(~self._accel_known))
+        known = self._accel_known
+        if known is not None and not known.all():
+            self.accel_at(np.flatnonzero(~known))
         return self._accel
 
     # ------------------------------------------------------------------ geometry
@@ -390,8 +391,10 @@ class SumoSim:
         """Counts changes of `_alive` (the native reader is given the ids again after one)."""
         self._step_ids: list[str] = []
         self._step_slots = np.zeros(0, dtype=np.int64)
+        self._step_dims = (np.zeros(0), np.zeros(0))
         self._step_ids_version = -1
-        """`_alive` and its slots as of `_step_ids_version` (what `read` hands out)."""
+        """`_alive`, its slots and their (length, width) [m] as of `_step_ids_version` (what
+        `read` hands out)."""
         self.step_length_s = step_length_s
         self.read_accel = False
         """Read every vehicle's acceleration with the step (in C++, where available) instead of
@@ -513,7 +516,8 @@ class SumoSim:
                 # A new id list only when vehicles came or went (arrays of a step are read-only
                 # to their users, so unchanged steps share them).
                 self._step_ids = list(self._alive)
-                self._step_slots = np.array(self._alive_slots, dtype=np.int64)
+                self._step_slots = slots = np.array(self._alive_slots, dtype=np.int64)
+                self._step_dims = self._length_m[slots], self._width_m[slots]
                 self._step_ids_version = self._ids_version
             ids, slots = self._step_ids, self._step_slots
             nat = self._native
@@ -530,8 +534,7 @@ class SumoSim:
                 code = self._lane_codes(ids, None)
             else:
                 speed, pos = got.speed, got.pos
-                if got.accel is not None:
-                    accel = sumo_accel(got.accel)
+                accel = got.accel  # SUMO's "none" already 0 (as `sumo_accel` makes it)
                 order = got.sorted
                 code = got.code if order is not None else self._lane_codes(ids, got.code)
             arr = VehicleArrays(
@@ -543,8 +546,8 @@ class SumoSim:
                 lane_order=order,
                 lane_names=self._lane_names_arr,
                 lane_internal=self._lane_internal,
-                length_m=self._length_m[slots],
-                width_m=self._width_m[slots],
+                length_m=self._step_dims[0],
+                width_m=self._step_dims[1],
                 reader=_StepReader(g, ids, nat, self._ids_version),
                 accel_mps2=accel,
             )

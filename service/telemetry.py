@@ -66,7 +66,7 @@ import math
 import threading
 import time
 import weakref
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -109,6 +109,38 @@ VEHICLE_FIELDS = (
 _ROW_TEMPLATE = "{" + ",".join(f'"{k}":%s' for k in VEHICLE_FIELDS) + "}"
 _STR_FIELDS = frozenset({"vehicle", "lane", "leader", "mode"})
 _BOOL_FIELDS = frozenset({"equipped", "intervening"})
+BOOL_FIELDS = tuple(name for name in VEHICLE_FIELDS if name in _BOOL_FIELDS)
+FLOAT_ROW = {name: j for j, name in enumerate(FLOAT_FIELDS)}
+"""Row of each float field in `StepColumns.floats`."""
+
+
+class StepColumns(Mapping[str, Any]):
+    """One step's selected vehicles for `RunTelemetry.step` (``selected=True``), the float
+    fields as one (len(FLOAT_FIELDS), m) float64 block and the bool fields as one
+    (len(BOOL_FIELDS), m) block, both in payload order (the row writer takes them as they
+    are), the other fields in ``others``. Reads like the mapping of fields it stands for."""
+
+    def __init__(self, floats: np.ndarray, bools: np.ndarray, others: dict[str, Any]) -> None:
+        self.floats = floats
+        self.bools = bools
+        self._others = others
+
+    def __getitem__(self, key: str) -> Any:
+        j = FLOAT_ROW.get(key)
+        if j is not None:
+            return self.floats[j]
+        if key in _BOOL_FIELDS:
+            return self.bools[BOOL_FIELDS.index(key)]
+        return self._others[key]
+
+    def __iter__(self) -> Iterator[str]:
+        yield from FLOAT_FIELDS
+        yield from BOOL_FIELDS
+        yield from self._others
+
+    def __len__(self) -> int:
+        return len(FLOAT_FIELDS) + len(BOOL_FIELDS) + len(self._others)
+
 
 _OPEN_WAIT_S = 2.0
 """How long `RunTelemetry()` waits for its first connection attempt before returning [s]."""
@@ -132,6 +164,7 @@ def _row_encoder() -> RowEncoder:
     }  # fmt: skip
     enc = RowEncoder(VEHICLE_FIELDS, kinds)
     assert tuple(enc.by_kind[KIND_FLOAT]) == FLOAT_FIELDS
+    assert tuple(enc.by_kind[KIND_BOOL]) == BOOL_FIELDS
     return enc
 
 
@@ -610,9 +643,11 @@ class RunTelemetry:
             self._str_tokens(v[name] if whole and isinstance(v[name], list) else _take(v[name], ii))
             for name in enc.by_kind[KIND_STR]
         ]
-        # Every field of a kind in one call (a field at a time costs ~1 us a field).
-        floats = np.array([v[name] for name in enc.by_kind[KIND_FLOAT]], dtype=np.float64)
-        bools = np.array([v[name] for name in enc.by_kind[KIND_BOOL]], dtype=np.bool_)
+        if isinstance(v, StepColumns):  # the run's blocks, in the writer's order already
+            floats, bools = v.floats, v.bools
+        else:  # every field of a kind in one call (a field at a time costs ~1 us a field)
+            floats = np.array([v[name] for name in enc.by_kind[KIND_FLOAT]], dtype=np.float64)
+            bools = np.array([v[name] for name in enc.by_kind[KIND_BOOL]], dtype=np.bool_)
         coop = np.asarray(v["cooperation_state"], dtype=np.float64)
         if not whole:
             floats, bools, coop = floats[:, idx], bools[:, idx], coop[idx]
@@ -707,7 +742,9 @@ class RunTelemetry:
             return
         t_tok = _ENC(round(float(t_s), 6)) if math.isfinite(t_s) else "null"
         when = f'"time_s":{t_tok},"step_index":{int(step_index)},'
-        rows = self._rows(dict(v, intervening=intervening), idx) if idx.size else []
+        if not isinstance(v, StepColumns):
+            v = dict(v, intervening=intervening)
+        rows = self._rows(v, idx) if idx.size else []
         vids = list(v["vehicle"]) if selected else _take(v["vehicle"], idx.tolist())
         threat_head = self._threat_head + when
         samples = [threat_head + r[1:] for r in rows]

@@ -82,6 +82,7 @@ from service.compiled import (  # assist's functions, compiled: the same values 
 from service.event_geometry import PathAndSides
 from service.scenario import PairPattern, Scenario, write_route_file
 from service.sumo_adapter import SumoSim, VehicleArrays
+from service.telemetry import BOOL_FIELDS, FLOAT_FIELDS, FLOAT_ROW, StepColumns
 
 ROLE_HAZARD = 0
 ROLE_RESPONDER = 1
@@ -484,32 +485,22 @@ class TrafficRun:
             intervening[[i for i in ctl_rows if i >= 0]] = True
         rows = tel.select(self.step_count, equipped, odca, ttc_all, intervening)
         m = rows.size
-        nan = np.full(m, np.nan)
         x, y = arr.xy_at(rows)
         accel = arr.accel_at(rows)
         ids = arr.ids
-        v: dict[str, Any] = {
-            "vehicle": [ids[i] for i in rows.tolist()],
-            "lane": arr.lane_ids_at(rows),
-            "x_m": x,
-            "y_m": y,
-            "speed_mps": arr.speed_mps[rows],
-            "accel_mps2": accel,
-            "equipped": equipped[rows],
-            "leader": [None] * m,
-            "gap_m": nan.copy(),
-            "ttc_s": nan.copy(),
-            "dca": nan.copy(),
-            "odca": nan.copy(),
-            "pdca": nan.copy(),
-            "laca_right": nan.copy(),
-            "laca_left": nan.copy(),
-            "utilisation": np.abs(accel) / (self.cfg.mu * G_MPS2),
-            "guidance_torque_nm": np.zeros(m),
-            "cooperation_state": np.zeros(m, np.int8),
-            "mode": ["manual"] * m,
-            "intervening": intervening[rows],
-        }
+        fl = np.full((len(FLOAT_FIELDS), m), np.nan)  # FLOAT_FIELDS' order (see StepColumns)
+        fl[FLOAT_ROW["x_m"]] = x
+        fl[FLOAT_ROW["y_m"]] = y
+        fl[FLOAT_ROW["speed_mps"]] = arr.speed_mps[rows]
+        fl[FLOAT_ROW["accel_mps2"]] = accel
+        fl[FLOAT_ROW["utilisation"]] = np.abs(accel) / (self.cfg.mu * G_MPS2)
+        fl[FLOAT_ROW["guidance_torque_nm"]] = 0.0
+        flags = np.empty((len(BOOL_FIELDS), m), dtype=np.bool_)
+        flags[BOOL_FIELDS.index("equipped")] = equipped[rows]
+        flags[BOOL_FIELDS.index("intervening")] = intervening[rows]
+        leader: list[str | None] = [None] * m
+        coop = np.zeros(m, np.int8)
+        mode = ["manual"] * m
         if mon is not None and m and mon.odca is not None and mon.ttc is not None:
             at = np.full(n, -1, dtype=np.int64)
             at[mon.sel] = np.arange(mon.sel.size)
@@ -525,11 +516,10 @@ class TrafficRun:
                     arr.width_m[mon.ld[j]], self.cfg.threat,
                 )  # fmt: skip
                 for name in ("dca", "odca", "pdca", "laca_right", "laca_left", "ttc"):
-                    v["ttc_s" if name == "ttc" else name][out] = getattr(idx, name)
-                v["gap_m"][out] = gap
-                leaders = np.full(m, None, dtype=object)
-                leaders[out] = [ids[i] for i in mon.ld[j].tolist()]
-                v["leader"] = leaders.tolist()
+                    fl[FLOAT_ROW["ttc_s" if name == "ttc" else name], out] = getattr(idx, name)
+                fl[FLOAT_ROW["gap_m"], out] = gap
+                for r, i in zip(out.tolist(), mon.ld[j].tolist(), strict=True):
+                    leader[r] = ids[i]
         if c is not None and ctl_rows:
             where = np.full(n, -1, dtype=np.int64)
             where[rows] = np.arange(m)
@@ -539,10 +529,21 @@ class TrafficRun:
                 r = int(where[i])
                 for name in ("dca", "odca", "pdca", "laca_right", "laca_left", "ttc_s",
                              "gap_m", "utilisation", "guidance_torque_nm"):  # fmt: skip
-                    v[name][r] = c[name][k]
-                v["cooperation_state"][r] = c["cooperation_state"][k]
-                v["mode"][r] = c["mode"][k]
-                v["leader"][r] = c["leader"][k]
+                    fl[FLOAT_ROW[name], r] = c[name][k]
+                coop[r] = c["cooperation_state"][k]
+                mode[r] = c["mode"][k]
+                leader[r] = c["leader"][k]
+        v = StepColumns(
+            fl,
+            flags,
+            {
+                "vehicle": [ids[i] for i in rows.tolist()],
+                "lane": arr.lane_ids_at(rows),
+                "leader": leader,
+                "cooperation_state": coop,
+                "mode": mode,
+            },
+        )
         tel.step(t, self.step_count, v, n_vehicles=n, selected=True)
 
     def _event(self, kind: str, payload: dict[str, Any]) -> None:
