@@ -448,6 +448,67 @@ def _dca_one_py(
     return _clip(res, -cap, cap)
 
 
+def monitor_indices(
+    gap_m: FloatArray,
+    vf_mps: FloatArray,
+    vp_mps: FloatArray,
+    af_mps2: FloatArray,
+    ap_mps2: FloatArray,
+    params: ThreatParams,
+    ttc_hist: np.ndarray,
+) -> tuple[FloatArray, FloatArray, FloatArray, float | None]:
+    """`service.traffic.monitor_odca_ttc` (ODCA, TTC and contact time [m/s^2, s, s] of
+    same-lane pairs) and the run's statistics of them in one compiled pass: ``ttc_hist``
+    (201 int64 bins of 0.05 s, the last for 10 s and more) counts the TTC of every pair with a
+    positive gap, and the result's last item is the largest ODCA among those (NaN if one is
+    NaN, as numpy's max gives it; None when no gap is positive). The same values to the last
+    bit, and the same counts, as the numpy form."""
+    n = gap_m.size
+    out = np.empty((3, n))
+    stat = np.empty(2)
+    _kernels()["monitor"](
+        gap_m, vf_mps, vp_mps, af_mps2, ap_mps2, float(params.delay_brake_s),
+        float(params.cap_mps2), out, ttc_hist, stat,
+    )  # fmt: skip
+    return out[0], out[1], out[2], (float(stat[1]) if stat[0] > 0.0 else None)
+
+
+def _monitor_kernel(
+    gap: Any,
+    vf: Any,
+    vp: Any,
+    af: Any,
+    ap: Any,
+    delay: float,
+    cap: float,
+    out: Any,
+    hist: Any,
+    stat: Any,
+) -> None:  # pragma: no cover - runs compiled
+    n_ok = 0
+    top = 0.0
+    for i in range(gap.size):
+        xr = -gap[i]
+        t_c = _contact_one(-xr, vf[i], af[i], vp[i], ap[i])
+        odca = _dca_one(xr, vf[i], vp[i], af[i], ap[i], t_c, True, delay, cap)
+        g = -xr
+        vr = vf[i] - vp[i]
+        ttc = g / vr if vr > 0.0 else np.inf
+        if g <= 0.0:
+            ttc = 0.0
+        out[0, i] = odca
+        out[1, i] = ttc
+        out[2, i] = t_c
+        if gap[i] > 0.0:
+            if n_ok == 0 or odca != odca or (top == top and odca > top):
+                top = odca  # numpy's max: the first NaN stays
+            n_ok += 1
+            b = int((ttc if ttc < 1e3 else 1e3) / 0.05)
+            hist[b if b < 200 else 200] += 1
+    stat[0] = n_ok
+    stat[1] = top
+
+
 def _dca_kernel(
     xr: Any,
     vf_in: Any,
@@ -1164,6 +1225,7 @@ def _kernels() -> dict[str, Any]:
         "avoidance": jit(_avoidance_kernel),
         "threat": jit(_threat_kernel),
         "path_sides": jit(_path_sides_kernel),
+        "monitor": jit(_monitor_kernel),
     }
     # The control step calls the threat and avoidance kernels (compiled first).
     _threat_k, _avoid_k = kernels["threat"], kernels["avoidance"]
@@ -1207,6 +1269,7 @@ def warm() -> None:
         xr_m=-one, mu=0.8,
     )  # fmt: skip
     _warm_control()
+    monitor_indices(one, one, one, one, one, _DEFAULT_THREAT, np.zeros(201, dtype=np.int64))
     from service import row_encoder
 
     row_encoder.warm()  # the telemetry's row writer

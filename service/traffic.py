@@ -77,6 +77,7 @@ from service.compiled import (  # assist's functions, compiled: the same values 
     control_measures,
     control_params,
     dca,
+    monitor_indices,
     path_and_sides,
 )
 from service.event_geometry import PathAndSides
@@ -457,12 +458,11 @@ class TrafficRun:
             gap, vf, vp, af, ap = (np.concatenate(c) for c in zip(*parts, strict=True))
         self._pending = []
         self._pending_rows = 0
-        odca, ttc_s, t_c = monitor_odca_ttc(gap, vf, vp, af, ap, self.cfg.threat)
-        ok = gap > 0.0
-        if ok.any():
-            self.stats["odca_max_mps2"] = max(self.stats["odca_max_mps2"], float(odca[ok].max()))
-            bins = np.minimum((np.minimum(ttc_s[ok], 1e3) / 0.05).astype(np.int64), 200)
-            self.ttc_hist += np.bincount(bins, minlength=201)
+        odca, ttc_s, t_c, top = monitor_indices(
+            gap, vf, vp, af, ap, self.cfg.threat, self.ttc_hist
+        )  # compiled: monitor_odca_ttc and the statistics below in one pass
+        if top is not None:  # some gap > 0: ODCA's maximum over those
+            self.stats["odca_max_mps2"] = max(self.stats["odca_max_mps2"], top)
         return odca, ttc_s, t_c
 
     def _publish(self, arr: VehicleArrays, t: float, index: dict[str, int] | None) -> None:

@@ -290,3 +290,37 @@ def test_path_and_sides_finds_the_nearest_vehicle_ahead_and_the_occupied_side():
     assert got.gap_m[0] == 134.5 - 4.5 - 100.0
     assert got.v_long_mps[0] == 20.0 and got.v_lat_mps[0] == 0.0
     assert got.left_blocked[0] and not got.right_blocked[0]
+
+
+def test_compiled_monitoring_equals_the_numpy_form_and_its_statistics():
+    from assist.threat import ThreatParams
+    from service.compiled import monitor_indices
+    from service.traffic import TRAFFIC_LATERAL_MARGIN_M, monitor_odca_ttc
+
+    rng = np.random.default_rng(3)
+    for trial in range(200):
+        n = int(rng.integers(1, 400))
+        gap = rng.uniform(-2.0, 120.0, n)
+        gap[rng.random(n) < 0.05] = 0.0
+        gap[rng.random(n) < 0.02] = -0.0
+        vf = np.where(rng.random(n) < 0.1, 0.0, rng.uniform(0.0, 40.0, n))
+        vp = np.where(rng.random(n) < 0.3, vf, rng.uniform(0.0, 40.0, n))  # ties: no closing
+        af = np.where(rng.random(n) < 0.2, 0.0, rng.uniform(-9.0, 3.0, n))
+        ap = np.where(rng.random(n) < 0.2, 0.0, rng.uniform(-9.0, 3.0, n))
+        params = ThreatParams(lateral_margin_m=TRAFFIC_LATERAL_MARGIN_M * (trial % 2))
+        hist = np.zeros(201, dtype=np.int64)
+        odca, ttc, t_c, top = monitor_indices(gap, vf, vp, af, ap, params, hist)
+        # The definition: the numpy form and the run's statistics as numpy computes them.
+        want = monitor_odca_ttc(gap, vf, vp, af, ap, params)
+        for got, ref in zip((odca, ttc, t_c), want, strict=True):
+            assert _same_bits(np.ascontiguousarray(got), ref)
+        ok = gap > 0.0
+        want_hist = np.zeros(201, dtype=np.int64)
+        if ok.any():
+            assert top is not None and _same_bits(np.array([top]), np.array([odca[ok].max()]))
+            bins = np.minimum((np.minimum(ttc[ok], 1e3) / 0.05).astype(np.int64), 200)
+            want_hist += np.bincount(bins, minlength=201)
+        else:
+            assert top is None
+        np.testing.assert_array_equal(hist, want_hist)
+    assert (ttc == np.inf).any() and (ttc == 0.0).any()
