@@ -374,7 +374,7 @@ class TrafficRun:
         index: dict[str, int] | None = None
         if len(self.ctl):
             index = dict(zip(arr.ids, range(arr.n), strict=True))
-            self._drop_missing(index)
+            self._drop_missing(arr, index)
             if len(self.ctl):
                 self._collisions(arr, index, t)
             self._end_events(t)
@@ -1239,12 +1239,19 @@ class TrafficRun:
         c.keep(keep)
 
     # ------------------------------------------------------------------ event ends
-    def _drop_missing(self, index: dict[str, int]) -> None:
+    def _drop_missing(self, arr: VehicleArrays, index: dict[str, int]) -> None:
+        """Controlled vehicles that left the network end their part of the event ("left").
+        So do those SUMO took off the network without an error: a placement it could not map
+        onto a lane (past the end of the road, say) leaves the vehicle listed on no lane, where
+        it would stay for the rest of the run; it is removed."""
         c = self.ctl
-        present = np.array([v in index for v in c.vid])
+        rows = [index.get(v, -1) for v in c.vid]
+        present = np.array([i >= 0 and arr.lane_of(i) != "" for i in rows], dtype=np.bool_)
         if not present.all():
-            for i in np.flatnonzero(~present):
-                self._finish_row(int(i), outcome_if_none="left")
+            for i in np.flatnonzero(~present).tolist():
+                self._finish_row(i, outcome_if_none="left")
+                if rows[i] >= 0:
+                    self.sim.remove(c.vid[i])
             c.keep(present)
 
     def _end_events(self, t: float) -> None:

@@ -287,3 +287,37 @@ def test_compiled_control_step_equals_its_numpy_definition(
     if variant == "guided":
         kinds = {k for k, _ in ra.events}
         assert "hazard_start" in kinds
+
+
+def test_a_vehicle_sumo_takes_off_the_network_leaves_its_event_and_the_run(monkeypatch):
+    # A placement SUMO cannot map onto a lane (on the reference: past the end of the road)
+    # takes the vehicle off its lanes without an error; SUMO then lists it on no lane for
+    # the rest of the run. Its event row must end "left" and the vehicle be gone from the run.
+    import libsumo
+
+    from service.traffic import ROLE_RESPONDER, TrafficRun
+
+    place = TrafficRun._place
+    lost: dict[str, float] = {}
+    seen_after: list[str] = []
+
+    def place_then_lose_one(self, arr, me, st):
+        place(self, arr, me, st)
+        c = self.ctl
+        if lost:
+            seen_after.extend(v for v in arr.ids if v == lost["vid"])
+            return
+        age = self.sim.time_s - c["t_start"]
+        responders = np.flatnonzero((c["role"] == ROLE_RESPONDER) & (age >= 1.0))
+        if responders.size:
+            vid = c.vid[int(responders[0])]
+            libsumo.vehicle.moveToXY(vid, "", -1, 1e5, 1e5, keepRoute=2)  # overrides `place`
+            lost.update(vid=vid, t=self.sim.time_s)
+
+    monkeypatch.setattr(TrafficRun, "_place", place_then_lose_one)
+    s = short_motorway(rate_per_veh_h=8.0)
+    r = run(RunConfig(scenario=s, penetration_rate=0.5, mu=0.8, variant="guided", seed=2))
+    assert lost, "no hazard event had a responder to lose"
+    row = r.events[r.events["responder"] == lost["vid"]]
+    assert row["outcome"].tolist() == ["left"]
+    assert seen_after == [lost["vid"]]  # on no lane the step after, then gone
