@@ -229,6 +229,13 @@ def print_table(results: dict[str, Any]) -> None:
             f"fleetsafe threat, {th['rows']:,} rows", f"{th['total_s']['median']:.2f}", "",
             f"{th['rows_per_s']:,.0f} rows/s (compute {th['compute_rows_per_s']:,.0f} rows/s)",
         )  # fmt: skip
+        mem = th.get("in_memory")
+        if mem:
+            t.add_row(
+                "fleetsafe threat, files in memory", f"{mem['total_s']['median']:.2f}", "",
+                f"{mem['rows_per_s']:,.0f} rows/s (write {mem['write_s']['median']:.2f} s, "
+                f"{th['write_s']['median']:.2f} s on disk)",
+            )  # fmt: skip
     if "api" in fig:
         a = fig["api"]
         t.add_row(

@@ -1,11 +1,16 @@
 """`fleetsafe threat` throughput: read, compute and write of n random (ego, leader) pairs.
 
+The files are in a temporary folder (the target's figure), and also in memory (/dev/shm, where
+there is one): on a shared machine the disk's speed moves the write by seconds.
+
 python -m bench.threat --rows 1000000
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -52,20 +57,43 @@ def measure_once(src: Path, dst: Path) -> dict[str, float]:
     return {"read_s": t1 - t0, "compute_s": t2 - t1, "write_s": t3 - t2, "total_s": t3 - t0}
 
 
-def measure_threat(rows: int, repeat: int) -> dict[str, Any]:
-    """Median phases over ``repeat`` runs, and rows per second end to end and compute alone."""
-    with tempfile.TemporaryDirectory(prefix="fleetsafe-bench-threat-") as tmp:
-        src, dst = Path(tmp) / "pairs.csv", Path(tmp) / "metrics.csv"
-        random_pairs(rows).to_csv(src, index=False)
-        runs = [measure_once(src, dst) for _ in range(repeat)]
+MEMORY_DIR = Path("/dev/shm")
+"""A RAM-backed folder (Linux): the same command with both files in memory, to tell this
+machine's disk from fleetsafe's own work."""
+
+
+def _phases(runs: list[dict[str, float]], rows: int) -> dict[str, Any]:
     phases = {k: figure([r[k] for r in runs]) for k in runs[0]}
-    total = phases["total_s"]["median"]
-    compute = phases["compute_s"]["median"]
+    return {
+        **phases,
+        "rows_per_s": rows / phases["total_s"]["median"],
+        "compute_rows_per_s": rows / phases["compute_s"]["median"],
+    }
+
+
+def measure_threat(rows: int, repeat: int) -> dict[str, Any]:
+    """Median phases over ``repeat`` runs, and rows per second end to end and compute alone,
+    with the files in a temporary folder (on disk here); and, where `MEMORY_DIR` is writable,
+    the same with them in memory (``in_memory``; None elsewhere), the two interleaved."""
+    mem_ok = MEMORY_DIR.is_dir() and os.access(MEMORY_DIR, os.W_OK)
+    with contextlib.ExitStack() as stack:
+        disk = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="fleetsafe-bench-")))
+        places = [disk]
+        if mem_ok:
+            mem = stack.enter_context(
+                tempfile.TemporaryDirectory(prefix="fleetsafe-bench-", dir=MEMORY_DIR)
+            )
+            places.append(Path(mem))
+        for d in places:
+            random_pairs(rows).to_csv(d / "pairs.csv", index=False)
+        runs: list[list[dict[str, float]]] = [[] for _ in places]
+        for _ in range(repeat):
+            for k, d in enumerate(places):
+                runs[k].append(measure_once(d / "pairs.csv", d / "metrics.csv"))
     return {
         "rows": rows,
-        **phases,
-        "rows_per_s": rows / total,
-        "compute_rows_per_s": rows / compute,
+        **_phases(runs[0], rows),
+        "in_memory": _phases(runs[1], rows) if mem_ok else None,
     }
 
 
@@ -77,12 +105,15 @@ def main() -> None:
     if args.rows < 1 or args.repeat < 1:
         parser.error("--rows and --repeat must be >= 1")
     r = measure_threat(args.rows, args.repeat)
-    print(
-        f"{args.rows:,} rows: read {r['read_s']['median']:.2f} s, compute "
-        f"{r['compute_s']['median']:.2f} s, write {r['write_s']['median']:.2f} s, total "
-        f"{r['total_s']['median']:.2f} s = {r['rows_per_s']:,.0f} rows/s "
-        f"(compute alone {r['compute_rows_per_s']:,.0f} rows/s; medians of {args.repeat})"
-    )
+    for where, f in (("temporary folder", r), (f"in memory ({MEMORY_DIR})", r["in_memory"])):
+        if f is None:
+            continue
+        print(
+            f"{args.rows:,} rows, files in a {where}: read {f['read_s']['median']:.2f} s, "
+            f"compute {f['compute_s']['median']:.2f} s, write {f['write_s']['median']:.2f} s, "
+            f"total {f['total_s']['median']:.2f} s = {f['rows_per_s']:,.0f} rows/s (compute "
+            f"alone {f['compute_rows_per_s']:,.0f} rows/s; medians of {args.repeat})"
+        )
 
 
 if __name__ == "__main__":

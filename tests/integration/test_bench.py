@@ -71,6 +71,9 @@ def test_quick_bench_writes_every_figure_with_ratios_to_plain_sumo(tmp_path: Pat
     )
     th = fig["threat"]
     assert th["rows"] == 10_000 and math.isclose(th["rows_per_s"], 10_000 / th["total_s"]["median"])
+    mem = th["in_memory"]  # this machine has /dev/shm
+    assert math.isclose(mem["rows_per_s"], 10_000 / mem["total_s"]["median"])
+    assert len(mem["total_s"]["samples"]) == len(th["total_s"]["samples"])
     api = fig["api"]
     assert api["clients"] == 3 and api["campaigns_done"] == 3 and not api["errors"]
     assert 0 < api["all"]["p50_ms"] <= api["all"]["p99_ms"]
