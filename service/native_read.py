@@ -5,6 +5,9 @@ own time in a run. Through the Python bindings each value costs a Python string 
 a C++ one, the lookup of the vehicle in SUMO and a Python float (~0.21 us here); the lookup
 alone is ~0.06 us. `native_read.cpp` calls the same libsumo C++ getters in a loop over the
 step's ids into numpy arrays: same functions, same values to the last bit (tests compare them).
+The same call (`NativeReader.read`) walks the lanes' vehicle lists for each vehicle's lane and,
+where those lists are checked to be the (lane, position) sort of the vehicles, returns that
+order and each vehicle's same-lane leader, which the run would otherwise sort for every step.
 
 The source is compiled on first use with the system C++ compiler (``$CXX`` or ``c++``, ~1 s)
 against the libsumo module Python has loaded and SUMO's shipped headers, and cached by
