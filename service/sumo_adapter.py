@@ -164,6 +164,12 @@ class VehicleArrays:
         return str(self._lane_names[self.lane_code[i]])
 
     @property
+    def on_no_lane(self) -> np.ndarray:
+        """Whether each vehicle is on no lane (SUMO took it off the network: see
+        `service.traffic.TrafficRun._drop_missing`)."""
+        return np.asarray(self._lane_names[self.lane_code] == "", dtype=np.bool_)
+
+    @property
     def internal(self) -> np.ndarray:
         """Whether each vehicle is on a junction-internal lane (id starting with ':')."""
         return np.asarray(self._lane_internal[self.lane_code], dtype=np.bool_)

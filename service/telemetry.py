@@ -36,8 +36,8 @@ every step. The default, equipped vehicles with ODCA > 1 m/s^2 or TTC < 10 s eve
 every step for vehicles in an intervention, selects 13.5 % of the vehicles at a k-th step on
 motorway-hazards at 100 % penetration (ODCA > 0 would select 53 %: ODCA's median there is
 0.06 m/s^2); on its 600 s reference run (`make bench`, docs/benchmarks.md) `RunTelemetry.step`
-takes ~1.0 s and building the rows ~0.5 s of a ~10.5 s run (CPU time), every vehicle every step
-~11.5 s (tests/integration/test_telemetry.py measures the cost per 1000 vehicles). A step's
+takes ~0.7 s and building the rows ~0.3 s of a ~6.2 s run (CPU time), every vehicle every step
+~7 s (tests/integration/test_telemetry.py measures the cost per 1000 vehicles). A step's
 batch is published when it has a vehicle to publish, and at every k-th step even when empty (a
 heartbeat). `RunTelemetry.wants_step` tells the run engine when it need not build ``v``;
 `needs_threat` when the other vehicles' indices matter, and `select` which rows to build

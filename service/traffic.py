@@ -374,9 +374,9 @@ class TrafficRun:
         index: dict[str, int] | None = None
         if len(self.ctl):
             index = dict(zip(arr.ids, range(arr.n), strict=True))
-            self._drop_missing(arr, index)
+            off = self._drop_missing(arr, index)
             if len(self.ctl):
-                self._collisions(arr, index, t)
+                self._collisions(arr, index, t, off)
             self._end_events(t)
         self._start_random_hazards(arr, order, leader, t)
         self._last_ctl = None
@@ -581,6 +581,7 @@ class TrafficRun:
             (arr.speed_mps >= hz.onset_speed_min_mps)
             & ~controlled
             & ~internal
+            & ~arr.on_no_lane  # e.g. one dropped this step (its follower off the network too)
             & (gap <= hz.max_follower_gap_m)
         )
         if len(self.ctl):
@@ -1156,7 +1157,11 @@ class TrafficRun:
             c.keep(keep)
 
     # ------------------------------------------------------------------ collisions
-    def _collisions(self, arr: VehicleArrays, index: dict[str, int], t: float) -> None:
+    def _collisions(
+        self, arr: VehicleArrays, index: dict[str, int], t: float, removed_rows: list[int]
+    ) -> None:
+        """Footprint overlaps of the controlled vehicles with any vehicle (``removed_rows``:
+        rows removed from the simulation this step, left out)."""
         c = self.ctl
         me = np.array([index[v] for v in c.vid])
         hx, hy = arr.heading()
@@ -1168,6 +1173,8 @@ class TrafficRun:
             < 0.5 * (c["length"][:, None] + arr.length_m[None, :]) + 2.0
         )
         near[np.arange(len(c)), me] = False
+        if removed_rows:
+            near[:, removed_rows] = False
         ki, nj = np.nonzero(near)
         if ki.size == 0:
             return
@@ -1239,20 +1246,27 @@ class TrafficRun:
         c.keep(keep)
 
     # ------------------------------------------------------------------ event ends
-    def _drop_missing(self, arr: VehicleArrays, index: dict[str, int]) -> None:
+    def _drop_missing(self, arr: VehicleArrays, index: dict[str, int]) -> list[int]:
         """Controlled vehicles that left the network end their part of the event ("left").
         So do those SUMO took off the network without an error: a placement it could not map
         onto a lane (past the end of the road, say) leaves the vehicle listed on no lane, where
-        it would stay for the rest of the run; it is removed."""
+        it would stay for the rest of the run; it is removed. (A later placement SUMO can map
+        would bring it back; the event's model does not turn back, so this is not waited for.)
+        The vehicle stays a row of this step's arrays, at the point it was sent to: the rows
+        of those removed are returned, for the collision check to leave out, and no vehicle
+        on no lane is a hazard candidate (see `_start_event`)."""
         c = self.ctl
         rows = [index.get(v, -1) for v in c.vid]
         present = np.array([i >= 0 and arr.lane_of(i) != "" for i in rows], dtype=np.bool_)
+        removed: list[int] = []
         if not present.all():
             for i in np.flatnonzero(~present).tolist():
                 self._finish_row(i, outcome_if_none="left")
                 if rows[i] >= 0:
                     self.sim.remove(c.vid[i])
+                    removed.append(rows[i])
             c.keep(present)
+        return removed
 
     def _end_events(self, t: float) -> None:
         c = self.ctl
