@@ -501,7 +501,7 @@ def _monitor_kernel(
         out[2, i] = t_c
         if gap[i] > 0.0:
             if n_ok == 0 or odca != odca or (top == top and odca > top):
-                top = odca  # numpy's max: the first NaN stays
+                top = odca  # as numpy's max: NaN from the first NaN on
             n_ok += 1
             b = int((ttc if ttc < 1e3 else 1e3) / 0.05)
             hist[b if b < 200 else 200] += 1
