@@ -163,11 +163,10 @@ class VehicleArrays:
         """SUMO lane id of the vehicle in row ``i``."""
         return str(self._lane_names[self.lane_code[i]])
 
-    @property
-    def on_no_lane(self) -> np.ndarray:
-        """Whether each vehicle is on no lane (SUMO took it off the network: see
-        `service.traffic.TrafficRun._drop_missing`)."""
-        return np.asarray(self._lane_names[self.lane_code] == "", dtype=np.bool_)
+    def on_no_lane_at(self, rows: np.ndarray | slice) -> np.ndarray:
+        """Whether the vehicles in ``rows`` are on no lane (SUMO took them off the network:
+        see `service.traffic.TrafficRun._drop_missing`)."""
+        return np.asarray(self._lane_names[self.lane_code[rows]] == "", dtype=np.bool_)
 
     @property
     def internal(self) -> np.ndarray:

@@ -112,6 +112,8 @@ _BOOL_FIELDS = frozenset({"equipped", "intervening"})
 BOOL_FIELDS = tuple(name for name in VEHICLE_FIELDS if name in _BOOL_FIELDS)
 FLOAT_ROW = {name: j for j, name in enumerate(FLOAT_FIELDS)}
 """Row of each float field in `StepColumns.floats`."""
+BOOL_ROW = {name: j for j, name in enumerate(BOOL_FIELDS)}
+"""Row of each bool field in `StepColumns.bools`."""
 
 
 class StepColumns(Mapping[str, Any]):
@@ -129,8 +131,9 @@ class StepColumns(Mapping[str, Any]):
         j = FLOAT_ROW.get(key)
         if j is not None:
             return self.floats[j]
-        if key in _BOOL_FIELDS:
-            return self.bools[BOOL_FIELDS.index(key)]
+        j = BOOL_ROW.get(key)
+        if j is not None:
+            return self.bools[j]
         return self._others[key]
 
     def __iter__(self) -> Iterator[str]:

@@ -83,7 +83,7 @@ from service.compiled import (  # assist's functions, compiled: the same values 
 from service.event_geometry import PathAndSides
 from service.scenario import PairPattern, Scenario, write_route_file
 from service.sumo_adapter import SumoSim, VehicleArrays
-from service.telemetry import BOOL_FIELDS, FLOAT_FIELDS, FLOAT_ROW, StepColumns
+from service.telemetry import BOOL_FIELDS, BOOL_ROW, FLOAT_FIELDS, FLOAT_ROW, StepColumns
 
 ROLE_HAZARD = 0
 ROLE_RESPONDER = 1
@@ -496,8 +496,8 @@ class TrafficRun:
         fl[FLOAT_ROW["utilisation"]] = np.abs(accel) / (self.cfg.mu * G_MPS2)
         fl[FLOAT_ROW["guidance_torque_nm"]] = 0.0
         flags = np.empty((len(BOOL_FIELDS), m), dtype=np.bool_)
-        flags[BOOL_FIELDS.index("equipped")] = equipped[rows]
-        flags[BOOL_FIELDS.index("intervening")] = intervening[rows]
+        flags[BOOL_ROW["equipped"]] = equipped[rows]
+        flags[BOOL_ROW["intervening"]] = intervening[rows]
         leader: list[str | None] = [None] * m
         coop = np.zeros(m, np.int8)
         mode = ["manual"] * m
@@ -581,7 +581,7 @@ class TrafficRun:
             (arr.speed_mps >= hz.onset_speed_min_mps)
             & ~controlled
             & ~internal
-            & ~arr.on_no_lane  # e.g. one dropped this step (its follower off the network too)
+            & ~arr.on_no_lane_at(slice(None))  # e.g. one dropped this step (and its follower)
             & (gap <= hz.max_follower_gap_m)
         )
         if len(self.ctl):
@@ -1256,15 +1256,16 @@ class TrafficRun:
         of those removed are returned, for the collision check to leave out, and no vehicle
         on no lane is a hazard candidate (see `_start_event`)."""
         c = self.ctl
-        rows = [index.get(v, -1) for v in c.vid]
-        present = np.array([i >= 0 and arr.lane_of(i) != "" for i in rows], dtype=np.bool_)
+        rows = np.array([index.get(v, -1) for v in c.vid], dtype=np.int64)
+        present = rows >= 0
+        present[present] = ~arr.on_no_lane_at(rows[present])
         removed: list[int] = []
         if not present.all():
             for i in np.flatnonzero(~present).tolist():
                 self._finish_row(i, outcome_if_none="left")
                 if rows[i] >= 0:
                     self.sim.remove(c.vid[i])
-                    removed.append(rows[i])
+                    removed.append(int(rows[i]))
             c.keep(present)
         return removed
 

@@ -181,7 +181,7 @@ def test_vehicles_off_the_lanes_join_the_lane_order_as_the_whole_sort_places_the
             arr = sim.read()
             rows = [arr.ids.index(v) for v in ghosts]
             assert [arr.lane_of(i) for i in rows] == ["", ""]
-            assert sorted(np.flatnonzero(arr.on_no_lane).tolist()) == sorted(rows)
+            assert sorted(np.flatnonzero(arr.on_no_lane_at(slice(None))).tolist()) == sorted(rows)
             assert arr.lane_order is not None
             order, leader = arr.lane_order
             want_order, want_leader = _sorted_leaders(arr)
