@@ -473,6 +473,68 @@ def monitor_indices(
     return out[0], out[1], out[2], (float(stat[1]) if stat[0] > 0.0 else None)
 
 
+def footprints_overlap(
+    xa_m: FloatArray,
+    ya_m: FloatArray,
+    psi_a_rad: FloatArray,
+    length_a_m: FloatArray,
+    width_a_m: FloatArray,
+    xb_m: FloatArray,
+    yb_m: FloatArray,
+    psi_b_rad: FloatArray,
+    length_b_m: FloatArray,
+    width_b_m: FloatArray,
+) -> np.ndarray:
+    """`assist.geometry.footprints_overlap` of pairs (ten (m,) arrays, rectangle A of pair i
+    against rectangle B of pair i), compiled: the same values to the last bit. numpy takes the
+    headings' cosines and sines (once each, where the numpy form takes them 8 times), the
+    kernel the separating-axis test."""
+    xa, ya, pa, la, wa, xb, yb, pb, lb, wb = (
+        np.ascontiguousarray(a, dtype=np.float64)
+        for a in (xa_m, ya_m, psi_a_rad, length_a_m, width_a_m, xb_m, yb_m, psi_b_rad,
+                  length_b_m, width_b_m)
+    )  # fmt: skip
+    trig = np.empty((4, xa.size))
+    np.cos(pa, out=trig[0])
+    np.sin(pa, out=trig[1])
+    np.cos(pb, out=trig[2])
+    np.sin(pb, out=trig[3])
+    out = np.empty(xa.size, dtype=np.bool_)
+    _kernels()["footprints"](xa, ya, la, wa, xb, yb, lb, wb, trig, out)
+    return out
+
+
+def _footprints_kernel(
+    xa: Any,
+    ya: Any,
+    la: Any,
+    wa: Any,
+    xb: Any,
+    yb: Any,
+    lb: Any,
+    wb: Any,
+    trig: Any,
+    out: Any,
+) -> None:  # pragma: no cover - runs compiled
+    for i in range(xa.size):
+        ca, sa, cb, sb = trig[0, i], trig[1, i], trig[2, i], trig[3, i]
+        hla, hwa, hlb, hwb = 0.5 * la[i], 0.5 * wa[i], 0.5 * lb[i], 0.5 * wb[i]
+        dx, dy = xb[i] - xa[i], yb[i] - ya[i]
+        ok = True
+        # The axes in the numpy form's order: A's (cos, sin), (-sin, cos), then B's.
+        for axis in range(4):
+            c, s = (ca, sa) if axis < 2 else (cb, sb)
+            if axis % 2 == 0:
+                ux, uy = c, s
+            else:
+                ux, uy = -s, c
+            dist = abs(dx * ux + dy * uy)
+            reach_a = hla * abs(ux * ca + uy * sa) + hwa * abs(-ux * sa + uy * ca)
+            reach_b = hlb * abs(ux * cb + uy * sb) + hwb * abs(-ux * sb + uy * cb)
+            ok = ok and dist < reach_a + reach_b
+        out[i] = ok
+
+
 def _monitor_kernel(
     gap: Any,
     vf: Any,
@@ -1226,6 +1288,7 @@ def _kernels() -> dict[str, Any]:
         "threat": jit(_threat_kernel),
         "path_sides": jit(_path_sides_kernel),
         "monitor": jit(_monitor_kernel),
+        "footprints": jit(_footprints_kernel),
     }
     # The control step calls the threat and avoidance kernels (compiled first).
     _threat_k, _avoid_k = kernels["threat"], kernels["avoidance"]
@@ -1270,6 +1333,7 @@ def warm() -> None:
     )  # fmt: skip
     _warm_control()
     monitor_indices(one, one, one, one, one, _DEFAULT_THREAT, np.zeros(201, dtype=np.int64))
+    footprints_overlap(one, one, one, one, one, one, one, one, one, one)
     from service import row_encoder
 
     row_encoder.warm()  # the telemetry's row writer

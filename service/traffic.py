@@ -49,7 +49,6 @@ from assist.driver import (
     steering_interaction,
 )
 from assist.friction import utilisation, workload
-from assist.geometry import footprints_overlap
 from assist.guidance import (
     CooperationState,
     GuidanceParams,
@@ -77,6 +76,7 @@ from service.compiled import (  # assist's functions, compiled: the same values 
     control_measures,
     control_params,
     dca,
+    footprints_overlap,
     monitor_indices,
     path_and_sides,
 )

@@ -324,3 +324,40 @@ def test_compiled_monitoring_equals_the_numpy_form_and_its_statistics():
             assert top is None
         np.testing.assert_array_equal(hist, want_hist)
     assert (ttc == np.inf).any() and (ttc == 0.0).any()
+
+
+def test_compiled_footprint_overlap_equals_the_numpy_form():
+    """The collision check's separating-axis test, compiled, against `assist.geometry`'s on
+    random pairs around contact: overlapping, apart, touching along an edge (not a collision),
+    aligned and crossed headings."""
+    from assist.geometry import footprints_overlap as numpy_form_overlap
+    from service.compiled import footprints_overlap
+
+    rng = np.random.default_rng(11)
+    hits = misses = touching = 0
+    for trial in range(300):
+        m = int(rng.integers(1, 40))
+        length_a, width_a = rng.uniform(3.5, 18.0, m), rng.uniform(1.6, 2.6, m)
+        length_b, width_b = rng.uniform(3.5, 18.0, m), rng.uniform(1.6, 2.6, m)
+        psi_a = rng.choice([0.0, np.pi / 2, -np.pi / 3], m) + rng.normal(0.0, 0.2, m) * (trial % 2)
+        psi_b = psi_a + rng.normal(0.0, 0.3, m) * (rng.random(m) < 0.5)
+        xa, ya = rng.normal(0.0, 500.0, m), rng.normal(0.0, 50.0, m)
+        # B's centre at a distance around the sum of the half-lengths, along A's axis or beside.
+        along = 0.5 * (length_a + length_b) * rng.uniform(0.6, 1.4, m)
+        side = 0.5 * (width_a + width_b) * rng.uniform(0.0, 1.6, m) * (rng.random(m) < 0.5)
+        xb = xa + along * np.cos(psi_a) - side * np.sin(psi_a)
+        yb = ya + along * np.sin(psi_a) + side * np.cos(psi_a)
+        edge = rng.random(m) < 0.2  # exactly touching end to end, same heading, axis-aligned
+        psi_a[edge], psi_b[edge] = 0.0, 0.0
+        ya[edge] = yb[edge] = 0.0
+        xa[edge] = 0.0
+        xb[edge] = 0.5 * (length_a[edge] + length_b[edge])
+        args = (xa, ya, psi_a, length_a, width_a, xb, yb, psi_b, length_b, width_b)
+        got = footprints_overlap(*args)
+        want = numpy_form_overlap(*args)
+        np.testing.assert_array_equal(got, want)
+        assert not got[edge].any()
+        hits += int(got.sum())
+        misses += int((~got).sum())
+        touching += int(edge.sum())
+    assert hits > 500 and misses > 500 and touching > 200
