@@ -39,7 +39,17 @@ motorway-hazards at 100 % penetration (ODCA > 0 would select 53 %: ODCA's median
 takes ~0.7 s and building the rows ~0.3 s of a ~6.2 s run (CPU time), every vehicle every step
 ~7 s (tests/integration/test_telemetry.py measures the cost per 1000 vehicles). A step's
 batch is published when it has a vehicle to publish, and at every k-th step even when empty (a
-heartbeat). `RunTelemetry.wants_step` tells the run engine when it need not build ``v``;
+heartbeat). A run's steps are published with ``step(..., hold=True)``: their puts wait for
+those of up to 8 published steps (the first waits no longer than the next published step
+after 50 ms of wall time) and go to Zenoh together, in the order they came. A run makes one
+burst of puts per published step between stretches of other work, and Zenoh's first put of a
+burst costs the publishing thread ~10x the next ones. A run event, a step without ``hold``,
+`RunTelemetry.flush` (the end of the run) and `close` send the held puts first, so every key
+still sees the run's order and a subscriber to ``**`` sees the steps before an event before
+it; the ``latest/**`` queryable answers each step at once. The per-vehicle samples are puts on
+the session, with no per-vehicle publisher to declare: a declaration cost ~100-250 us a
+vehicle, more than its share of its puts.
+`RunTelemetry.wants_step` tells the run engine when it need not build ``v``;
 `needs_threat` when the other vehicles' indices matter, and `select` which rows to build
 (``step(..., selected=True)``).
 
@@ -150,8 +160,12 @@ _OPEN_WAIT_S = 2.0
 _RETRY_FIRST_S = 0.1
 _RETRY_MAX_S = 2.0
 _WARN_EVERY_S = 60.0
-_MAX_VEHICLE_PUBLISHERS = 4096
-"""Declared per-vehicle publishers kept before those of absent vehicles are undeclared."""
+_HOLD_STEPS = 8
+"""Published steps whose puts `RunTelemetry.step` holds and hands to Zenoh together: Zenoh's
+first put after a stretch of other work costs the publishing thread ~10x the next ones (its
+transmission task wakes up), and a run puts one burst per published step."""
+_HOLD_S = 0.05
+"""... and the longest [s, wall] a held put waits for the next published step to join it."""
 _MAX_TOKEN_CACHE = 200_000
 _JOIN_S = 2.0
 
@@ -481,7 +495,12 @@ class RunTelemetry:
         self._token: zenoh.LivelinessToken | None = None
         self._step_pub: zenoh.Publisher | None = None
         self._event_pubs: dict[str, zenoh.Publisher] = {}
-        self._vehicle_pubs: dict[str, zenoh.Publisher] = {}
+        self._vehicle_keys: dict[str, zenoh.KeyExpr] = {}
+        self._held: list[tuple[zenoh.KeyExpr | None, str]] = []
+        """Puts not handed to Zenoh yet (key None: the step batch), in the order they came."""
+        self._held_steps = 0
+        self._held_samples = 0
+        self._held_since = 0.0
         self._chunks: dict[str, str] = {}
         self._tokens: dict[str | None, str] = {None: "null"}
         self._latest: dict[str, str] = {}
@@ -491,7 +510,8 @@ class RunTelemetry:
         self._no_session = _RateLimitedLog(logging.INFO)
         self.published_steps = 0
         self.published_samples = 0
-        """Counters of what step() handed to Zenoh (whether or not a subscriber listened)."""
+        """Counters of what step() handed to Zenoh (whether or not a subscriber listened;
+        held steps count once they are sent: see `flush`)."""
         self._serve_thread: threading.Thread | None = None
         self._thread = threading.Thread(
             target=self._connect_loop, name=f"fleetsafe-telemetry-{self.run}", daemon=True
@@ -722,11 +742,13 @@ class RunTelemetry:
         *,
         n_vehicles: int | None = None,
         selected: bool = False,
+        hold: bool = False,
     ) -> None:
         """Apply the policy and publish this step's batch and per-vehicle samples; update the
         latest-sample map. ``v`` holds one entry per vehicle (see the module docstring); with
         ``selected=True`` it holds the rows `select` chose, all published, and ``n_vehicles``
-        is the step's number of vehicles (the batch's ``n_vehicles``)."""
+        is the step's number of vehicles (the batch's ``n_vehicles``). ``hold``: the puts may
+        wait for those of the next published steps (see the module docstring; `flush`)."""
         if self._closed:
             return
         self._last_t_s = float(t_s)
@@ -755,36 +777,60 @@ class RunTelemetry:
         with self._lock:
             self._latest.update(zip(vids, samples, strict=True))
             self._latest_step = batch
-        session = self._session
-        if session is None or self._step_pub is None:
+        if self._session is None or self._step_pub is None:
             return
+        held = self._held
+        if not held:
+            self._held_since = time.monotonic()
+        held.append((None, batch))
+        held.extend(zip(map(self._vehicle_key, vids), samples, strict=True))
+        self._held_steps += 1
+        self._held_samples += len(samples)
+        if (
+            not hold
+            or self._held_steps >= _HOLD_STEPS
+            or time.monotonic() - self._held_since >= _HOLD_S
+        ):
+            self.flush()
+
+    def flush(self) -> None:
+        """Hand the held puts of the last published steps to Zenoh now (``step(...,
+        hold=True)`` holds those of up to `_HOLD_STEPS` steps, or `_HOLD_S`; an event, a step
+        without ``hold`` and `close` send them first)."""
+        held = self._held
+        if not held:
+            return
+        self._held = []
+        steps, samples = self._held_steps, self._held_samples
+        self._held_steps = self._held_samples = 0
+        session, step_pub = self._session, self._step_pub
+        if session is None or step_pub is None:
+            return
+        z = self._z
+        json_enc, drop = z.Encoding.APPLICATION_JSON, z.CongestionControl.DROP
+        low = z.Priority.DATA_LOW
         try:
-            self._step_pub.put(batch)
-            pubs = self._vehicle_pubs
-            for vid, sample in zip(vids, samples, strict=True):
-                pub = pubs.get(vid)
-                if pub is None:
-                    pub = pubs[vid] = self._declare_vehicle(session, vid)
-                pub.put(sample)
-            self.published_steps += 1
-            self.published_samples += len(samples)
-            if len(pubs) > _MAX_VEHICLE_PUBLISHERS and len(pubs) > 2 * n:
-                self._prune_publishers(set(v["vehicle"]))
+            for key, payload in held:
+                if key is None:
+                    step_pub.put(payload)
+                else:  # one key per vehicle: a put on the session, no publisher to declare
+                    session.put(
+                        key, payload, encoding=json_enc, congestion_control=drop, priority=low
+                    )
+            self.published_steps += steps
+            self.published_samples += samples
         except Exception as exc:
             self._fail("publishing a step", exc)
 
-    def _declare_vehicle(self, session: zenoh.Session, vid: str) -> zenoh.Publisher:
-        z = self._z
-        return session.declare_publisher(
-            f"{self._prefix}/vehicle/{self._chunk(vid)}/threat",
-            encoding=z.Encoding.APPLICATION_JSON,
-            congestion_control=z.CongestionControl.DROP,
-            priority=z.Priority.DATA_LOW,
-        )
-
-    def _prune_publishers(self, present: set[str]) -> None:
-        for vid in [k for k in self._vehicle_pubs if k not in present]:
-            self._vehicle_pubs.pop(vid).undeclare()
+    def _vehicle_key(self, vid: str) -> zenoh.KeyExpr:
+        k = self._vehicle_keys.get(vid)
+        if k is None:
+            if len(self._vehicle_keys) > _MAX_TOKEN_CACHE:
+                self._vehicle_keys.clear()
+            k = self._vehicle_keys[vid] = self._z.KeyExpr(
+                f"{self._prefix}/vehicle/{self._chunk(vid)}/threat"
+            )
+        return k
 
     def event(self, kind: str, payload: Mapping[str, Any]) -> None:
         """Publish a run event (reliable, congestion control BLOCK). ``kind`` is one of
@@ -812,6 +858,8 @@ class RunTelemetry:
         if self._session is None or pub is None:
             log.debug("telemetry: not connected, event %s dropped", kind)
             return
+        if self._held:  # the steps before the event go out before it, as they came
+            self.flush()
         try:
             pub.put(_ENC(body))
         except Exception as exc:
@@ -822,6 +870,8 @@ class RunTelemetry:
 
         Also run at interpreter exit for a telemetry left open: a thread of ours still inside
         Zenoh when the interpreter finalises would abort the process."""
+        if not self._closed:
+            self.flush()  # the held steps first
         with self._lock:
             if self._closed:
                 return
@@ -902,7 +952,11 @@ class NullTelemetry:
         *,
         n_vehicles: int | None = None,
         selected: bool = False,
+        hold: bool = False,
     ) -> None:
+        """Nothing."""
+
+    def flush(self) -> None:
         """Nothing."""
 
     def event(self, kind: str, payload: Mapping[str, Any]) -> None:

@@ -544,7 +544,7 @@ class TrafficRun:
                 "mode": mode,
             },
         )
-        tel.step(t, self.step_count, v, n_vehicles=n, selected=True)
+        tel.step(t, self.step_count, v, n_vehicles=n, selected=True, hold=True)
 
     def _event(self, kind: str, payload: dict[str, Any]) -> None:
         if self.tel is not None:

@@ -217,7 +217,7 @@ class _Recorder:
     def select(self, step_index, equipped, odca, ttc, intervening):
         return np.arange(len(equipped))
 
-    def step(self, t_s, step_index, v, *, n_vehicles=None, selected=False):
+    def step(self, t_s, step_index, v, *, n_vehicles=None, selected=False, hold=False):
         self.steps.append({k: np.array(x, copy=True) for k, x in v.items()})
 
     def event(self, kind, payload):
