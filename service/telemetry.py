@@ -44,11 +44,12 @@ those of up to 8 published steps (the first waits no longer than the next publis
 after 50 ms of wall time) and go to Zenoh together, in the order they came. A run makes one
 burst of puts per published step between stretches of other work, and Zenoh's first put of a
 burst costs the publishing thread ~10x the next ones. A run event, a step without ``hold``,
-`RunTelemetry.flush` (the end of the run) and `close` send the held puts first, so every key
-still sees the run's order and a subscriber to ``**`` sees the steps before an event before
-it; the ``latest/**`` queryable answers each step at once. The per-vehicle samples are puts on
-the session, with no per-vehicle publisher to declare: a declaration cost ~100-250 us a
-vehicle, more than its share of its puts.
+`RunTelemetry.flush` (the end of the run) and `close` send the held puts first: every key
+still sees the run's order, the steps before an event are handed to Zenoh before it (events
+travel at a higher priority, so a subscriber to ``**`` may get one before a step's batch,
+held or not), and the ``latest/**`` queryable answers each step at once. The per-vehicle
+samples are puts on the session, with no per-vehicle publisher to declare: a declaration
+cost ~100-250 us a vehicle, more than its share of its puts.
 `RunTelemetry.wants_step` tells the run engine when it need not build ``v``;
 `needs_threat` when the other vehicles' indices matter, and `select` which rows to build
 (``step(..., selected=True)``).

@@ -410,6 +410,64 @@ def test_latest_queryable_and_liveliness_token(
     tokens.undeclare()
 
 
+def test_held_steps_go_out_together_in_order_before_an_event(
+    hub: tm.Hub, client: zenoh.Session, port: int
+) -> None:
+    """step(..., hold=True) (a run's steps): the puts wait, up to `_HOLD_STEPS` steps, and
+    then go out in the order they came; an event sends the held steps first; the latest/**
+    queryable answers a held step at once; a step without hold goes out at once."""
+    sub = client.declare_subscriber("fleetsafe/local/held/**", zenoh.handlers.FifoChannel(4096))
+    tel = tm.RunTelemetry(campaign=None, run="held", settings=settings(port))
+    try:
+        assert tel.wait_connected(10.0)
+        wait_for(tel.matched, 10.0, "the subscriber")
+        tel.step(0.0, 0, special_fleet(0), hold=True)
+        tel.step(0.1, 1, special_fleet(1), hold=True)
+        assert tel.published_steps == 0  # held, not handed to Zenoh yet
+        got: list[tuple[str, str]] = []
+        time.sleep(0.3)
+        drain(sub, got)
+        assert got == []
+        answers = list(client.get("fleetsafe/local/held/latest/step", timeout=5.0))
+        assert validated(answers[0].ok.payload.to_string())["step_index"] == 1
+        tel.event("collision", {"time_s": 0.1, "vehicle_a": "plain"})
+        assert tel.published_steps == 2
+        wait_for(
+            lambda: (
+                drain(sub, got) >= 0
+                and any("/event/" in k for k, _ in got)
+                and sum(k.endswith("/step") for k, _ in got) == 2
+            ),
+            10.0,
+            "the event and the two held steps",
+        )
+        steps = [validated(p)["step_index"] for k, p in got if k.endswith("/step")]
+        assert steps == [0, 1]
+        plain = [validated(p)["step_index"] for k, p in got if k.endswith("/vehicle/plain/threat")]
+        assert plain == [0, 1]  # in an intervention: published at both steps, in order
+        # A full hold goes out by itself; the steps of one key stay in order.
+        for k in range(2, 2 + tm._HOLD_STEPS):
+            tel.step(0.1 * k, k, special_fleet(k), hold=True)
+        assert tel.published_steps == 2 + tm._HOLD_STEPS
+        tel.step(5.0, 50, special_fleet(), hold=True)
+        tel.step(5.1, 51, special_fleet())  # without hold: both at once
+        assert tel.published_steps == 4 + tm._HOLD_STEPS
+        wait_for(
+            lambda: (
+                drain(sub, got) >= 0
+                and sum(k.endswith("/step") for k, _ in got) == 4 + tm._HOLD_STEPS
+            ),
+            10.0,
+            "every step",
+        )
+        steps = [validated(p)["step_index"] for k, p in got if k.endswith("/step")]
+        assert steps == [0, 1, *range(2, 2 + tm._HOLD_STEPS), 50, 51]
+        tel.step(6.0, 60, special_fleet(), hold=True)
+    finally:
+        tel.close()  # sends the held step before the session closes
+    assert tel.published_steps == 5 + tm._HOLD_STEPS
+
+
 def test_policy_select_is_vectorised_and_follows_the_rules(monkeypatch: pytest.MonkeyPatch) -> None:
     eq = np.array([True, True, True, False, True, True, False])
     odca = np.array([1.5, 0.5, np.nan, 9.0, -2.0, 1.0, 0.0])
