@@ -36,7 +36,7 @@ void split(const char* joined, long n_bytes, std::vector<std::string>& out) {
 extern "C" {
 
 // Interface version (the Python side checks it after loading a cached build).
-int fsr_version() { return 3; }
+int fsr_version() { return 4; }
 
 // The step's vehicle ids, NUL-separated; returns how many were read.
 long fsr_set_ids(const char* joined, long n_bytes) {
@@ -111,16 +111,31 @@ int fsr_lanes(long long fill, const double* pos, long long* code, long long* ord
     }
 }
 
-// One step's state of every vehicle: speed [m/s], lane position [m] and, when `accel` is not
-// null, acceleration [m/s^2] (0 where SUMO has none: it reports -2^30, as
-// `service.sumo_adapter.sumo_accel` replaces it); with `code`, `order` and `leader` then the
-// lanes as `fsr_lanes` gives them (and its return value). Returns 0, or -1 when SUMO raised.
-int fsr_read(long long fill, double* speed, double* pos, double* accel, long long* code,
-             long long* order, long long* leader) {
+// One step's state of every vehicle, n = the number of ids, into `f` (float64) and `ix` (int64):
+//   f[0, n)   speed [m/s], negative speeds as 0 (numpy's maximum(v, 0): -0 as 0, NaN kept);
+//   f[n, 2n)  lane position [m];
+//   f[2n, 3n) with `want_accel`: acceleration [m/s^2] (0 where SUMO has none: it reports
+//             -2^30, as `service.sumo_adapter.sumo_accel` replaces it);
+//   with `want_lanes`: ix[0, 3n) the lane codes, order and leaders as `fsr_lanes` gives them
+//   (and its return value);
+//   with `flag` too (and the accelerations, and the order claimed): the same-lane pairs of the
+//   rows whose slot is flagged (`flag[slot[i]]` != 0; a slot at or past `n_flags` is not) and
+//   that have a leader, in row order: ix[3n + j] the follower, ix[4n + j] its leader and
+//   f[(3 + c) n + j] for c = 0..4 the gap [m] (leader's lane position - its length [m, from
+//   `length`] - the follower's, in that order), the follower's and the leader's speed and
+//   acceleration; ix[5n] = the number of pairs (-1: not computed).
+// Returns 0 (order not claimed, or no lanes asked for), 1 (claimed), or -1 when SUMO raised.
+int fsr_read(long long fill, double* f, long long* ix, int want_accel, int want_lanes,
+             const unsigned char* flag, long n_flags, const long long* slot,
+             const double* length) {
     const long n = static_cast<long>(g_ids.size());
+    double* speed = f;
+    double* pos = f + n;
+    double* accel = want_accel ? f + 2 * n : nullptr;
     try {
         for (long i = 0; i < n; ++i) {
-            speed[i] = libsumo::Vehicle::getSpeed(g_ids[i]);
+            const double v = libsumo::Vehicle::getSpeed(g_ids[i]);
+            speed[i] = (v > 0.0 || v != v) ? v : 0.0;
             pos[i] = libsumo::Vehicle::getLanePosition(g_ids[i]);
             if (accel != nullptr) {
                 const double a = libsumo::Vehicle::getAcceleration(g_ids[i]);
@@ -130,8 +145,28 @@ int fsr_read(long long fill, double* speed, double* pos, double* accel, long lon
     } catch (...) {
         return -1;
     }
-    if (code == nullptr || order == nullptr || leader == nullptr) return 0;
-    return fsr_lanes(fill, pos, code, order, leader);
+    if (!want_lanes) return 0;
+    long long* leader = ix + 2 * n;
+    const int got = fsr_lanes(fill, pos, ix, ix + n, leader);
+    if (flag == nullptr) return got;
+    ix[5 * n] = -1;
+    if (got != 1 || accel == nullptr) return got;
+    long k = 0;
+    for (long i = 0; i < n; ++i) {
+        const long long s = slot[i];
+        const long long j = leader[i];
+        if (j < 0 || s < 0 || s >= n_flags || flag[s] == 0) continue;
+        ix[3 * n + k] = i;
+        ix[4 * n + k] = j;
+        f[3 * n + k] = pos[j] - length[j] - pos[i];
+        f[4 * n + k] = speed[i];
+        f[5 * n + k] = speed[j];
+        f[6 * n + k] = accel[i];
+        f[7 * n + k] = accel[j];
+        ++k;
+    }
+    ix[5 * n] = k;
+    return got;
 }
 
 // Acceleration [m/s^2] of the vehicles in `rows` (SUMO's raw value).

@@ -7,7 +7,11 @@ alone is ~0.06 us. `native_read.cpp` calls the same libsumo C++ getters in a loo
 step's ids into numpy arrays: same functions, same values to the last bit (tests compare them).
 The same call (`NativeReader.read`) walks the lanes' vehicle lists for each vehicle's lane and,
 where those lists are checked to be the (lane, position) sort of the vehicles, returns that
-order and each vehicle's same-lane leader, which the run would otherwise sort for every step.
+order and each vehicle's same-lane leader, which the run would otherwise sort for every step;
+given the equipped vehicles (by slot), it also gathers their pairs with their leaders (gap,
+speeds, accelerations) for the monitoring, where numpy took ~15 calls a step. Its outputs are
+two blocks allocated per step: in a run, taking an array's address for ctypes costs ~1-5 us
+(``arr.ctypes.data``), once per output array before.
 
 The source is compiled on first use with the system C++ compiler (``$CXX`` or ``c++``, ~1 s)
 against the libsumo module Python has loaded and SUMO's shipped headers, and cached by
@@ -35,7 +39,7 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 SOURCE = Path(__file__).with_name("native_read.cpp")
-VERSION = 3
+VERSION = 4
 """Interface version of `native_read.cpp` (`fsr_version`)."""
 _FLAGS = ["-O2", "-std=c++17", "-shared", "-fPIC"]
 _COMPILE_TIMEOUT_S = 300.0
@@ -146,7 +150,7 @@ def _open(path: Path) -> Any:
     for name, args in {
         "fsr_set_ids": [ctypes.c_char_p, _L],
         "fsr_set_lanes": [ctypes.c_char_p, _L],
-        "fsr_read": [ctypes.c_longlong, _P, _P, _P, _P, _P, _P],
+        "fsr_read": [ctypes.c_longlong, _P, _P, ctypes.c_int, ctypes.c_int, _P, _L, _P, _P],
         "fsr_lanes": [ctypes.c_longlong, _P, _P, _P, _P],
         "fsr_accel": [_P, _L, _P],
         "fsr_geometry": [_P, _L, _P, _P],
@@ -185,12 +189,15 @@ class StepRead(NamedTuple):
     """What `NativeReader.read` read (see there)."""
 
     speed: np.ndarray
+    """Speed [m/s], negative speeds as 0 (what ``np.maximum(v, 0.0)`` makes of them)."""
     pos: np.ndarray
     accel: np.ndarray | None
     code: np.ndarray | None
     """Lane codes; rows on no listed lane hold the fill (final only where ``sorted`` is set)."""
     sorted: tuple[np.ndarray, np.ndarray] | None
     """(order, leader), where SUMO's lane lists gave them."""
+    pairs: tuple[np.ndarray, ...] | None
+    """The flagged rows' same-lane pairs (see `NativeReader.read`), where they were read."""
 
 
 class NativeReader:
@@ -204,41 +211,90 @@ class NativeReader:
         self.version = -1
         """Which id list the library holds (the caller's counter, -1: none)."""
         self.n = 0
+        self._rows: tuple[np.ndarray, np.ndarray] | None = None
+        self._rows_at = (0, 0)
+        self._flags: np.ndarray | None = None
+        self._flags_at = 0
 
     def set_ids(self, ids: list[str], version: int) -> None:
         data = _joined(ids)
         self.n = int(self._lib.fsr_set_ids(data, len(data)))
         self.version = version
+        self._rows = None
+
+    def set_rows(self, slot: np.ndarray, length_m: np.ndarray) -> None:
+        """Each row's slot (int64) and length [m] (float64), for the pairs of `read`: until
+        the next `set_ids`. Held here (the C++ side reads them by address)."""
+        if slot.shape != (self.n,) or length_m.shape != (self.n,):
+            raise ValueError(f"set_rows wants one slot and one length per row ({self.n})")
+        slot = np.ascontiguousarray(slot, dtype=np.int64)
+        length_m = np.ascontiguousarray(length_m, dtype=np.float64)
+        self._rows = (slot, length_m)
+        self._rows_at = (slot.ctypes.data, length_m.ctypes.data)
+
+    @property
+    def has_rows(self) -> bool:
+        """Whether `set_rows` was given for the current ids."""
+        return self._rows is not None
 
     def set_lanes(self, lanes: list[str]) -> None:
         data = _joined(lanes)
         self._lib.fsr_set_lanes(data, len(data))
 
-    def read(self, *, accel: bool, lanes: int | None) -> StepRead | None:
-        """Speed [m/s], lane position [m] and, with ``accel``, acceleration [m/s^2] (0 where
-        SUMO has none, as `service.sumo_adapter.sumo_accel` gives it) of every row; with
-        ``lanes`` (the code of "on no lane") also the lane codes and, where SUMO's lane lists
-        give them, the (lane, position) order and same-lane leaders (see `fsr_read`). None
-        when SUMO raised."""
+    def read(
+        self, *, accel: bool, lanes: int | None, flags: np.ndarray | None = None
+    ) -> StepRead | None:
+        """Speed [m/s] (negative as 0), lane position [m] and, with ``accel``, acceleration
+        [m/s^2] (0 where SUMO has none, as `service.sumo_adapter.sumo_accel` gives it) of
+        every row; with ``lanes`` (the code of "on no lane") also the lane codes and, where
+        SUMO's lane lists give them, the (lane, position) order and same-lane leaders (see
+        `fsr_read`). With ``flags`` (bool by slot; slots past its end: not flagged) too, and
+        `set_rows` given, where the accelerations and the order were read: the pairs of the
+        flagged rows that have a leader, in row order, as seven arrays (followers, their
+        leaders, the gap [m] (the leader's lane position - its length - the follower's), the
+        follower's and the leader's speed and acceleration). None when SUMO raised.
+
+        Two blocks are allocated per step (their addresses are what a ctypes call costs,
+        ~1-5 us each in a run), the arrays are views of them."""
         n = self.n
-        speed, pos = np.empty(n), np.empty(n)
-        acc = np.empty(n) if accel else None
-        code = order = leader = None
-        if lanes is not None:
-            code, order, leader = (np.empty(n, dtype=np.int64) for _ in range(3))
+        rows = self._rows
+        pairs = flags is not None and rows is not None and accel and lanes is not None
+        f = np.empty((8 if pairs else 3) * n)
+        ix = np.empty(5 * n + 1 if pairs else 3 * n, dtype=np.int64) if lanes is not None else None
+        flag_at = 0
+        if pairs:
+            assert flags is not None
+            if flags is not self._flags:
+                flags = np.ascontiguousarray(flags, dtype=np.bool_)
+                self._flags, self._flags_at = flags, flags.ctypes.data
+            flag_at = self._flags_at
         got = self._lib.fsr_read(
             0 if lanes is None else lanes,
-            speed.ctypes.data,
-            pos.ctypes.data,
-            None if acc is None else acc.ctypes.data,
-            None if code is None else code.ctypes.data,
-            None if order is None else order.ctypes.data,
-            None if leader is None else leader.ctypes.data,
+            f.ctypes.data,
+            None if ix is None else ix.ctypes.data,
+            int(accel),
+            int(lanes is not None),
+            flag_at or None,
+            0 if flags is None else flags.size,
+            self._rows_at[0] or None,
+            self._rows_at[1] or None,
         )
         if got < 0:
             return None
+        code = order = leader = None
+        found: tuple[np.ndarray, ...] | None = None
+        if ix is not None:
+            code, order, leader = ix[:n], ix[n : 2 * n], ix[2 * n : 3 * n]
+            k = int(ix[5 * n]) if pairs else -1
+            if k >= 0:
+                found = (
+                    ix[3 * n : 3 * n + k], ix[4 * n : 4 * n + k], f[3 * n : 3 * n + k],
+                    f[4 * n : 4 * n + k], f[5 * n : 5 * n + k], f[6 * n : 6 * n + k],
+                    f[7 * n : 7 * n + k],
+                )  # fmt: skip
         sorted_ = (order, leader) if got == 1 and order is not None and leader is not None else None
-        return StepRead(speed, pos, acc, code, sorted_)
+        acc = f[2 * n : 3 * n] if accel else None
+        return StepRead(f[:n], f[n : 2 * n], acc, code, sorted_, found)
 
     def lanes(
         self, fill: int, pos: np.ndarray

@@ -21,7 +21,7 @@ import functools
 import itertools
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -93,6 +93,22 @@ def sumo_binary(gui: bool = False) -> str:
     return str(path)
 
 
+class LeaderPairs(NamedTuple):
+    """Same-lane pairs of a step (one entry per pair, in follower row order): each follower
+    with a leader ahead on its lane, as `service.traffic.TrafficRun._monitor` takes them."""
+
+    follower: np.ndarray
+    """Row of the follower (int64)."""
+    leader: np.ndarray
+    """Row of its leader: the next vehicle ahead on its lane (`VehicleArrays.lane_order`)."""
+    gap_m: np.ndarray
+    """Leader's lane position - its length - the follower's lane position [m]."""
+    speed_mps: np.ndarray
+    leader_speed_mps: np.ndarray
+    accel_mps2: np.ndarray
+    leader_accel_mps2: np.ndarray
+
+
 class VehicleArrays:
     """State of every vehicle in the simulation after a step, one entry per vehicle (ids sorted).
 
@@ -121,6 +137,7 @@ class VehicleArrays:
         accel_mps2: np.ndarray | None = None,
         xy_m: np.ndarray | None = None,
         angle_deg: np.ndarray | None = None,
+        leader_pairs: LeaderPairs | None = None,
     ) -> None:
         self.ids = ids
         self.slot = slot
@@ -136,6 +153,8 @@ class VehicleArrays:
         (the next row of its lane in that order, -1: none), where SUMO's lane lists gave that
         order (checked: each row once, positions strictly increasing along each lane); None:
         not known (sort them)."""
+        self.leader_pairs = leader_pairs
+        """The same-lane pairs of the vehicles `SumoSim.read` was asked for (None: not read)."""
         self._lane_names = lane_names
         self._lane_internal = lane_internal
         self.length_m = length_m
@@ -511,8 +530,12 @@ class SumoSim:
         """Vehicles running plus waiting to depart (0 when the demand is exhausted)."""
         return int(self._ls.simulation.getMinExpectedNumber())
 
-    def read(self) -> VehicleArrays:
-        """State of all vehicles as arrays (ids sorted); see `VehicleArrays` for what is lazy."""
+    def read(self, pair_flags: np.ndarray | None = None) -> VehicleArrays:
+        """State of all vehicles as arrays (ids sorted); see `VehicleArrays` for what is lazy.
+
+        ``pair_flags`` (bool by `slot`): also the same-lane pairs of the flagged vehicles
+        (`VehicleArrays.leader_pairs`), where the C++ reader read the lanes' order and every
+        acceleration (`read_accel`) this step."""
         if self._subscribed:
             arr = self._read_subscribed()
         else:
@@ -529,23 +552,31 @@ class SumoSim:
             n = len(ids)
             lists = 2 * self._listed < n  # lane codes from the lanes' vehicle lists
             got = None
+            pairs = None
             if nat is not None:
                 if nat.version != self._ids_version:
                     nat.set_ids(ids, self._ids_version)
-                got = nat.read(accel=self.read_accel, lanes=self._empty if lists else None)
+                if pair_flags is not None and not nat.has_rows:
+                    nat.set_rows(slots, self._step_dims[0])
+                got = nat.read(
+                    accel=self.read_accel, lanes=self._empty if lists else None, flags=pair_flags
+                )
             accel = order = None
             if got is None:
-                speed, pos = g.floats(g.speed, ids), g.floats(g.lane_position, ids)
+                speed = np.maximum(g.floats(g.speed, ids), 0.0)
+                pos = g.floats(g.lane_position, ids)
                 code = self._lane_codes(ids, None)
             else:
-                speed, pos = got.speed, got.pos
+                speed, pos = got.speed, got.pos  # negative speeds already 0, as above
                 accel = got.accel  # SUMO's "none" already 0 (as `sumo_accel` makes it)
                 order = got.sorted
                 code = got.code if order is not None else self._lane_codes(ids, got.code)
+                if got.pairs is not None:
+                    pairs = LeaderPairs(*got.pairs)
             arr = VehicleArrays(
                 ids=ids,
                 slot=slots,
-                speed_mps=np.maximum(speed, 0.0),
+                speed_mps=speed,
                 lane_pos_m=pos,
                 lane_code=code,
                 lane_order=order,
@@ -555,6 +586,7 @@ class SumoSim:
                 width_m=self._step_dims[1],
                 reader=_StepReader(g, ids, nat, self._ids_version),
                 accel_mps2=accel,
+                leader_pairs=pairs,
             )
         self._last = arr
         return arr

@@ -346,9 +346,12 @@ class TrafficRun:
             if s.pair_study is not None:
                 self._insert_pairs(first_pair, n_pairs)
             n_steps = round(s.duration_s / self.dt)
+            monitored = self.cfg.penetration_rate > 0.0
             for _ in range(n_steps):
                 sim.step()
-                self._step(sim.read())
+                self._assign_equipment()
+                # The monitored pairs come with the read where it can (equipped, by slot).
+                self._step(sim.read(self._eq_slot if monitored else None))
                 self.step_count += 1
                 if s.pair_study is not None and not self.events_active():
                     break
@@ -366,7 +369,6 @@ class TrafficRun:
     # ------------------------------------------------------------------ one step
     def _step(self, arr: VehicleArrays) -> None:
         t = self.sim.time_s
-        self._assign_equipment(arr)
         self.stats["vehicle_km"] += float(arr.speed_mps.sum()) * self.dt / 1000.0
         order, leader = self._lane_leaders(arr)
         self._monitor(arr, leader)
@@ -388,7 +390,7 @@ class TrafficRun:
             self._publish(arr, t, index)
         self._mon = None
 
-    def _assign_equipment(self, arr: VehicleArrays) -> None:
+    def _assign_equipment(self) -> None:
         """Equip each newly departed vehicle with probability = penetration rate (seeded)."""
         new = [vid for vid in self.sim.departed if vid not in self.equipped]
         if new:
@@ -427,14 +429,23 @@ class TrafficRun:
         `MONITOR_BATCH_ROWS`); a step that publishes telemetry computes its own at once."""
         if arr.n == 0 or self.cfg.penetration_rate == 0.0:
             return
-        sel = np.flatnonzero(self._equipped_rows(arr) & (leader >= 0))
-        if sel.size == 0:
-            return
-        ld = leader[sel]
-        gap = arr.lane_pos_m[ld] - arr.length_m[ld] - arr.lane_pos_m[sel]
-        acc = arr.accel_at(np.concatenate([sel, ld]))
-        k = sel.size
-        inputs = (gap, arr.speed_mps[sel], arr.speed_mps[ld], acc[:k], acc[k:])
+        pairs = arr.leader_pairs  # read with the step (C++), or:
+        if pairs is None:
+            sel = np.flatnonzero(self._equipped_rows(arr) & (leader >= 0))
+            if sel.size == 0:
+                return
+            ld = leader[sel]
+            gap = arr.lane_pos_m[ld] - arr.length_m[ld] - arr.lane_pos_m[sel]
+            acc = arr.accel_at(np.concatenate([sel, ld]))
+            k = sel.size
+            inputs = (gap, arr.speed_mps[sel], arr.speed_mps[ld], acc[:k], acc[k:])
+        else:
+            sel, ld = pairs.follower, pairs.leader
+            k = sel.size
+            if k == 0:
+                return
+            inputs = (pairs.gap_m, pairs.speed_mps, pairs.leader_speed_mps, pairs.accel_mps2,
+                      pairs.leader_accel_mps2)  # fmt: skip
         self._pending.append(inputs)
         self._pending_rows += k
         tel = self.tel
@@ -757,8 +768,8 @@ class TrafficRun:
                 )
             ids.append((lead, ego))
         self.sim.step()
+        self._assign_equipment()
         arr = self.sim.read()
-        self._assign_equipment(arr)
         index = dict(zip(arr.ids, range(arr.n), strict=True))
         n_lat = ps.random_lateral_patterns
         for lead, ego in ids:

@@ -74,10 +74,12 @@ def test_native_reads_equal_the_python_getters_bit_for_bit(tmp_path: Path) -> No
         checked = 0
         read_all = 0
         ordered = 0
+        paired = 0
+        flags = np.random.default_rng(5).random(4096) < 0.4  # "equipped", by slot
         for step in range(700):
             sim.step()
             sim.read_accel = step % 2 == 1  # every vehicle's acceleration with the step
-            arr = sim.read()
+            arr = sim.read(flags[: 10 + step // 20])  # slots past its end: not flagged
             ids = arr.ids
             if not ids:
                 continue
@@ -97,6 +99,28 @@ def test_native_reads_equal_the_python_getters_bit_for_bit(tmp_path: Path) -> No
                 np.testing.assert_array_equal(order, want_order)
                 np.testing.assert_array_equal(leader, want_leader)
                 ordered += 1
+                # The flagged rows' pairs with their leaders, as the monitoring takes them.
+                pairs = arr.leader_pairs
+                if sim.read_accel:
+                    on = np.zeros(arr.n, dtype=np.bool_)
+                    known = arr.slot < 10 + step // 20
+                    on[known] = flags[arr.slot[known]]
+                    sel = np.flatnonzero(on & (leader >= 0))
+                    ld = leader[sel]
+                    assert pairs is not None
+                    np.testing.assert_array_equal(pairs.follower, sel)
+                    np.testing.assert_array_equal(pairs.leader, ld)
+                    gap = arr.lane_pos_m[ld] - arr.length_m[ld] - arr.lane_pos_m[sel]
+                    acc = arr.accel_at(np.arange(arr.n))
+                    for got, want in zip(
+                        pairs[2:],
+                        (gap, arr.speed_mps[sel], arr.speed_mps[ld], acc[sel], acc[ld]),
+                        strict=True,
+                    ):
+                        assert got.view(np.int64).tolist() == want.view(np.int64).tolist()
+                    paired += int(sel.size > 0 and (~known).any())
+                else:
+                    assert pairs is None  # the accelerations were not read with the step
             if step % 7 == 0:
                 # Lazy values by row (a shuffled subset) and for every vehicle.
                 rows = np.random.default_rng(step).permutation(arr.n)[: max(1, arr.n // 3)]
@@ -112,7 +136,7 @@ def test_native_reads_equal_the_python_getters_bit_for_bit(tmp_path: Path) -> No
                 np.testing.assert_array_equal(arr.accel_mps2, g.accel(ids))
                 checked += 1
         assert checked >= 50 and read_all >= 300 and arr.n > 50  # a real, busy motorway
-        assert ordered >= 600
+        assert ordered >= 600 and paired >= 100
     finally:
         sim.close()
 
