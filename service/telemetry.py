@@ -40,16 +40,16 @@ takes ~0.7 s and building the rows ~0.3 s of a ~6.2 s run (CPU time), every vehi
 ~7 s (tests/integration/test_telemetry.py measures the cost per 1000 vehicles). A step's
 batch is published when it has a vehicle to publish, and at every k-th step even when empty (a
 heartbeat). A run's steps are published with ``step(..., hold=True)``: their puts wait for
-those of up to 8 published steps (the first waits no longer than the next published step
-after 50 ms of wall time) and go to Zenoh together, in the order they came. A run makes one
-burst of puts per published step between stretches of other work, and Zenoh's first put of a
-burst costs the publishing thread ~10x the next ones. A run event, a step without ``hold``,
-`RunTelemetry.flush` (the end of the run) and `close` send the held puts first: every key
-still sees the run's order, the steps before an event are handed to Zenoh before it (events
-travel at a higher priority, so a subscriber to ``**`` may get one before a step's batch,
-held or not), and the ``latest/**`` queryable answers each step at once. The per-vehicle
-samples are puts on the session, with no per-vehicle publisher to declare: a declaration
-cost ~100-250 us a vehicle, more than its share of its puts.
+those of up to 8 published steps, 64 puts at most (the first waits no longer than the next
+published step after 50 ms of wall time) and go to Zenoh together, in the order they came.
+A run makes one burst of puts per published step between stretches of other work, and
+Zenoh's first put of a burst costs the publishing thread ~10x the next ones. A run event, a
+step without ``hold``, `RunTelemetry.flush` (the end of the run) and `close` send the held
+puts first: every key still sees the run's order, the steps before an event are handed to
+Zenoh before it (events travel at a higher priority, so a subscriber to ``**`` may get one
+before a step's batch, held or not), and the ``latest/**`` queryable answers each step at
+once. Each vehicle key has a publisher of its own (a put on the session instead, which
+resolves the key's route each time, cost a run at every vehicle every step ~3 us more a put).
 `RunTelemetry.wants_step` tells the run engine when it need not build ``v``;
 `needs_threat` when the other vehicles' indices matter, and `select` which rows to build
 (``step(..., selected=True)``).
@@ -166,7 +166,13 @@ _HOLD_STEPS = 8
 first put after a stretch of other work costs the publishing thread ~10x the next ones (its
 transmission task wakes up), and a run puts one burst per published step."""
 _HOLD_S = 0.05
-"""... and the longest [s, wall] a held put waits for the next published step to join it."""
+"""... and the longest [s, wall] a held put waits for the next published step to join it ..."""
+_HOLD_PUTS = 64
+"""... and how many puts are held at most: a burst larger than Zenoh's queue for the data's
+priority (two 64 KB batches: ~200 samples) makes each put beyond it wait for room before it is
+dropped, so steps that publish many vehicles (everything every step: ~215) are not held."""
+_MAX_VEHICLE_PUBLISHERS = 4096
+"""Declared per-vehicle publishers kept before those of absent vehicles are undeclared."""
 _MAX_TOKEN_CACHE = 200_000
 _JOIN_S = 2.0
 
@@ -496,9 +502,9 @@ class RunTelemetry:
         self._token: zenoh.LivelinessToken | None = None
         self._step_pub: zenoh.Publisher | None = None
         self._event_pubs: dict[str, zenoh.Publisher] = {}
-        self._vehicle_keys: dict[str, zenoh.KeyExpr] = {}
-        self._held: list[tuple[zenoh.KeyExpr | None, str]] = []
-        """Puts not handed to Zenoh yet (key None: the step batch), in the order they came."""
+        self._vehicle_pubs: dict[str, zenoh.Publisher] = {}
+        self._held: list[tuple[str | None, str]] = []
+        """Puts not handed to Zenoh yet (vehicle None: the step batch), in the order they came."""
         self._held_steps = 0
         self._held_samples = 0
         self._held_since = 0.0
@@ -784,12 +790,16 @@ class RunTelemetry:
         if not held:
             self._held_since = time.monotonic()
         held.append((None, batch))
-        held.extend(zip(map(self._vehicle_key, vids), samples, strict=True))
+        held.extend(zip(vids, samples, strict=True))
+        pubs = self._vehicle_pubs
+        if len(pubs) > _MAX_VEHICLE_PUBLISHERS and len(pubs) > 2 * n:
+            self._prune_publishers(set(v["vehicle"]))
         self._held_steps += 1
         self._held_samples += len(samples)
         if (
             not hold
             or self._held_steps >= _HOLD_STEPS
+            or len(held) >= _HOLD_PUTS
             or time.monotonic() - self._held_since >= _HOLD_S
         ):
             self.flush()
@@ -807,31 +817,33 @@ class RunTelemetry:
         session, step_pub = self._session, self._step_pub
         if session is None or step_pub is None:
             return
-        z = self._z
-        json_enc, drop = z.Encoding.APPLICATION_JSON, z.CongestionControl.DROP
-        low = z.Priority.DATA_LOW
+        pubs = self._vehicle_pubs
         try:
-            for key, payload in held:
-                if key is None:
+            for vid, payload in held:
+                if vid is None:
                     step_pub.put(payload)
-                else:  # one key per vehicle: a put on the session, no publisher to declare
-                    session.put(
-                        key, payload, encoding=json_enc, congestion_control=drop, priority=low
-                    )
+                    continue
+                pub = pubs.get(vid)
+                if pub is None:
+                    pub = pubs[vid] = self._declare_vehicle(session, vid)
+                pub.put(payload)
             self.published_steps += steps
             self.published_samples += samples
         except Exception as exc:
             self._fail("publishing a step", exc)
 
-    def _vehicle_key(self, vid: str) -> zenoh.KeyExpr:
-        k = self._vehicle_keys.get(vid)
-        if k is None:
-            if len(self._vehicle_keys) > _MAX_TOKEN_CACHE:
-                self._vehicle_keys.clear()
-            k = self._vehicle_keys[vid] = self._z.KeyExpr(
-                f"{self._prefix}/vehicle/{self._chunk(vid)}/threat"
-            )
-        return k
+    def _declare_vehicle(self, session: zenoh.Session, vid: str) -> zenoh.Publisher:
+        z = self._z
+        return session.declare_publisher(
+            f"{self._prefix}/vehicle/{self._chunk(vid)}/threat",
+            encoding=z.Encoding.APPLICATION_JSON,
+            congestion_control=z.CongestionControl.DROP,
+            priority=z.Priority.DATA_LOW,
+        )
+
+    def _prune_publishers(self, present: set[str]) -> None:
+        for vid in [k for k in self._vehicle_pubs if k not in present]:
+            self._vehicle_pubs.pop(vid).undeclare()
 
     def event(self, kind: str, payload: Mapping[str, Any]) -> None:
         """Publish a run event (reliable, congestion control BLOCK). ``kind`` is one of
