@@ -36,8 +36,8 @@ every step. The default, equipped vehicles with ODCA > 1 m/s^2 or TTC < 10 s eve
 every step for vehicles in an intervention, selects 13.5 % of the vehicles at a k-th step on
 motorway-hazards at 100 % penetration (ODCA > 0 would select 53 %: ODCA's median there is
 0.06 m/s^2); on its 600 s reference run (`make bench`, docs/benchmarks.md) `RunTelemetry.step`
-takes ~0.7 s and building the rows ~0.3 s of a ~6.2 s run (CPU time), every vehicle every step
-~7 s (tests/integration/test_telemetry.py measures the cost per 1000 vehicles). A step's
+takes ~0.5 s and building the rows ~0.26 s of a ~5.2 s run (CPU time), every vehicle every
+step ~6 s (tests/integration/test_telemetry.py measures the cost per 1000 vehicles). A step's
 batch is published when it has a vehicle to publish, and at every k-th step even when empty (a
 heartbeat). A run's steps are published with ``step(..., hold=True)``: their puts wait for
 those of up to 8 published steps, 64 puts at most (the first waits no longer than the next
@@ -168,9 +168,9 @@ transmission task wakes up), and a run puts one burst per published step."""
 _HOLD_S = 0.05
 """... and the longest [s, wall] a held put waits for the next published step to join it ..."""
 _HOLD_PUTS = 64
-"""... and how many puts are held at most: a burst larger than Zenoh's queue for the data's
-priority (two 64 KB batches: ~200 samples) makes each put beyond it wait for room before it is
-dropped, so steps that publish many vehicles (everything every step: ~215) are not held."""
+"""... and how many puts are held at most (a precaution: a burst stays within Zenoh's queue
+for the data's priority, two 64 KB batches or ~200 samples, past which a put waits for room
+before it drops; steps that publish many vehicles, everything every step ~215, are not held)."""
 _MAX_VEHICLE_PUBLISHERS = 4096
 """Declared per-vehicle publishers kept before those of absent vehicles are undeclared."""
 _MAX_TOKEN_CACHE = 200_000
