@@ -82,7 +82,7 @@ from service.compiled import (  # assist's functions, compiled: the same values 
 )
 from service.event_geometry import PathAndSides
 from service.scenario import PairPattern, Scenario, write_route_file
-from service.sumo_adapter import SumoSim, VehicleArrays
+from service.sumo_adapter import LeaderPairs, SumoSim, VehicleArrays
 from service.telemetry import BOOL_FIELDS, BOOL_ROW, FLOAT_FIELDS, FLOAT_ROW, StepColumns
 
 ROLE_HAZARD = 0
@@ -429,23 +429,14 @@ class TrafficRun:
         `MONITOR_BATCH_ROWS`); a step that publishes telemetry computes its own at once."""
         if arr.n == 0 or self.cfg.penetration_rate == 0.0:
             return
-        pairs = arr.leader_pairs  # read with the step (C++), or:
+        pairs = arr.leader_pairs  # read with the step (C++), else the same in numpy
         if pairs is None:
-            sel = np.flatnonzero(self._equipped_rows(arr) & (leader >= 0))
-            if sel.size == 0:
-                return
-            ld = leader[sel]
-            gap = arr.lane_pos_m[ld] - arr.length_m[ld] - arr.lane_pos_m[sel]
-            acc = arr.accel_at(np.concatenate([sel, ld]))
-            k = sel.size
-            inputs = (gap, arr.speed_mps[sel], arr.speed_mps[ld], acc[:k], acc[k:])
-        else:
-            sel, ld = pairs.follower, pairs.leader
-            k = sel.size
-            if k == 0:
-                return
-            inputs = (pairs.gap_m, pairs.speed_mps, pairs.leader_speed_mps, pairs.accel_mps2,
-                      pairs.leader_accel_mps2)  # fmt: skip
+            pairs = self._leader_pairs(arr, leader)
+        sel, ld = pairs.follower, pairs.leader
+        k = sel.size
+        if k == 0:
+            return
+        inputs = pairs[2:]  # gap, the two speeds and the two accelerations
         self._pending.append(inputs)
         self._pending_rows += k
         tel = self.tel
@@ -455,6 +446,16 @@ class TrafficRun:
             mon.odca, mon.ttc = odca[-k:], ttc_s[-k:]
         elif self._pending_rows >= MONITOR_BATCH_ROWS:
             self._flush_monitor()
+
+    def _leader_pairs(self, arr: VehicleArrays, leader: np.ndarray) -> LeaderPairs:
+        """The equipped vehicles with a lane leader and their pairs' values, in numpy: what
+        `SumoSim.read` gives as `VehicleArrays.leader_pairs` where its C++ reader can."""
+        sel = np.flatnonzero(self._equipped_rows(arr) & (leader >= 0))
+        ld = leader[sel]
+        gap = arr.lane_pos_m[ld] - arr.length_m[ld] - arr.lane_pos_m[sel]
+        acc = arr.accel_at(np.concatenate([sel, ld]))
+        k = sel.size
+        return LeaderPairs(sel, ld, gap, arr.speed_mps[sel], arr.speed_mps[ld], acc[:k], acc[k:])
 
     def _flush_monitor(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """ODCA, TTC and contact time of the queued pairs; ODCA and TTC folded into the run's
