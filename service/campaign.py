@@ -277,13 +277,13 @@ def run_in_child(
     receives the child process (the local executor keeps it so that a cancel can stop it).
     The child dies with the thread that started it, which waits here until the child ends (a
     killed service or Dask worker leaves no run behind, see `service.worker`), and it runs
-    with a fixed PYTHONHASHSEED so that a run's result is the same in every process.
+    with a fixed PYTHONHASHSEED (a run's results do not depend on it; a safeguard).
     """
     root = str(Path(__file__).resolve().parent.parent)
     env = dict(os.environ)
     env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
-    # A fixed string-hash seed: iteration over sets of vehicle ids follows the hash, and float
-    # sums in that order would otherwise differ in the last bit from one process to the next.
+    # A fixed string-hash seed as well: a run's own results do not depend on it (a test runs
+    # one under three seeds), but anything that iterates a set of strings would.
     env["PYTHONHASHSEED"] = "0"
     proc = subprocess.Popen(
         [sys.executable, "-m", "service.worker"],

@@ -1199,10 +1199,9 @@ class TrafficRun:
             return
         ctl_pos = {v: i for i, v in enumerate(c.vid)}
         seen: set[frozenset[str]] = set()
-        # A set: the order of the rows finished below follows its iteration order, which depends
-        # on the string hash seed (run processes fix PYTHONHASHSEED=0; the regression baseline
-        # holds that order).
-        gone: set[str] = set()
+        # In the order the pairs name them (a dict, not a set: a set's order of strings follows
+        # the process's hash seed, and with it the order of the rows finished below).
+        gone: dict[str, None] = {}
         for i, j in zip(ki[hit], nj[hit], strict=True):
             va, vb = c.vid[int(i)], arr.ids[int(j)]
             pair = frozenset((va, vb))
@@ -1247,7 +1246,7 @@ class TrafficRun:
                 if p is not None:
                     c["m_collision"][p] = True
                     c["m_ctype"][p] = ctype
-                gone.add(v)
+                gone[v] = None
         keep = np.ones(len(c), dtype=np.bool_)
         for v in gone:
             p = ctl_pos.get(v)

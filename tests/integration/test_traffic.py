@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -46,6 +47,41 @@ def test_same_inputs_give_identical_results():
     # A different seed is a different run.
     c = run(RunConfig(scenario=s, penetration_rate=0.5, mu=0.7, variant="auto", seed=12))
     assert c.events.to_dict() != a.events.to_dict()
+
+
+_HASH_SEED_RUN = """
+from service.scenario import load_scenario, parse_scenario
+from service.traffic import RunConfig, run
+s = load_scenario("paper-ds1")
+data = s.model_dump()
+data["drivers"] = {"evasion_probability": 0.0}
+s = parse_scenario(data, source="test")
+r = run(RunConfig(scenario=s, penetration_rate=0.0, mu=0.6, variant="off", seed=3,
+                  pattern=s.pair_study.patterns[2]))
+print(r.events.to_json(orient="values"))
+print(r.collisions.to_json(orient="values"))
+print(r.summary["collisions"])
+"""
+
+
+def test_results_do_not_depend_on_the_processs_string_hash_seed():
+    # Study 1's P3 pairs without the system: many steps where a hazard vehicle and its
+    # responder, both controlled, collide and leave together. The rows they finish must come
+    # in the same order in any process, not in the order a set of their ids iterates.
+    outs = []
+    for hash_seed in ("1", "2", "3"):
+        proc = subprocess.run(
+            [sys.executable, "-c", _HASH_SEED_RUN],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            env={**os.environ, "PYTHONHASHSEED": hash_seed},
+        )
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        outs.append(proc.stdout)
+    assert int(outs[0].split()[-1]) >= 5  # collisions between controlled vehicles happened
+    assert outs[1] == outs[0]
+    assert outs[2] == outs[0]
 
 
 def test_our_collisions_match_sumos_where_sumo_can_see_them():
