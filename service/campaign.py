@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import sys
 import threading
 import time
 import tomllib
@@ -22,6 +21,9 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, Protocol
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from service.run_process import RunFailed as RunFailed  # re-exported: run_in_child raises it
+from service.run_process import close_idle
 
 MAX_RUNS_DEFAULT = 10_000
 """Largest grid a campaign may expand to unless configured otherwise [runs]."""
@@ -259,10 +261,6 @@ def execute_run(
     return {"summary": jsonable_summary(result.summary), "events": events}
 
 
-class RunFailed(RuntimeError):
-    """A run's child process failed; the message carries its reason."""
-
-
 def run_in_child(
     spec: dict[str, Any],
     *,
@@ -270,53 +268,22 @@ def run_in_child(
     timeout_s: float = RUN_TIMEOUT_S,
     on_start: Callable[[subprocess.Popen[str]], None] | None = None,
 ) -> dict[str, Any]:
-    """Execute one run in a fresh child process (`python -m service.worker`).
+    """Execute one run in a child process: this thread's warm run process
+    (`python -m service.worker --serve`, see `service.run_process`: started on the thread's
+    first run, kept for its next ones, replaced after a failure).
 
     The same function runs on Dask workers, so both executors isolate libsumo the same way.
     A crash, a non-zero exit or a time-out raises RunFailed with the reason. ``on_start``
-    receives the child process (the local executor keeps it so that a cancel can stop it).
-    The child dies with the thread that started it, which waits here until the child ends (a
-    killed service or Dask worker leaves no run behind, see `service.worker`), and it runs
-    with a fixed PYTHONHASHSEED (a run's results do not depend on it; a safeguard).
+    receives the child process (the local executor keeps it so that a cancel can stop it: the
+    child ends, and the thread's next run starts a fresh one). The child dies with the thread
+    that started it (a killed service or Dask worker leaves no run behind, see
+    `service.worker`), and it runs with a fixed PYTHONHASHSEED (a run's results do not depend
+    on it; a safeguard).
     """
-    root = str(Path(__file__).resolve().parent.parent)
-    env = dict(os.environ)
-    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
-    # A fixed string-hash seed as well: a run's own results do not depend on it (a test runs
-    # one under three seeds), but anything that iterates a set of strings would.
-    env["PYTHONHASHSEED"] = "0"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "service.worker"],
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        cwd=root,
-        env=env,
-    )
-    if on_start is not None:
-        on_start(proc)
-    try:
-        job = {"spec": spec, "campaign": campaign, "parent": os.getpid()}
-        stdout, stderr = proc.communicate(json.dumps(job), timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.communicate()
-        raise RunFailed(f"the run exceeded its time limit of {timeout_s:g} s") from None
-    if proc.returncode != 0:
-        tail = stderr.strip().splitlines()[-3:]
-        reason = " | ".join(tail) if tail else ""
-        how = (
-            f"the worker process died (signal {-proc.returncode})"
-            if proc.returncode < 0
-            else f"the worker process exited with code {proc.returncode}"
-        )
-        raise RunFailed(f"{how}: {reason}" if reason else how)
-    try:
-        out: dict[str, Any] = json.loads(stdout)
-    except json.JSONDecodeError:
-        raise RunFailed("the worker process printed no result") from None
-    return out
+    from service.run_process import run_job
+
+    job = {"spec": spec, "campaign": campaign, "parent": os.getpid()}
+    return run_job(job, timeout_s=timeout_s, on_start=on_start)
 
 
 # --------------------------------------------------------------------------- executors
@@ -379,6 +346,7 @@ class LocalExecutor:
             if proc.poll() is None:
                 proc.kill()
         self._pool.shutdown(wait=False, cancel_futures=True)
+        close_idle()  # the warm run processes waiting for a next run
 
 
 class DaskExecutor:

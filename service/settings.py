@@ -75,6 +75,12 @@ def load_settings(**overrides: Any) -> Settings:
         except (OSError, tomllib.TOMLDecodeError) as exc:
             raise SettingsError(f"FLEETSAFE_CONFIG_FILE={path}: cannot read it: {exc}") from None
     data.update({k: v for k, v in overrides.items() if v is not None})
+    from service.run_process import RunFailed, runs_per_process
+
+    try:
+        runs_per_process()  # read where runs run (here, or on Dask workers): checked at start too
+    except RunFailed as exc:
+        raise SettingsError(f"invalid settings: {exc}") from None
     try:
         return Settings(**data)
     except ValidationError as exc:

@@ -1,8 +1,17 @@
 """Child-process entry point of one run.
 
 `python -m service.worker` reads {"spec": RunSpec, "campaign": id, "parent": pid} as JSON on
-stdin and writes {"summary": ..., "events": [...]} as JSON on stdout (libsumo holds one
-simulation per process, so every run gets a fresh one). Errors go to stderr with exit code 1.
+stdin and writes {"summary": ..., "events": [...]} as JSON on stdout. Errors go to stderr with
+exit code 1.
+
+`python -m service.worker --serve` is a warm run process (what `service.campaign.run_in_child`
+starts): it reads one such job per line on stdin and answers each with one line of JSON on
+stdout, running the simulations one after another (libsumo holds one simulation at a time; each
+run starts and closes its own). It saves a run the interpreter's start, the imports, numba's and
+the native reader's caches and the network's tables (~2 s a run of the reference). Whatever
+else would write to stdout (SUMO's C++ included) goes to stderr. A run that fails ends the
+process with its reason on stderr and exit code 1, so that nothing of a failed simulation is
+left for the next run; so does the end of stdin.
 
 The process dies with the thread that started it (Linux: ``PR_SET_PDEATHSIG``; that thread
 waits in `service.campaign.run_in_child` until the run ends, and a run whose parent is already
@@ -40,7 +49,7 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import Field, ValidationError
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -140,31 +149,65 @@ def die_with_parent() -> None:
         pass
 
 
-def main() -> int:
-    die_with_parent()
+class _ParentGone(RuntimeError):
+    """The process that asked for the run has ended (a run is not started for nobody)."""
+
+
+def _execute(job: dict[str, Any]) -> dict[str, Any]:
+    """One job: check the parent, plan the fault hook, run."""
     from service.campaign import RunSpec, execute_run
 
+    parent = job.get("parent")
+    if parent is not None and os.getppid() != int(parent):
+        raise _ParentGone("the process that started the run is gone")
+    key = RunSpec.model_validate(job["spec"]).key()
     try:
-        job = json.loads(sys.stdin.read())
-        parent = job.get("parent")
-        if parent is not None and os.getppid() != int(parent):
-            print("run failed: the process that started the run is gone", file=sys.stderr)
-            return 1
-        key = RunSpec.model_validate(job["spec"]).key()
+        settings = FaultSettings()
+    except ValidationError as exc:
+        msgs = "; ".join(
+            "FLEETSAFE_FAULT_" + "_".join(str(p) for p in e["loc"]).upper() + f": {e['msg']}"
+            for e in exc.errors()
+        )
+        raise ValueError(f"invalid fault-injection settings: {msgs}") from None
+    fault = plan_fault(key, settings)
+    on_step: Callable[[int], None] | None = fault.on_step if fault else None
+    return execute_run(job["spec"], campaign=job.get("campaign", "local"), on_step=on_step)
+
+
+def _fail(exc: Exception) -> int:
+    msg = str(exc) if isinstance(exc, _ParentGone) else f"{type(exc).__name__}: {exc}"
+    print(f"run failed: {msg}", file=sys.stderr, flush=True)
+    return 1
+
+
+def serve() -> int:
+    """The warm run process: one job per stdin line, one JSON result per stdout line."""
+    answers = os.fdopen(os.dup(1), "w", encoding="utf-8")
+    os.dup2(2, 1)  # the rest of this process's stdout, C++ included, goes to stderr
+    for line in sys.stdin:
+        if not line.strip():
+            continue
         try:
-            settings = FaultSettings()
-        except ValidationError as exc:
-            msgs = "; ".join(
-                "FLEETSAFE_FAULT_" + "_".join(str(p) for p in e["loc"]).upper() + f": {e['msg']}"
-                for e in exc.errors()
-            )
-            raise ValueError(f"invalid fault-injection settings: {msgs}") from None
-        fault = plan_fault(key, settings)
-        on_step: Callable[[int], None] | None = fault.on_step if fault else None
-        out = execute_run(job["spec"], campaign=job.get("campaign", "local"), on_step=on_step)
+            out = _execute(json.loads(line))
+        except Exception as exc:
+            return _fail(exc)
+        answers.write(json.dumps(out) + "\n")
+        answers.flush()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    die_with_parent()
+    args = sys.argv[1:] if argv is None else argv
+    if args == ["--serve"]:
+        return serve()
+    if args:
+        print("usage: python -m service.worker [--serve]", file=sys.stderr)
+        return 2
+    try:
+        out = _execute(json.loads(sys.stdin.read()))
     except Exception as exc:
-        print(f"run failed: {type(exc).__name__}: {exc}", file=sys.stderr)
-        return 1
+        return _fail(exc)
     sys.stdout.write(json.dumps(out))
     return 0
 

@@ -1,0 +1,247 @@
+"""Warm run processes: the child processes that execute runs, kept for a thread's next runs.
+
+libsumo holds one simulation per process at a time, so runs execute in child processes
+(`python -m service.worker --serve`). Starting one costs ~2 s on the reference run beside
+the run's ~3.6 s: the interpreter and the imports, numba's cache of the compiled kernels, the
+native reader, the scenario's network tables and the first SUMO start. Each thread that runs
+runs (a local executor's worker thread, a Dask worker's task thread) therefore keeps its child
+for the next run and sends it one job after the other. The results are the same as in a fresh
+process: a run depends only on its spec (a test runs one after others in a warm process and
+alone in a fresh one and compares every value).
+
+A child is replaced (the next run starts a fresh one) when:
+- its run failed, timed out or was cancelled (the child has ended: nothing of a failed
+  simulation is left for the next run);
+- the parent's environment changed since it started (``FLEETSAFE_*`` settings are read in
+  the child);
+- it has run `runs_per_process` runs (``FLEETSAFE_RUNS_PER_PROCESS``, default
+  `RUNS_PER_PROCESS`; 1: a fresh process for every run).
+
+Every child dies with the thread that started it (``PR_SET_PDEATHSIG``, see `service.worker`)
+and ends when its stdin closes; `close_idle` ends the idle ones now (an executor's shutdown).
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import os
+import subprocess
+import sys
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+RUNS_PER_PROCESS = 50
+"""Runs one child executes before it is replaced (a bound on whatever a simulation leaves in
+memory), unless ``FLEETSAFE_RUNS_PER_PROCESS`` says otherwise."""
+_RUNS_PER_PROCESS_MAX = 100_000
+_STDERR_LINES = 50
+"""Lines of a child's stderr kept for the reason of a failure."""
+_CLOSE_WAIT_S = 5.0
+
+ROOT = str(Path(__file__).resolve().parent.parent)
+
+
+class RunFailed(RuntimeError):
+    """A run's child process failed; the message carries its reason."""
+
+
+def runs_per_process(environ: dict[str, str] | None = None) -> int:
+    """``FLEETSAFE_RUNS_PER_PROCESS`` (1..100000), or `RUNS_PER_PROCESS` when unset."""
+    env = os.environ if environ is None else environ
+    text = env.get("FLEETSAFE_RUNS_PER_PROCESS", "").strip()
+    if not text:
+        return RUNS_PER_PROCESS
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if not 1 <= n <= _RUNS_PER_PROCESS_MAX:
+        raise RunFailed(
+            f"FLEETSAFE_RUNS_PER_PROCESS={text!r}: must be an integer from 1 to "
+            f"{_RUNS_PER_PROCESS_MAX} (1: a fresh process for every run)"
+        )
+    return n
+
+
+def child_environment() -> dict[str, str]:
+    """The environment a child runs with: this process's, with the project importable and a
+    fixed string-hash seed (a run's results do not depend on it: a safeguard)."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = ROOT + os.pathsep + env.get("PYTHONPATH", "")
+    env["PYTHONHASHSEED"] = "0"
+    return env
+
+
+class RunProcess:
+    """One warm child: runs one job at a time, in the order they are sent."""
+
+    def __init__(self, env: dict[str, str]) -> None:
+        self.env = env
+        self.runs = 0
+        """Runs it has finished."""
+        self.busy = False
+        self.closed = False
+        self._timed_out = False
+        self._stderr: collections.deque[str] = collections.deque(maxlen=_STDERR_LINES)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "service.worker", "--serve"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
+            env=env,
+        )
+        self._drain = threading.Thread(
+            target=self._read_stderr, name="fleetsafe-run-stderr", daemon=True
+        )
+        self._drain.start()
+
+    def _read_stderr(self) -> None:
+        assert self.proc.stderr is not None
+        for line in self.proc.stderr:
+            self._stderr.append(line.rstrip("\n"))
+
+    def alive(self) -> bool:
+        return not self.closed and self.proc.poll() is None
+
+    def run(self, job: dict[str, Any], timeout_s: float) -> dict[str, Any] | None:
+        """Send one job and wait for its result. None: the child had ended before it took
+        the job (nothing started; send it to a fresh one). RunFailed: the run failed, timed
+        out or its child was killed (the child has ended)."""
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        self._stderr.clear()
+        try:
+            self.proc.stdin.write(json.dumps(job) + "\n")
+            self.proc.stdin.flush()
+        except (BrokenPipeError, OSError, ValueError):
+            self.close()
+            return None
+        timer = threading.Timer(timeout_s, self._expire)
+        timer.daemon = True
+        timer.start()
+        try:
+            line = self.proc.stdout.readline()
+        finally:
+            timer.cancel()
+        if line:
+            try:
+                out: dict[str, Any] = json.loads(line)
+            except json.JSONDecodeError:
+                self.close()
+                raise RunFailed("the worker process printed no result") from None
+            self.runs += 1
+            return out
+        self.proc.wait()
+        self._drain.join(_CLOSE_WAIT_S)
+        self.closed = True
+        if self._timed_out:
+            raise RunFailed(f"the run exceeded its time limit of {timeout_s:g} s")
+        code = self.proc.returncode
+        tail = [ln for ln in self._stderr if ln.strip()][-3:]
+        reason = " | ".join(tail)
+        how = (
+            f"the worker process died (signal {-code})"
+            if code < 0
+            else f"the worker process exited with code {code}"
+        )
+        raise RunFailed(f"{how}: {reason}" if reason else how)
+
+    def _expire(self) -> None:
+        self._timed_out = True
+        self.proc.kill()
+
+    def close(self) -> None:
+        """End the child: its stdin closed (it exits between runs), killed if it lingers."""
+        self.closed = True
+        try:
+            if self.proc.stdin is not None:
+                self.proc.stdin.close()
+        except OSError:
+            pass
+        try:
+            self.proc.wait(_CLOSE_WAIT_S)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
+
+
+_local = threading.local()
+_lock = threading.Lock()
+_every: set[RunProcess] = set()
+
+
+def _take(env: dict[str, str], limit: int) -> RunProcess:
+    """This thread's warm child for a run under ``env``, started or replaced as needed."""
+    rp: RunProcess | None = getattr(_local, "proc", None)
+    with _lock:
+        stale = rp is not None and (not rp.alive() or rp.env != env or rp.runs >= limit)
+        if rp is not None and not stale:
+            rp.busy = True
+            return rp
+        if rp is not None:
+            _every.discard(rp)
+    if rp is not None:
+        rp.close()
+    rp = _local.proc = RunProcess(env)
+    with _lock:
+        rp.busy = True
+        _every.add(rp)
+    return rp
+
+
+def run_job(
+    job: dict[str, Any],
+    *,
+    timeout_s: float,
+    on_start: Callable[[subprocess.Popen[str]], None] | None = None,
+) -> dict[str, Any]:
+    """Execute one job in this thread's warm child (see the module docstring)."""
+    env = child_environment()
+    limit = runs_per_process(env)
+    for _ in range(2):  # a child that had ended unseen gets one fresh successor
+        rp = _take(env, limit)
+        try:
+            if on_start is not None:
+                on_start(rp.proc)
+            out = rp.run(job, timeout_s)
+        except BaseException:
+            with _lock:
+                _every.discard(rp)
+            if not rp.closed:
+                rp.close()
+            raise
+        finally:
+            rp.busy = False
+        if out is not None:
+            if rp.runs >= limit:
+                with _lock:
+                    _every.discard(rp)
+                rp.close()
+            return out
+        with _lock:
+            _every.discard(rp)
+    raise RunFailed("the worker process ended before it took the run")
+
+
+def close_idle() -> int:
+    """End every idle warm child of this process now; return how many were ended."""
+    with _lock:
+        idle = [rp for rp in _every if not rp.busy]
+        for rp in idle:
+            _every.discard(rp)
+            rp.closed = True
+    for rp in idle:
+        rp.close()
+    return len(idle)
+
+
+def warm_processes() -> list[int]:
+    """Process ids of this process's warm children (diagnostics, tests)."""
+    with _lock:
+        return [rp.proc.pid for rp in _every if rp.alive()]

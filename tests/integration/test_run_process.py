@@ -1,0 +1,112 @@
+"""Warm run processes for real: `python -m service.worker --serve` children running real
+libsumo simulations one after the other (`service.run_process`)."""
+
+from __future__ import annotations
+
+import psutil
+import pytest
+
+from service.campaign import RunSpec, run_in_child
+from service.run_process import RunFailed, close_idle, warm_processes
+from service.settings import SettingsError, load_settings
+
+pytestmark = pytest.mark.sumo
+
+
+def spec(**kw) -> dict:
+    base = {"scenario": "motorway-hazards", "penetration_rate": 0.5, "mu": 0.8,
+            "variant": "guided", "seed": 2, "duration_s": 70.0,
+            "hazard_rate_per_veh_h": 40.0}  # fmt: skip
+    return RunSpec.model_validate({**base, **kw}).model_dump(mode="json")
+
+
+def run_pid(s: dict) -> int:
+    """Run ``s``; return the process id of the child that ran it."""
+    seen: list[int] = []
+    run_in_child(s, on_start=lambda proc: seen.append(proc.pid))
+    return seen[-1]
+
+
+def without_wall_time(out: dict) -> dict:
+    return {**out, "summary": {k: v for k, v in out["summary"].items() if k != "wall_time_s"}}
+
+
+@pytest.fixture(autouse=True)
+def _no_telemetry_and_no_children_left(monkeypatch):
+    monkeypatch.setenv("FLEETSAFE_TELEMETRY", "off")
+    yield
+    close_idle()
+
+
+def test_a_warm_process_gives_the_results_of_a_fresh_one(monkeypatch):
+    target = spec()
+
+    pids = []
+    for other in (spec(scenario="paper-ds1", penetration_rate=1.0, mu=0.6, variant="auto",
+                       seed=3, pattern="P3", duration_s=None, hazard_rate_per_veh_h=None),
+                  spec(seed=5, penetration_rate=1.0)):  # fmt: skip
+        run_in_child(other)  # a pair study (several simulations) and a busy motorway first
+        pids += warm_processes()
+    after_others = run_in_child(target)
+    pids += warm_processes()
+    assert len(set(pids)) == 1  # one child ran all three
+    monkeypatch.setenv("FLEETSAFE_RUNS_PER_PROCESS", "1")
+    fresh = run_in_child(target)
+    assert warm_processes() == []  # a fresh process for that run, ended after it
+    assert after_others["summary"]["hazards"] >= 3
+    assert without_wall_time(after_others) == without_wall_time(fresh)
+
+
+def test_a_failed_run_ends_its_process_and_the_next_run_gets_a_fresh_one():
+    run_in_child(spec(duration_s=65.0))
+    (first,) = warm_processes()
+    with pytest.raises(RunFailed) as err:
+        run_in_child(spec(duration_s=30.0))  # shorter than the scenario's warm-up
+    message = str(err.value)
+    assert "exited with code 1" in message and "ScenarioError" in message
+    assert "warmup_s" in message  # the worker's own reason
+    assert not psutil.pid_exists(first) and warm_processes() == []
+    out = run_in_child(spec())
+    (second,) = warm_processes()
+    assert second != first
+    assert out["summary"]["vehicle_km"] > 0
+
+
+def test_a_changed_environment_or_the_run_limit_starts_a_fresh_process(monkeypatch):
+    short = spec(duration_s=65.0)
+
+    a, b = run_pid(short), run_pid(short)
+    monkeypatch.setenv("FLEETSAFE_ASSIST_LATERAL_MARGIN_M", "0.6")  # read by the child
+    c = run_pid(short)
+    monkeypatch.setenv("FLEETSAFE_RUNS_PER_PROCESS", "2")
+    d1, d2 = run_pid(short), run_pid(short)
+    assert warm_processes() == []  # its second run: ended after it
+    d3 = run_pid(short)
+    assert a == b  # the same child ran both
+    assert c != b  # the environment changed: a new child
+    assert d1 != c and d1 == d2 and d3 != d2  # two runs a child, then a new one
+
+
+def test_bad_runs_per_process_is_refused_with_the_range(monkeypatch):
+    monkeypatch.setenv("FLEETSAFE_RUNS_PER_PROCESS", "0")
+    with pytest.raises(RunFailed, match=r"FLEETSAFE_RUNS_PER_PROCESS='0'.*1 to 100000"):
+        run_in_child(spec())
+    assert warm_processes() == []
+    monkeypatch.setenv("FLEETSAFE_RUNS_PER_PROCESS", "many")
+    with pytest.raises(SettingsError, match=r"FLEETSAFE_RUNS_PER_PROCESS='many'.*1 to 100000"):
+        load_settings()  # the service and the CLI stop at their start
+
+
+def test_a_run_past_its_time_limit_is_stopped_and_its_process_ended():
+    with pytest.raises(RunFailed, match="time limit of 1 s"):
+        run_in_child(spec(duration_s=600.0), timeout_s=1.0)
+    assert warm_processes() == []
+
+
+def test_close_idle_ends_the_idle_children():
+    run_in_child(spec(duration_s=65.0))
+    (pid,) = warm_processes()
+    assert psutil.Process(pid).status() != "zombie"
+    assert close_idle() == 1
+    assert not psutil.pid_exists(pid)
+    assert warm_processes() == []
