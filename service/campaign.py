@@ -10,6 +10,7 @@ identical results on either, because each run is deterministic in its spec.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import subprocess
 import threading
@@ -24,6 +25,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from service.run_process import RunFailed as RunFailed  # re-exported: run_in_child raises it
 from service.run_process import close_idle
+
+log = logging.getLogger("fleetsafe.campaign")
 
 MAX_RUNS_DEFAULT = 10_000
 """Largest grid a campaign may expand to unless configured otherwise [runs]."""
@@ -282,8 +285,43 @@ def run_in_child(
     """
     from service.run_process import run_job
 
+    key = run_key(spec, campaign)
+
+    def started(proc: subprocess.Popen[str]) -> None:
+        with _RUNNING_LOCK:
+            _RUNNING[key] = proc
+        if on_start is not None:
+            on_start(proc)
+
     job = {"spec": spec, "campaign": campaign, "parent": os.getpid()}
-    return run_job(job, timeout_s=timeout_s, on_start=on_start)
+    try:
+        return run_job(job, timeout_s=timeout_s, on_start=started)
+    finally:
+        with _RUNNING_LOCK:
+            _RUNNING.pop(key, None)
+
+
+def run_key(spec: dict[str, Any], campaign: str) -> str:
+    """What names one run of one campaign among those running (an equal spec of another
+    campaign is another run)."""
+    return json.dumps([campaign, spec], sort_keys=True)
+
+
+_RUNNING: dict[str, subprocess.Popen[str]] = {}
+"""`run_key` -> the child process running it, in this process (a Dask worker's, or the
+service's)."""
+_RUNNING_LOCK = threading.Lock()
+
+
+def stop_run(key: str) -> bool:
+    """Kill the child running `run_key` ``key`` in this process, if any (what a cancel runs on
+    every Dask worker: cancelling a Dask future does not stop a task that has started)."""
+    with _RUNNING_LOCK:
+        proc = _RUNNING.get(key)
+    if proc is None or proc.poll() is not None:
+        return False
+    proc.kill()
+    return True
 
 
 # --------------------------------------------------------------------------- executors
@@ -292,8 +330,9 @@ class Executor(Protocol):
 
     def submit(self, spec: dict[str, Any], campaign: str = "local") -> Future[dict[str, Any]]: ...
 
-    def cancel(self, spec: dict[str, Any]) -> None:
-        """Stop the run of this spec if it is running (best effort)."""
+    def cancel(self, spec: dict[str, Any], campaign: str = "local") -> None:
+        """Stop the run of this spec of this campaign if it is running (best effort; an equal
+        spec of another campaign runs on)."""
 
     def shutdown(self) -> None: ...
 
@@ -314,11 +353,8 @@ class LocalExecutor:
     def workers(self) -> int:
         return self._workers
 
-    def _key(self, spec: dict[str, Any]) -> str:
-        return json.dumps(spec, sort_keys=True)
-
     def submit(self, spec: dict[str, Any], campaign: str = "local") -> Future[dict[str, Any]]:
-        key = self._key(spec)
+        key = run_key(spec, campaign)
 
         def keep(proc: subprocess.Popen[str]) -> None:
             with self._lock:
@@ -333,9 +369,9 @@ class LocalExecutor:
 
         return self._pool.submit(job)
 
-    def cancel(self, spec: dict[str, Any]) -> None:
+    def cancel(self, spec: dict[str, Any], campaign: str = "local") -> None:
         with self._lock:
-            proc = self._procs.get(self._key(spec))
+            proc = self._procs.get(run_key(spec, campaign))
         if proc is not None and proc.poll() is None:
             proc.kill()
 
@@ -395,13 +431,9 @@ class DaskExecutor:
             self._refresh_workers()
         return self._workers
 
-    @staticmethod
-    def _key(spec: dict[str, Any], campaign: str) -> str:
-        return json.dumps([campaign, spec], sort_keys=True)
-
     def submit(self, spec: dict[str, Any], campaign: str = "local") -> Future[dict[str, Any]]:
         fut: Future[dict[str, Any]] = Future()
-        key = self._key(spec, campaign)
+        key = run_key(spec, campaign)
         dfut = self._client.submit(run_in_child, spec, campaign=campaign, pure=False)
         with self._lock:
             self._futures[key] = dfut
@@ -422,12 +454,17 @@ class DaskExecutor:
         dfut.add_done_callback(done)
         return fut
 
-    def cancel(self, spec: dict[str, Any]) -> None:
+    def cancel(self, spec: dict[str, Any], campaign: str = "local") -> None:
+        key = run_key(spec, campaign)
         with self._lock:
-            keys = [k for k in self._futures if json.loads(k)[1] == spec]
-            dfuts = [self._futures.pop(k) for k in keys]
-        for dfut in dfuts:
-            dfut.cancel()
+            dfut = self._futures.pop(key, None)
+        if dfut is None:
+            return
+        dfut.cancel()  # a task not started yet never starts
+        try:  # one that runs: its child is killed where it runs
+            self._client.run(stop_run, key)
+        except Exception as exc:  # best effort: the run's time limit still holds
+            log.warning("cancel: could not reach the Dask workers: %s", exc)
 
     def shutdown(self) -> None:
         self._client.close()

@@ -270,10 +270,14 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
 
     hub = endpoint_owner()  # this process owns the Zenoh endpoint; workers publish through it
     executor = DaskExecutor(args.dask) if args.dask else LocalExecutor(args.workers)
-    runner = CampaignRunner(
-        store=store, executor=executor, max_attempts=max_attempts, on_progress=hub.progress
-    )
     cid = submit_campaign(store, spec)
+    runner = CampaignRunner(
+        store=store,
+        executor=executor,
+        max_attempts=max_attempts,
+        on_progress=hub.progress,
+        campaigns=[cid],  # other campaigns queued in this store are not this command's
+    )
     runner.start()
     try:
         with Progress(

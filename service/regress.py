@@ -325,13 +325,17 @@ def run_local(
         store.close()
         raise RegressError(str(exc)) from None
     hub = endpoint_owner()
-    runner = CampaignRunner(
-        store=store, executor=executor, max_attempts=max_attempts, on_progress=hub.progress
-    )
     ids = {
         c.name: submit_campaign(store, CampaignSpec.model_validate(loaded.specs[c.name]))
         for c in cases
     }
+    runner = CampaignRunner(
+        store=store,
+        executor=executor,
+        max_attempts=max_attempts,
+        on_progress=hub.progress,
+        campaigns=list(ids.values()),  # not the other campaigns of a shared --data store
+    )
     runner.start()
     try:
         while True:

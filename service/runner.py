@@ -52,7 +52,12 @@ class CampaignRunner:
         poll_s: float = 0.2,
         on_progress: Callable[[str, dict[str, int]], None] | None = None,
         on_run_end: Callable[[str, float], None] | None = None,
+        campaigns: list[str] | None = None,
     ) -> None:
+        self.campaigns = None if campaigns is None else list(campaigns)
+        """Only these campaigns' runs are claimed (in this order), e.g. the one a CLI command
+        submitted: queued runs of other campaigns in the same store are left to their own
+        dispatcher. None: every campaign's (the service)."""
         self.on_progress = on_progress
         self.on_run_end = on_run_end
         self.store = store
@@ -124,9 +129,12 @@ class CampaignRunner:
         while not self._stop.is_set():
             self._stop_cancelled()
             free = self.executor.workers - self.inflight
-            if free > 0:
-                for run in self.store.claim_runs(limit=free):
+            for cid in [None] if self.campaigns is None else self.campaigns:
+                if free <= 0:
+                    break
+                for run in self.store.claim_runs(limit=free, campaign_id=cid):
                     self._launch(run)
+                    free -= 1
             self._wake.wait(self.poll_s)
             self._wake.clear()
 
@@ -245,7 +253,7 @@ class CampaignRunner:
                 cancelled.add(cid)
         for cid, spec in running.values():
             if cid in cancelled:
-                self.executor.cancel(spec)
+                self.executor.cancel(spec, cid)
 
     def wait(
         self,

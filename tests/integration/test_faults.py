@@ -180,6 +180,44 @@ def test_a_dask_worker_killed_mid_campaign_has_its_runs_rescheduled(
         assert not diff, f"{r['key']}: {diff}"
 
 
+def test_cancelling_a_campaign_on_dask_stops_its_running_run(tmp_path, monkeypatch, dask_cluster):
+    # Cancelling a Dask future does not stop a task that has started: the run's child on the
+    # worker is killed where it runs, and the worker's slot is free again at once.
+    monkeypatch.setenv("FLEETSAFE_TELEMETRY", "off")
+    spec = {
+        "name": "dask-cancel",
+        "scenario": "motorway-hazards",
+        "penetration_rates": [1.0],
+        "mu": [0.8],
+        "variants": ["auto"],
+        "seeds": 1,
+    }  # the whole reference, 600 s: ~5 s a run
+    cluster = dask_cluster(["--nthreads", "1", "--no-nanny", "--name", "w1"], n_workers=1)
+    ex = DaskExecutor(cluster.address)
+    store = Store(tmp_path)
+    runner = CampaignRunner(store=store, executor=ex, poll_s=0.05)
+    cid = submit_campaign(store, parse_campaign(spec))
+    runner.start()
+    try:
+        victim = psutil.Process(cluster.workers[0].pid)
+        deadline = time.monotonic() + 60
+        while True:  # until the run's child has started simulating
+            kids = [p for p in victim.children() if "service.worker" in " ".join(p.cmdline())]
+            if kids and time.time() - kids[0].create_time() > 1.0:
+                break
+            assert time.monotonic() < deadline, "the run never started"
+            time.sleep(0.05)
+        store.cancel_campaign(cid)
+        _gone, alive = psutil.wait_procs(kids, timeout=2.5)
+        record = runner.wait(cid, timeout_s=30)
+    finally:
+        runner.stop()
+        ex.shutdown()
+        store.close()
+    assert alive == []  # stopped, not left to finish its ~5 s
+    assert record["status"] == "cancelled" and record["counts"]["done"] == 0
+
+
 # --------------------------------------------------------------------------- Zenoh goes away
 class Collector:
     """A client session on the router collecting every fleetsafe sample with its arrival time."""

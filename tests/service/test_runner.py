@@ -47,7 +47,7 @@ class FakeExecutor:
             fut.set_result({"summary": {"hazards": 1, "collisions": 0}, "events": []})
         return fut
 
-    def cancel(self, spec: dict[str, Any]) -> None:
+    def cancel(self, spec: dict[str, Any], campaign: str = "local") -> None:
         self.cancelled.append(spec)
         for fut in self.pending:
             if not fut.done():
@@ -126,3 +126,61 @@ def test_a_graceful_stop_stores_what_finishes_in_time_and_requeues_the_rest(tmp_
     assert sum(r["status"] == "done" for r in runs) == 1
     assert sum(r["status"] == "queued" for r in runs) == 3  # nothing failed, nothing lost
     assert sorted(ended) == ["done", "interrupted"]
+
+
+def test_a_dispatcher_given_its_campaigns_leaves_the_others_queued(tmp_path):
+    # `fleetsafe campaign run --data DIR` and `fleetsafe regress --data DIR` on a store that
+    # holds other queued campaigns (e.g. the API's, with dispatching off) run only their own.
+    ex = FakeExecutor()
+    store = Store(tmp_path)
+    other = submit_campaign(store, parse_campaign({**SPEC, "name": "other"}))
+    mine = submit_campaign(store, parse_campaign(SPEC))
+    runner = CampaignRunner(store=store, executor=ex, poll_s=0.01, campaigns=[mine])
+    runner.start()
+    try:
+        record = runner.wait(mine, timeout_s=20)
+    finally:
+        runner.stop()
+    assert record["counts"]["done"] == 4
+    runs, _ = store.list_runs(other)
+    assert [(r["status"], r["attempts"]) for r in runs] == [("queued", 0)] * 4
+    assert len(ex.calls) == 4
+
+
+def test_cancelling_a_campaign_stops_only_its_own_run_of_an_equal_spec(tmp_path, monkeypatch):
+    # Two campaigns with the same grid point (a resubmission): cancelling one must not kill
+    # the other's run of the equal spec. The real local executor, its child a `sleep`.
+    import subprocess
+
+    import service.campaign as campaign_mod
+    from service.campaign import LocalExecutor, RunFailed
+
+    def fake_child(spec, *, campaign, on_start, **_):
+        proc = subprocess.Popen(["sleep", "1.5"])
+        on_start(proc)
+        if proc.wait() != 0:
+            raise RunFailed(f"the worker process died (signal {-proc.returncode})")
+        return {"summary": {"hazards": 1, "collisions": 0}, "events": []}
+
+    monkeypatch.setattr(campaign_mod, "run_in_child", fake_child)
+    one = {**SPEC, "penetration_rates": [0.5], "seeds": 1}
+    store = Store(tmp_path)
+    ex = LocalExecutor(2)
+    runner = CampaignRunner(store=store, executor=ex, poll_s=0.02)
+    a = submit_campaign(store, parse_campaign({**one, "name": "a"}))
+    b = submit_campaign(store, parse_campaign({**one, "name": "b"}))
+    runner.start()
+    try:
+        deadline = time.monotonic() + 10
+        while runner.inflight < 2:
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+        store.cancel_campaign(a)
+        record_b = runner.wait(b, timeout_s=20)
+        record_a = runner.wait(a, timeout_s=20)
+    finally:
+        runner.stop()
+        ex.shutdown()
+    (run_b,), _ = store.list_runs(b)
+    assert record_b["status"] == "done" and (run_b["status"], run_b["attempts"]) == ("done", 1)
+    assert record_a["status"] == "cancelled" and record_a["counts"]["done"] == 0
