@@ -15,9 +15,10 @@ and per-responder event rows of every finished run. Its guarantees:
 The database is ``<data_dir>/fleetsafe.sqlite3`` in WAL mode (readers never block the writer),
 ``synchronous=NORMAL`` (a committed transaction survives a process crash; a power loss may lose
 the last transactions but never corrupts the file), foreign keys on, and a busy timeout of 30 s.
-One `Store` may be shared by the threads of a process (each thread gets its own connection) and
-several processes may open the same directory (SQLite's file locking). Create stores after
-forking; a connection inherited through ``fork`` is never used.
+One `Store` may be shared by the threads of a process (each thread gets its own connection; those
+of threads that have ended are closed when a new one is opened) and several processes may open
+the same directory (SQLite's file locking). Create stores after forking; a connection inherited
+through ``fork`` is never used.
 
 JSON columns (campaign and run specs, summaries, events) are written with ``allow_nan=True``, so
 ``inf`` and ``nan`` floats round-trip (SQLite stores the text as is). NumPy scalars and arrays are
@@ -41,6 +42,7 @@ import sqlite3
 import tempfile
 import threading
 import uuid
+import weakref
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from datetime import UTC, datetime
@@ -237,7 +239,10 @@ class Store:
         self._prepare_dir()
         self._lock = threading.Lock()
         self._local = threading.local()
-        self._conns: list[sqlite3.Connection] = []
+        # Every open connection with (a weak reference to) the thread that opened it: threads
+        # come and go (the API's worker threads are discarded when idle), so the connections of
+        # threads that have ended are closed whenever a new one is opened (`_take_dead`).
+        self._conns: list[tuple[weakref.ref[threading.Thread], sqlite3.Connection]] = []
         self._pid = os.getpid()
         self._closed = False
         try:
@@ -373,8 +378,31 @@ class Store:
                 raise
             self._local.conn = conn
             with self._lock:
-                self._conns.append(conn)
+                dead = self._take_dead()
+                self._conns.append((weakref.ref(threading.current_thread()), conn))
+            for old in dead:
+                try:
+                    old.close()
+                except sqlite3.Error:  # pragma: no cover - closing is best effort
+                    pass
         return conn
+
+    def _take_dead(self) -> list[sqlite3.Connection]:
+        """Drop the connections of threads that have ended from `_conns` and return them.
+
+        Call it holding `_lock`; the caller closes them (allowed from any thread: connections
+        are opened with ``check_same_thread=False``, and a thread that has ended uses none).
+        """
+        live: list[tuple[weakref.ref[threading.Thread], sqlite3.Connection]] = []
+        dead: list[sqlite3.Connection] = []
+        for ref, conn in self._conns:
+            thread = ref()
+            if thread is not None and thread.is_alive():
+                live.append((ref, conn))
+            else:
+                dead.append(conn)
+        self._conns = live
+        return dead
 
     @contextmanager
     def _tx(self, *, immediate: bool = True) -> Iterator[sqlite3.Connection]:
@@ -398,7 +426,7 @@ class Store:
         with self._lock:
             self._closed = True
             conns, self._conns = self._conns, []
-        for conn in conns:
+        for _, conn in conns:
             try:
                 conn.close()
             except sqlite3.Error:  # pragma: no cover - closing is best effort

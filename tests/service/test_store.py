@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import psutil
 import pytest
 
 import service.store as store_mod
@@ -316,6 +317,59 @@ def test_concurrent_claims_from_threads_never_overlap(tmp_path: Path) -> None:
     assert len(shared.campaign_event_table(cid)) == 120
     shared.close()
     own.close()
+
+
+def test_connections_of_ended_threads_are_closed(tmp_path: Path) -> None:
+    # The API runs sync endpoints on worker threads that are discarded when idle and replaced by
+    # new ones: each new thread opens a connection, and those of ended threads must not pile up.
+    store = Store(tmp_path)
+    cid = store.create_campaign(name="c", spec={}, runs=_runs(2))
+    db = str(store.path.resolve())
+
+    def db_fds() -> int:
+        return sum(1 for f in psutil.Process().open_files() if f.path == db)
+
+    before = db_fds()
+    errors: list[BaseException] = []
+    held_open = threading.Event()
+    release = threading.Event()
+
+    def long_lived() -> None:  # alive throughout: its connection must stay open and usable
+        try:
+            assert store.get_campaign(cid) is not None
+            held_open.set()
+            assert release.wait(timeout=60)
+            assert store.get_campaign(cid) is not None
+        except BaseException as exc:
+            errors.append(exc)
+            held_open.set()
+
+    def short_lived() -> None:
+        try:
+            c = store.get_campaign(cid)
+            assert c is not None and c["counts"]["total"] == 2
+        except BaseException as exc:
+            errors.append(exc)
+
+    keeper = threading.Thread(target=long_lived)
+    keeper.start()
+    assert held_open.wait(timeout=60)
+    for _ in range(30):  # one after another: each thread has ended before the next starts
+        t = threading.Thread(target=short_lived)
+        t.start()
+        t.join(timeout=60)
+    release.set()
+    keeper.join(timeout=60)
+    assert not errors
+    # this thread's, the keeper's and the last short-lived thread's (closed by the next opener)
+    assert len(store._conns) <= 3
+    # + the keeper's, the last thread's and one descriptor SQLite keeps from a closed connection
+    # for reuse while this process holds a lock on the file; without the fix: one per thread, ~30
+    assert db_fds() <= before + 3
+    assert store.get_campaign(cid) is not None  # this thread's connection still works
+    store.close()
+    assert store._conns == []
+    assert db_fds() == 0
 
 
 def _claim_worker(data_dir: str, barrier: Any, out: Any) -> None:
