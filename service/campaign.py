@@ -92,11 +92,28 @@ class CampaignSpec(BaseModel):
     duration_s: Annotated[float, Field(gt=0.0, le=86_400.0)] | None = None
     hazard_rate_per_veh_h: Annotated[float, Field(ge=0.0, le=1000.0)] | None = None
 
-    @field_validator("penetration_rates", "mu", "variants")
+    @field_validator("variants")
     @classmethod
     def _unique(cls, v: list[Any]) -> list[Any]:
         if len(set(v)) != len(v):
             raise ValueError("values must be unique")
+        return v
+
+    @field_validator("penetration_rates", "mu")
+    @classmethod
+    def _unique_in_keys(cls, v: list[float]) -> list[float]:
+        """Unique as the run keys write them (`RunSpec.key`: 6 significant digits)."""
+        seen: dict[str, float] = {}
+        for x in v:
+            text = f"{x:g}"
+            if text in seen:
+                if seen[text] == x:
+                    raise ValueError("values must be unique")
+                raise ValueError(
+                    f"values must differ in their first 6 significant digits (run keys write "
+                    f"them so): {seen[text]!r} and {x!r} both read {text}"
+                )
+            seen[text] = x
         return v
 
     @field_validator("seeds")
