@@ -625,8 +625,8 @@ class SumoSim:
     def _read_subscribed(self) -> VehicleArrays:
         c = self._ls.constants
         res = self._ls.vehicle.getAllSubscriptionResults()
-        ids = list(res.keys())
-        vals = list(res.values())
+        ids = sorted(res)  # sorted, as every reader's rows are (the results come by departure)
+        vals = [res[vid] for vid in ids]
         n = len(ids)
         slots = np.fromiter(map(self._slot.__getitem__, ids), dtype=np.int64, count=n)
         pos = np.array([v[c.VAR_POSITION] for v in vals], dtype=np.float64).reshape(-1, 2)

@@ -27,6 +27,7 @@ responder. Collided vehicles are recorded and removed; the run goes on.
 
 from __future__ import annotations
 
+import collections
 import math
 import tempfile
 import time
@@ -287,6 +288,14 @@ class TrafficRun:
         }
         self.ttc_hist = np.zeros(201, dtype=np.int64)  # 0.05 s bins over [0, 10) s, + overflow
         self.step_count = 0
+        self._removed_now: set[str] = set()
+        """Vehicles taken off the road this step (collided): still rows of its arrays, never
+        a hazard vehicle or a responder."""
+        # The step of each scheduled hazard: the first whose time (k dt, SUMO's clock after
+        # step k) is at or past it; a time of 0 is the first step's.
+        self._scheduled: collections.Counter[int] = collections.Counter(
+            max(1, math.ceil(ts / self.dt - 1e-9)) for ts in s.hazard.times_s
+        )
         self.wall_s = 0.0
         self.sumo_collisions: list[dict[str, Any]] = []
         ps = s.pair_study
@@ -369,6 +378,8 @@ class TrafficRun:
     # ------------------------------------------------------------------ one step
     def _step(self, arr: VehicleArrays) -> None:
         t = self.sim.time_s
+        if self._removed_now:
+            self._removed_now = set()
         self.stats["vehicle_km"] += float(arr.speed_mps.sum()) * self.dt / 1000.0
         order, leader = self._lane_leaders(arr)
         self._monitor(arr, leader)
@@ -567,7 +578,7 @@ class TrafficRun:
         self, arr: VehicleArrays, order: np.ndarray, leader: np.ndarray, t: float
     ) -> None:
         hz = self.cfg.scenario.hazard
-        due = sum(1 for ts in hz.times_s if t - self.dt < ts <= t + 1e-9)
+        due = self._scheduled.get(round(t / self.dt), 0) if self._scheduled else 0
         n_random = 0
         if hz.rate_per_veh_h > 0.0 and t >= self.cfg.scenario.warmup_s and arr.n:
             n_random = int(self.rng_hazard.poisson(hz.rate_per_veh_h * arr.n * self.dt / 3600.0))
@@ -582,7 +593,7 @@ class TrafficRun:
         follower = np.full(n, -1, dtype=np.int64)
         has = leader >= 0
         follower[leader[has]] = np.flatnonzero(has)
-        ctl = self._ctl_set()
+        ctl = self._ctl_set() | self._removed_now  # neither may be a hazard or a responder
         controlled = np.fromiter(map(ctl.__contains__, arr.ids), np.bool_, count=n)
         internal = arr.internal
         f_ok = follower >= 0
@@ -1254,6 +1265,7 @@ class TrafficRun:
                 self._finish_row(p, outcome_if_none="collision")
                 keep[p] = False
             self.sim.remove(v)
+        self._removed_now.update(gone)
         c.keep(keep)
 
     # ------------------------------------------------------------------ event ends

@@ -235,6 +235,19 @@ def test_traci_and_libsumo_give_the_same_run():
     a = run(RunConfig(**base))
     b = run(RunConfig(**base, traci=True))
     pd.testing.assert_frame_equal(a.events, b.events)
+    # Traffic with a hazard vehicle drawn among the step's rows (the same rows, in the same
+    # order, from either backend) and its responders.
+    s = short_motorway(rate_per_veh_h=0.0, times_s=[25.0])
+    s = with_overrides(s, duration_s=30.0)
+    base = dict(scenario=s, penetration_rate=0.5, mu=0.8, variant="guided", seed=3)
+    a = run(RunConfig(**base))
+    b = run(RunConfig(**base, traci=True))
+    assert a.summary["hazards"] == 1
+    pd.testing.assert_frame_equal(a.events, b.events)
+    drop = {"wall_time_s"}
+    assert {k: v for k, v in a.summary.items() if k not in drop} == {
+        k: v for k, v in b.summary.items() if k not in drop
+    }
 
 
 class _Recorder:
@@ -357,3 +370,78 @@ def test_a_vehicle_sumo_takes_off_the_network_leaves_its_event_and_the_run(monke
     row = r.events[r.events["responder"] == lost["vid"]]
     assert row["outcome"].tolist() == ["left"]
     assert seen_after == [lost["vid"]]  # on no lane the step after, then gone
+
+
+def test_each_scheduled_hazard_starts_once_at_its_step(monkeypatch):
+    # Times at every tenth of a second over a stretch, and 0: SUMO's clock (ms / 1000) minus
+    # the step length lands below such a time for about one in five of them, which started
+    # those twice; 0 is the first step's (it never started before).
+    times = [0.0] + [round(20.0 + 0.1 * k, 1) for k in range(40)]
+    s = short_motorway(rate_per_veh_h=0.0, times_s=times)
+    calls: list[float] = []
+    import service.traffic as traffic
+
+    original = traffic.TrafficRun._start_event
+
+    def counted(self, arr, order, leader, t):
+        calls.append(round(t, 6))
+        return original(self, arr, order, leader, t)
+
+    monkeypatch.setattr(traffic.TrafficRun, "_start_event", counted)
+    run(RunConfig(scenario=s, penetration_rate=0.0, mu=0.8, variant="off", seed=1))
+    assert calls == [0.1, *times[1:]]  # once each, in order, at the step of its time
+
+
+def test_a_vehicle_removed_after_a_collision_is_never_a_hazard_in_that_step(monkeypatch):
+    # The colliders leave the road in the step of their collision but stay rows of its arrays.
+    # A chooser that picks such a row whenever one is offered finds none.
+    import service.traffic as traffic
+
+    removed: dict[float, set[str]] = {}
+    offered: list[str] = []
+    state: dict = {}
+    real_remove = SumoSim.remove
+
+    def remove(self, vid):
+        removed.setdefault(round(self.time_s, 6), set()).add(vid)
+        return real_remove(self, vid)
+
+    class Chooser:
+        def __init__(self, rng):
+            self.rng = rng
+
+        def choice(self, cand):
+            run_, arr = state["run"], state["arr"]
+            gone = removed.get(round(run_.sim.time_s, 6), set())
+            for c in cand.tolist():
+                if arr.ids[c] in gone:
+                    offered.append(arr.ids[c])
+                    return c
+            return self.rng.choice(cand)
+
+        def __getattr__(self, name):
+            return getattr(self.rng, name)
+
+    real_start = traffic.TrafficRun._start_event
+
+    def start(self, arr, order, leader, t):
+        state["run"], state["arr"] = self, arr
+        if not isinstance(self.rng_hazard, Chooser):
+            self.rng_hazard = Chooser(self.rng_hazard)
+        return real_start(self, arr, order, leader, t)
+
+    monkeypatch.setattr(SumoSim, "remove", remove)
+    monkeypatch.setattr(traffic.TrafficRun, "_start_event", start)
+    # A hazard start wanted at every step from 30 s; one responder (a collision ends the
+    # event: no other event near) and no onset speed (a slow collider would qualify).
+    s = short_motorway(
+        rate_per_veh_h=0.0,
+        times_s=[round(30.0 + 0.1 * k, 1) for k in range(1000)],
+        responders=1,
+        onset_speed_min_mps=0.0,
+        min_separation_m=0.0,
+        max_follower_gap_m=500.0,
+    )
+    run(RunConfig(scenario=s, penetration_rate=0.0, mu=0.8, variant="off", seed=2))
+    assert len(removed) >= 3  # collisions happened, each in a step that also started a hazard
+    assert offered == []
