@@ -249,6 +249,10 @@ class Defaults(_Frozen):
     seed: Annotated[int, Field(ge=0, le=2**31 - 1)] = 1
 
 
+PAIR_STUDY_EDGE = "main"
+"""The edge a pair study inserts its vehicles on and measures the road by (motorway3's)."""
+
+
 class Scenario(_Frozen):
     """A complete, validated scenario (see the module docstring)."""
 
@@ -259,7 +263,7 @@ class Scenario(_Frozen):
     duration_s: Annotated[float, Field(gt=0.0, le=86400.0)]
     """Simulated time [s]."""
     step_length_s: Annotated[float, Field(ge=0.01, le=1.0)] = 0.1
-    """SUMO step length [s]."""
+    """SUMO step length [s]: a whole number of milliseconds (SUMO's clock counts them)."""
     warmup_s: Annotated[float, Field(ge=0.0)] = 0.0
     """No random hazards before this time [s]; less than the duration."""
     vehicle_types: Annotated[list[VehicleType], Field(min_length=1)] = [
@@ -326,6 +330,12 @@ class Scenario(_Frozen):
 
     def _check_times(self) -> list[str]:
         problems: list[str] = []
+        ms = self.step_length_s * 1000.0
+        if abs(ms - round(ms)) > 1e-6:
+            problems.append(
+                f"step_length_s: {self.step_length_s:g} must be a whole number of milliseconds "
+                "in [0.01, 1] (SUMO would step it rounded)"
+            )
         if self.warmup_s >= self.duration_s:
             problems.append(
                 f"warmup_s: {self.warmup_s:g} must be less than duration_s ({self.duration_s:g})"
@@ -407,11 +417,18 @@ class Scenario(_Frozen):
                 f"pair_study.hazard_at_s: {study.hazard_at_s:g} must be less than duration_s "
                 f"({self.duration_s:g})"
             )
-        lanes = max(_network_info(self.network).lanes.values())
+        edges = _network_info(self.network).lanes
+        if PAIR_STUDY_EDGE not in edges:
+            problems.append(
+                f"pair_study: network {self.network} has no edge {PAIR_STUDY_EDGE!r}, on which "
+                "pair studies insert their vehicles (use motorway3)"
+            )
+            return problems
+        lanes = edges[PAIR_STUDY_EDGE]
         if study.lane_index >= lanes:
             problems.append(
-                f"pair_study.lane_index: {study.lane_index} does not exist in network "
-                f"{self.network} (lanes 0..{lanes - 1})"
+                f"pair_study.lane_index: {study.lane_index} does not exist on edge "
+                f"{PAIR_STUDY_EDGE!r} of network {self.network} (lanes 0..{lanes - 1})"
             )
         return problems
 

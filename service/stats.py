@@ -117,7 +117,9 @@ COLUMNS: dict[str, str] = {
     "participants) [m/s^2]",
     "laca_max": "largest chosen |LACA| of any responder of any run [m/s^2]",
     "ttc_p5": "median over runs (mean of the middle two for an even count) of the run's 5th "
-    "percentile time to collision [s]; inf (null in JSON) when runs had no closing leader",
+    "percentile of the monitored pairs' time to collision [s], to its 0.05 s bin's lower edge; "
+    "a pair not closing within 10 s counts as 10 s or more, so 10 means 95 % or more of the "
+    "pairs were not closing within 10 s; inf (null in JSON) when no pair was monitored",
     "collision_rate_change": "relative change of collision_rate against the penetration-0 group "
     "of the same scenario, variant and mu: rate / rate0 - 1 [-]; 0 in that group itself; nan "
     "without such a group or when rate0 is 0",

@@ -82,7 +82,7 @@ from service.compiled import (  # assist's functions, compiled: the same values 
     path_and_sides,
 )
 from service.event_geometry import PathAndSides
-from service.scenario import PairPattern, Scenario, write_route_file
+from service.scenario import PAIR_STUDY_EDGE, PairPattern, Scenario, write_route_file
 from service.sumo_adapter import LeaderPairs, SumoSim, VehicleArrays
 from service.telemetry import BOOL_FIELDS, BOOL_ROW, FLOAT_FIELDS, FLOAT_ROW, StepColumns
 
@@ -141,10 +141,25 @@ class RunConfig:
             raise ValueError(f"mu must be in (0, 1.2], got {self.mu}")
         if self.variant not in ("off", "auto", "guided"):
             raise ValueError(f"variant must be one of off, auto, guided; got {self.variant!r}")
-        if not 0 <= self.seed <= 2**31 - 1:
-            raise ValueError(f"seed must be in [0, 2147483647], got {self.seed}")
-        if self.scenario.pair_study is not None and self.pattern is None:
+        if (
+            isinstance(self.seed, bool)
+            or not isinstance(self.seed, int | np.integer)
+            or not 0 <= self.seed <= 2**31 - 1
+        ):
+            raise ValueError(f"seed must be an integer in [0, 2147483647], got {self.seed!r}")
+        study = self.scenario.pair_study
+        if study is not None and self.pattern is None:
             raise ValueError("a pair-study scenario needs a pattern")
+        if study is None and self.pattern is not None:
+            raise ValueError(
+                f"pattern: scenario {self.scenario.name} is not a pair study; give no pattern"
+            )
+        if study is not None and self.pattern not in study.patterns:
+            names = ", ".join(p.name for p in study.patterns)
+            raise ValueError(
+                f"pattern: {self.pattern.name!r} is not one of scenario "
+                f"{self.scenario.name}'s patterns ({names})"
+            )
 
 
 @dataclass
@@ -333,7 +348,7 @@ class TrafficRun:
         from sumo_nets import network_path
 
         net = sumolib.net.readNet(str(network_path(self.cfg.scenario.network)))
-        return float(net.getEdge("main").getLength())
+        return float(net.getEdge(PAIR_STUDY_EDGE).getLength())
 
     def _simulate(self, routes: Path, first_pair: int, n_pairs: int) -> None:
         """One SUMO simulation: the whole run, or one batch of a pair study."""
@@ -772,7 +787,7 @@ class TrafficRun:
             for vid, pos in ((lead, lead_front), (ego, ego_pos)):
                 self.sim.add_vehicle(
                     vid,
-                    route_edges=["main"],
+                    route_edges=[PAIR_STUDY_EDGE],
                     type_id=vt.id,
                     lane=ps.lane_index,
                     pos_m=pos,

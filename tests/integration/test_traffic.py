@@ -445,3 +445,19 @@ def test_a_vehicle_removed_after_a_collision_is_never_a_hazard_in_that_step(monk
     run(RunConfig(scenario=s, penetration_rate=0.0, mu=0.8, variant="off", seed=2))
     assert len(removed) >= 3  # collisions happened, each in a step that also started a hazard
     assert offered == []
+
+
+def test_run_config_refuses_a_pattern_or_seed_the_run_cannot_use():
+    ds1, motorway = load_scenario("paper-ds1"), short_motorway()
+    other = load_scenario("paper-ds2").pair_study.patterns[0]
+    with pytest.raises(ValueError, match=r"pattern: .* is not one of scenario paper-ds1's"):
+        RunConfig(scenario=ds1, penetration_rate=1.0, mu=0.6, variant="auto", seed=1,
+                  pattern=other.model_copy(update={"name": "X"}))  # fmt: skip
+    with pytest.raises(ValueError, match="not a pair study"):
+        RunConfig(scenario=motorway, penetration_rate=1.0, mu=0.6, variant="auto", seed=1,
+                  pattern=ds1.pair_study.patterns[0])  # fmt: skip
+    for seed in (1.5, True, "3"):
+        with pytest.raises(ValueError, match="seed must be an integer"):
+            RunConfig(scenario=motorway, penetration_rate=1.0, mu=0.6, variant="auto", seed=seed)
+    RunConfig(scenario=ds1, penetration_rate=1.0, mu=0.6, variant="auto", seed=np.int64(2),
+              pattern=ds1.pair_study.patterns[1])  # fmt: skip

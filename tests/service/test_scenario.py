@@ -22,6 +22,7 @@ from service.scenario import (
     builtin_names,
     list_scenarios,
     load_scenario,
+    parse_scenario,
     with_overrides,
     write_route_file,
 )
@@ -488,3 +489,22 @@ def test_models_are_frozen() -> None:
     s = load_scenario("paper-ds1")
     with pytest.raises(ValueError):
         s.duration_s = 1.0
+
+
+def test_a_step_length_sumo_cannot_step_is_refused(tmp_path: Path) -> None:
+    # SUMO's clock counts milliseconds: 12.5 ms would be stepped as 13 ms while the vehicle
+    # models integrated 12.5 ms, ~4 % apart.
+    _refused(_case(tmp_path, top="step_length_s = 0.0125"), "step_length_s", "milliseconds")
+    s = load_scenario(_case(tmp_path, top="step_length_s = 0.025"))
+    assert s.step_length_s == 0.025
+
+
+def test_a_pair_study_needs_the_edge_it_inserts_on() -> None:
+    data = load_scenario("paper-ds1").model_dump()
+    data["network"] = "arterial"
+    with pytest.raises(ScenarioError, match="no edge 'main'"):
+        parse_scenario(data, source="test")
+    data = load_scenario("paper-ds1").model_dump()
+    data["pair_study"]["lane_index"] = 3
+    with pytest.raises(ScenarioError, match=r"pair_study\.lane_index: 3 .*lanes 0\.\.2"):
+        parse_scenario(data, source="test")
