@@ -73,6 +73,10 @@ class StartupError(RuntimeError):
     """The service cannot start; the message says why and what to do."""
 
 
+class SchedulerError(StartupError):
+    """No Dask scheduler answers at FLEETSAFE_DASK_ADDRESS (a setting that cannot be used)."""
+
+
 # ---------------------------------------------------------------------------------- schemas
 class ProblemField(BaseModel):
     field: str
@@ -174,6 +178,9 @@ class Health(BaseModel):
     workers: int
     running_runs: int
     dispatch: bool
+    dispatch_error: str | None = None
+    """While the dispatcher cannot do its work (the store refuses it, say), the error: it keeps
+    trying and keeps the results it could not commit yet. Null when it works."""
     versions: dict[str, Any] = {}
     """fleetsafe, SUMO and libsumo versions, commit, dirty, python, assist settings (what this
     service's runs are produced by; `fleetsafe regress --url` records it)."""
@@ -260,6 +267,28 @@ def preflight(settings: Settings) -> str | None:
             f"cannot write the API keys in {settings.data_dir} ({exc.strerror or exc}): set "
             "FLEETSAFE_DATA_DIR to a writable folder"
         ) from None
+
+
+def check_scheduler(settings: Settings) -> None:
+    """With dispatch on and FLEETSAFE_DASK_ADDRESS set, that a Dask scheduler answers there;
+    SchedulerError saying what to do if not. It waits as long as a Dask client connecting does
+    (``distributed.comm.timeouts.connect``, 30 s by default, the dispatcher's own wait), so a
+    scheduler started beside the service has time to come up."""
+    if not (settings.dispatch and settings.dask_address):
+        return
+    from distributed import Client
+
+    address = settings.dask_address
+    try:
+        client = Client(address, set_as_default=False)
+    except Exception as exc:  # any failure to connect (timeout, refused, TLS settings, ...)
+        reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise SchedulerError(
+            f"no Dask scheduler answers at FLEETSAFE_DASK_ADDRESS={address} ({reason}): start "
+            "the scheduler (dask scheduler) or set FLEETSAFE_DASK_ADDRESS (--dask) to its "
+            "address; unset, campaigns run in local worker processes"
+        ) from None
+    client.close()
 
 
 def announce_key(settings: Settings, key: str) -> None:
@@ -528,7 +557,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     Without ``settings`` (as `uvicorn --factory api.app:create_app` calls it), bad settings or
     an unusable data directory print one clear line and exit (codes 2 and 73) instead of a
-    traceback; with them, `StartupError` / `SettingsError` are raised.
+    traceback; with them, `StartupError` / `SettingsError` are raised. Either way, a Dask
+    scheduler that does not answer at FLEETSAFE_DASK_ADDRESS (`check_scheduler`) prints one
+    line and exits with code 2, before uvicorn starts (a failure in its start-up would end in
+    a traceback and uvicorn's exit code 3).
     """
     if settings is None:
         try:
@@ -544,6 +576,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         key = preflight(settings)
     if key:
         announce_key(settings, key)
+    try:
+        check_scheduler(settings)
+    except SchedulerError as exc:
+        print(f"fleetsafe: error: {exc}", file=sys.stderr, flush=True)
+        raise SystemExit(EXIT_BAD_SETTINGS) from None
     configure_logging(settings.log_format, settings.log_level)
     cfg = settings
     holder: dict[str, State] = {}
@@ -643,6 +680,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             workers=state.workers,
             running_runs=state.runner.inflight if state.runner else 0,
             dispatch=state.runner is not None,
+            dispatch_error=state.runner.last_error if state.runner else None,
             versions=state.versions,
         )
 
