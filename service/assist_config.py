@@ -12,7 +12,9 @@ local worker processes, or the processes of a Dask worker started with them):
   w/2 in traffic runs [m].
 
 They are not part of a run's spec: a campaign's results depend on them, so `fleetsafe regress`
-records them with every baseline.
+records them with every baseline. The service and `fleetsafe campaign run` check them at start
+(`service.settings.load_settings`): a bad value stops the start (exit code 2) instead of failing
+every run.
 """
 
 from __future__ import annotations
@@ -47,16 +49,29 @@ class AssistSettings(BaseSettings):
     """LACA clearance beyond w/2 [m] (default: `service.traffic.TRAFFIC_LATERAL_MARGIN_M`)."""
 
 
+def _problems(exc: ValidationError) -> list[str]:
+    from service.settings import error_lines
+
+    return error_lines(exc, AssistSettings, "FLEETSAFE_ASSIST_")
+
+
 def load_assist_settings() -> AssistSettings:
-    """The FLEETSAFE_ASSIST_* settings of this process; AssistSettingsError when invalid."""
+    """The FLEETSAFE_ASSIST_* settings of this process; AssistSettingsError when invalid (its
+    message names each bad variable and its accepted range)."""
     try:
         return AssistSettings()
     except ValidationError as exc:
-        msgs = [
-            "FLEETSAFE_ASSIST_" + "_".join(str(p) for p in e["loc"]).upper() + f": {e['msg']}"
-            for e in exc.errors()
-        ]
-        raise AssistSettingsError("invalid assist settings: " + "; ".join(msgs)) from None
+        raise AssistSettingsError("invalid assist settings: " + "; ".join(_problems(exc))) from None
+
+
+def assist_settings_problems() -> list[str]:
+    """What is wrong with the FLEETSAFE_ASSIST_* settings of this process: one "VARIABLE: why
+    (accepted: range)" each; empty when they are valid."""
+    try:
+        AssistSettings()
+    except ValidationError as exc:
+        return _problems(exc)
+    return []
 
 
 def run_config_overrides(settings: AssistSettings | None = None) -> dict[str, Any]:

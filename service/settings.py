@@ -4,15 +4,82 @@ file named by FLEETSAFE_CONFIG_FILE; validated at start-up with errors that name
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import Field, ValidationError, field_validator
+from pydantic import BaseModel, Field, ValidationError, field_validator
+from pydantic_core import PydanticCustomError
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
 class SettingsError(ValueError):
     """Invalid settings; the message names the environment variable and the accepted range."""
+
+
+DASK_SCHEMES = ("tcp", "tls", "ws", "wss", "ucx")
+"""Schemes of a Dask scheduler address another process can connect to (none: tcp)."""
+DASK_ADDRESS_FORM = (
+    "tcp://HOST:PORT (or tls://, ws://, wss://, ucx://HOST:PORT, or a bare HOST:PORT), "
+    "PORT from 1 to 65535, an IPv6 HOST in brackets ([::1])"
+)
+"""What FLEETSAFE_DASK_ADDRESS accepts, as error messages say it."""
+_DASK_ADDRESS = re.compile(
+    r"(?:[a-z]+://)?"
+    r"(?P<host>\[[0-9A-Fa-f:.]+(?:%[\w.-]+)?\]|[A-Za-z0-9_](?:[A-Za-z0-9_.-]*[A-Za-z0-9_])?)"
+    r":(?P<port>[0-9]{1,5})"
+)
+
+
+def check_dask_address(address: str) -> str:
+    """``address`` if it has the form of a Dask scheduler address this service can connect to
+    (`DASK_ADDRESS_FORM`); ValueError saying what is accepted if not. Connects to nothing."""
+    m = _DASK_ADDRESS.fullmatch(address)
+    scheme = address.partition("://")[0] if "://" in address else "tcp"
+    if scheme == "inproc":
+        raise ValueError(
+            f"{address!r} is an in-process address, which only a scheduler inside this same "
+            f"process could answer (the service starts none): use {DASK_ADDRESS_FORM}"
+        )
+    if m is None or scheme not in DASK_SCHEMES or not 1 <= int(m["port"]) <= 65535:
+        raise ValueError(f"{address!r} is not a Dask scheduler address: use {DASK_ADDRESS_FORM}")
+    return address
+
+
+def _range_of(model: type[BaseModel], field: str) -> str | None:
+    """The accepted range of a field's value ("LOW to HIGH"), or None when it has no bounds."""
+    info = model.model_fields.get(field)
+    if info is None:
+        return None
+    low = high = None
+    for m in info.metadata:
+        for attr in ("ge", "gt"):
+            if getattr(m, attr, None) is not None:
+                low = f"{getattr(m, attr):g}" + (" (excluded)" if attr == "gt" else "")
+        for attr in ("le", "lt"):
+            if getattr(m, attr, None) is not None:
+                high = f"{getattr(m, attr):g}" + (" (excluded)" if attr == "lt" else "")
+    if low is None and high is None:
+        return None
+    if high is None:
+        return f"at least {low}"
+    if low is None:
+        return f"at most {high}"
+    return f"{low} to {high}"
+
+
+def error_lines(exc: ValidationError, model: type[BaseModel], prefix: str) -> list[str]:
+    """One "VARIABLE: what is wrong" per error of ``exc`` (raised by ``model``, whose variables
+    are ``prefix`` + the field name, upper case), with the accepted range of numeric fields."""
+    lines = []
+    for err in exc.errors():
+        loc = [str(p) for p in err["loc"]]
+        line = f"{(prefix + '_'.join(loc)).upper()}: {err['msg']}"
+        accepted = _range_of(model, loc[0]) if loc else None
+        if accepted is not None:
+            line += f" (accepted: {accepted}; got {err.get('input')!r})"
+        lines.append(line)
+    return lines
 
 
 class Settings(BaseSettings):
@@ -31,7 +98,8 @@ class Settings(BaseSettings):
     workers: Annotated[int, Field(ge=1, le=256)] = max(1, os.cpu_count() or 1)
     """Local worker processes running simulations in parallel."""
     dask_address: str | None = None
-    """Dask scheduler (tcp://HOST:8786); unset: the local pool."""
+    """Dask scheduler (tcp://HOST:8786, `DASK_ADDRESS_FORM`); unset or empty: the local pool.
+    Its form is checked here; `api.app.create_app` checks that a scheduler answers there."""
     max_runs: Annotated[int, Field(ge=1, le=1_000_000)] = 10_000
     """Largest campaign grid accepted [runs]."""
     max_body_bytes: Annotated[int, Field(ge=1024, le=100_000_000)] = 1_000_000
@@ -56,6 +124,17 @@ class Settings(BaseSettings):
     def _upper(cls, v: Any) -> Any:
         return v.upper() if isinstance(v, str) else v
 
+    @field_validator("dask_address")
+    @classmethod
+    def _dask_address(cls, v: str | None) -> str | None:
+        if v is None or not v.strip():
+            return None
+        try:
+            return check_dask_address(v.strip())
+        except ValueError as exc:
+            # A custom error: its message is shown as is (no "Value error, " before it).
+            raise PydanticCustomError("dask_address", "{reason}", {"reason": str(exc)}) from None
+
     def key_list(self) -> list[str]:
         return [k.strip() for k in self.api_keys.split(",") if k.strip()]
 
@@ -75,17 +154,24 @@ def load_settings(**overrides: Any) -> Settings:
         except (OSError, tomllib.TOMLDecodeError) as exc:
             raise SettingsError(f"FLEETSAFE_CONFIG_FILE={path}: cannot read it: {exc}") from None
     data.update({k: v for k, v in overrides.items() if v is not None})
+    problems: list[str] = []
+    settings: Settings | None = None
+    try:
+        settings = Settings(**data)
+    except ValidationError as exc:
+        problems += error_lines(exc, Settings, "FLEETSAFE_")
+    # Read where runs run (here, or on Dask workers), by each run's process: checked at start
+    # too, so that a bad value stops the start instead of failing every run.
     from service.run_process import RunFailed, runs_per_process
 
     try:
-        runs_per_process()  # read where runs run (here, or on Dask workers): checked at start too
+        runs_per_process()
     except RunFailed as exc:
-        raise SettingsError(f"invalid settings: {exc}") from None
-    try:
-        return Settings(**data)
-    except ValidationError as exc:
-        msgs = []
-        for err in exc.errors():
-            name = "FLEETSAFE_" + "_".join(str(p) for p in err["loc"]).upper()
-            msgs.append(f"{name}: {err['msg']}")
-        raise SettingsError("invalid settings: " + "; ".join(msgs)) from None
+        problems.append(str(exc))
+    if any(k.upper().startswith("FLEETSAFE_ASSIST_") for k in os.environ):
+        from service.assist_config import assist_settings_problems
+
+        problems += assist_settings_problems()
+    if problems or settings is None:
+        raise SettingsError("invalid settings: " + "; ".join(problems))
+    return settings

@@ -1,0 +1,192 @@
+"""Bad settings stop the start: `fleetsafe serve` (and `fleetsafe campaign run`) with a
+malformed FLEETSAFE_DASK_ADDRESS, an unreachable Dask scheduler or an out-of-range
+FLEETSAFE_ASSIST_* value exits with code 2 and one line naming the variable and what it accepts,
+no traceback (docs/operations.md). Before, a malformed address ended uvicorn's start-up in a
+traceback (exit 3), and a bad assist setting started a service whose every run then failed."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from service.settings import SettingsError, load_settings
+from service.topology import free_port
+
+ROOT = Path(__file__).resolve().parents[2]
+START_LIMIT_S = 20.0
+"""A bad setting must stop the start well within this [s] (it takes about a second)."""
+
+
+@pytest.fixture(autouse=True)
+def _no_fleetsafe_env(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The tests' settings only (none of the caller's FLEETSAFE_* or config file)."""
+    for var in list(os.environ):
+        if var.upper().startswith("FLEETSAFE_"):
+            monkeypatch.delenv(var)
+
+
+def _env(**extra: str) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if not k.upper().startswith("FLEETSAFE_")}
+    # A key given, so the first start prints no created key; no telemetry router; one worker.
+    env.update(FLEETSAFE_API_KEYS="settings-start-test-key-0123", FLEETSAFE_TELEMETRY="off",
+               FLEETSAFE_WORKERS="1")  # fmt: skip
+    env.update(extra)
+    return env
+
+
+def _start(args: list[str], env: dict[str, str]) -> tuple[int, str, float]:
+    """Run ``python -m service.cli ARGS``: (exit code, stderr, seconds). A command still running
+    after START_LIMIT_S (a service that started anyway) is killed, with its process group."""
+    t0 = time.monotonic()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "service.cli", *args], cwd=ROOT, env=env, text=True,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
+    )  # fmt: skip
+    try:
+        _, err = proc.communicate(timeout=START_LIMIT_S)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        _, err = proc.communicate()
+        pytest.fail(f"still running after {START_LIMIT_S:g} s: the bad setting was accepted\n{err}")
+    return proc.returncode, err, time.monotonic() - t0
+
+
+def _serve(tmp_path: Path, **env: str) -> tuple[int, str, float]:
+    args = ["serve", "--host", "127.0.0.1", "--port", str(free_port()),
+            "--data", str(tmp_path / "data")]  # fmt: skip
+    return _start(args, _env(**env))
+
+
+def _one_line(stderr: str) -> str:
+    assert "Traceback" not in stderr, stderr
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, stderr
+    return lines[0]
+
+
+# ------------------------------------------------------------------------ fleetsafe serve
+@pytest.mark.parametrize("address", ["notanaddress", "tcp://scheduler", "tcp://scheduler:0",
+                                     "http://scheduler:8786"])  # fmt: skip
+def test_serve_with_a_malformed_dask_address_stops_with_exit_2(tmp_path, address):
+    rc, err, took = _serve(tmp_path, FLEETSAFE_DASK_ADDRESS=address)
+    line = _one_line(err)
+    assert rc == 2, err
+    assert took < 10, took
+    assert line.startswith("fleetsafe serve: error:"), line
+    assert f"FLEETSAFE_DASK_ADDRESS: {address!r} is not a Dask scheduler address" in line
+    assert "tcp://HOST:PORT" in line and "PORT from 1 to 65535" in line
+
+
+def test_serve_with_an_activation_factor_out_of_range_stops_with_exit_2(tmp_path):
+    rc, err, took = _serve(tmp_path, FLEETSAFE_ASSIST_ACTIVATION_FACTOR="5")
+    line = _one_line(err)
+    assert rc == 2, err
+    assert took < 10, took
+    assert line.startswith("fleetsafe serve: error:"), line
+    assert "FLEETSAFE_ASSIST_ACTIVATION_FACTOR" in line and "accepted: 0.1 to 2" in line
+    assert "got '5'" in line
+
+
+def test_serve_with_no_scheduler_at_the_dask_address_stops_with_exit_2(tmp_path):
+    # Nothing listens on the port; Dask's connect timeout, shortened here (30 s by default).
+    address = f"tcp://127.0.0.1:{free_port()}"
+    rc, err, took = _serve(
+        tmp_path, FLEETSAFE_DASK_ADDRESS=address, DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT="2s"
+    )
+    line = _one_line(err)
+    assert rc == 2, err
+    assert took < 15, took
+    assert f"no Dask scheduler answers at FLEETSAFE_DASK_ADDRESS={address}" in line, line
+
+
+# ---------------------------------------------------------------- fleetsafe campaign run
+def test_campaign_run_with_an_activation_factor_out_of_range_stops_with_exit_2(tmp_path):
+    spec = tmp_path / "c.toml"
+    spec.write_text(
+        'name = "bad-assist"\nscenario = "motorway-hazards"\npenetration_rates = [0.5]\n'
+        'mu = [0.8]\nvariants = ["auto"]\nseeds = 1\nduration_s = 61.0\n'
+    )
+    data = tmp_path / "data"
+    env = _env(FLEETSAFE_ASSIST_ACTIVATION_FACTOR="5", FLEETSAFE_MAX_ATTEMPTS="1")
+    rc, err, _ = _start(["campaign", "run", str(spec), "--workers", "1", "--data", str(data),
+                         "--out", str(tmp_path / "out")], env)  # fmt: skip
+    line = _one_line(err)
+    assert rc == 2, err
+    assert "FLEETSAFE_ASSIST_ACTIVATION_FACTOR" in line and "accepted: 0.1 to 2" in line
+    assert not (data / "fleetsafe.sqlite3").exists()  # stopped before anything ran
+
+
+# --------------------------------------------------------------------------- load_settings
+@pytest.mark.parametrize(
+    "address",
+    ["notanaddress", "tcp://scheduler", "scheduler", "tcp://scheduler:0", "scheduler:65536",
+     "tcp://:8786", "http://scheduler:8786", "TCP://scheduler:8786", "tcp://::1:8786",
+     "tcp://scheduler:8786/", "inproc://10.0.0.1/123/1"],
+)  # fmt: skip
+def test_load_settings_refuses_a_malformed_dask_address(monkeypatch, address):
+    monkeypatch.setenv("FLEETSAFE_DASK_ADDRESS", address)
+    with pytest.raises(SettingsError, match=r"FLEETSAFE_DASK_ADDRESS: .*use tcp://HOST:PORT"):
+        load_settings()
+    with pytest.raises(SettingsError, match="FLEETSAFE_DASK_ADDRESS"):  # --dask too
+        load_settings(dask_address=address)
+
+
+@pytest.mark.parametrize(
+    "address",
+    ["tcp://127.0.0.1:8786", "scheduler:8786", "tls://dask.example.org:8786",
+     "tcp://[::1]:8786", "ws://dask_scheduler:80", "wss://10.1.2.3:65535"],
+)  # fmt: skip
+def test_load_settings_accepts_dask_address_forms_without_connecting(monkeypatch, address):
+    def no_network(*args: object, **kwargs: object) -> None:
+        raise AssertionError("load_settings must not connect or resolve names")
+
+    monkeypatch.setattr(socket.socket, "connect", no_network)
+    monkeypatch.setattr(socket, "getaddrinfo", no_network)
+    monkeypatch.setenv("FLEETSAFE_DASK_ADDRESS", address)
+    assert load_settings().dask_address == address
+
+
+def test_load_settings_takes_an_empty_dask_address_as_unset(monkeypatch):
+    monkeypatch.setenv("FLEETSAFE_DASK_ADDRESS", "")
+    assert load_settings().dask_address is None
+
+
+@pytest.mark.parametrize(
+    ("var", "value", "accepted"),
+    [("ACTIVATION_FACTOR", "5", "0.1 to 2"), ("ACTIVATION_FACTOR", "0.05", "0.1 to 2"),
+     ("ACTIVATION_FACTOR", "high", "0.1 to 2"), ("LATERAL_MARGIN_M", "-1", "0 to 2"),
+     ("AUTO_AVOIDANCE", "maybe", None)],
+)  # fmt: skip
+def test_load_settings_refuses_bad_assist_settings(monkeypatch, var, value, accepted):
+    monkeypatch.setenv(f"FLEETSAFE_ASSIST_{var}", value)
+    with pytest.raises(SettingsError, match=f"FLEETSAFE_ASSIST_{var}: ") as info:
+        load_settings()
+    if accepted is not None:
+        assert f"(accepted: {accepted}; got {value!r})" in str(info.value)
+
+
+def test_load_settings_names_every_bad_setting_at_once(monkeypatch):
+    monkeypatch.setenv("FLEETSAFE_ASSIST_ACTIVATION_FACTOR", "5")
+    monkeypatch.setenv("FLEETSAFE_DASK_ADDRESS", "notanaddress")
+    monkeypatch.setenv("FLEETSAFE_MAX_ATTEMPTS", "0")
+    with pytest.raises(SettingsError) as info:
+        load_settings()
+    msg = str(info.value)
+    for var in ("FLEETSAFE_ASSIST_ACTIVATION_FACTOR", "FLEETSAFE_DASK_ADDRESS",
+                "FLEETSAFE_MAX_ATTEMPTS: Input should be greater than or equal to 1 "
+                "(accepted: 1 to 10; got '0')"):  # fmt: skip
+        assert var in msg, msg
+
+
+def test_load_settings_accepts_good_assist_settings(monkeypatch):
+    monkeypatch.setenv("FLEETSAFE_ASSIST_ACTIVATION_FACTOR", "2")
+    monkeypatch.setenv("FLEETSAFE_ASSIST_LATERAL_MARGIN_M", "0")
+    monkeypatch.setenv("FLEETSAFE_ASSIST_AUTO_AVOIDANCE", "false")
+    load_settings()
