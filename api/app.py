@@ -369,6 +369,21 @@ def _campaign_or_404(state: State, campaign_id: str) -> dict[str, Any]:
     return c
 
 
+def _campaign_results(state: State, campaign_id: str) -> tuple[dict[str, Any], Any]:
+    """The campaign (404 if unknown) and its statistics table, both from one store snapshot.
+
+    The campaign's counts, its run table and its event table are read in one transaction
+    (`Store.campaign_snapshot`): read one after the other, a run finishing in between mixed
+    its responders into the event-based columns but not into the run-based ones.
+    """
+    from service.stats import campaign_statistics
+
+    c, runs, events = state.store.campaign_snapshot(campaign_id)
+    if c is None:
+        raise HTTPException(404, f"campaign_id: no campaign with id {campaign_id!r}")
+    return c, campaign_statistics(runs, events)
+
+
 # ------------------------------------------------------------------------------- middleware
 Scope = MutableMapping[str, Any]
 Receive = Callable[[], Awaitable[MutableMapping[str, Any]]]
@@ -816,14 +831,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             items=[RunPublic(**r) for r in runs], total=total, limit=limit, offset=offset
         )
 
-    def _table(state: State, campaign_id: str) -> Any:
-        from service.stats import campaign_statistics
-
-        return campaign_statistics(
-            state.store.campaign_run_table(campaign_id),
-            state.store.campaign_event_table(campaign_id),
-        )
-
     @app.get(
         "/campaigns/{campaign_id}/results",
         response_model=ResultsPublic,
@@ -849,8 +856,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         """The campaign's statistics so far (finished runs)."""
         from service.stats import results_json
 
-        c = _campaign_or_404(state, campaign_id)
-        table = _table(state, campaign_id)
+        c, table = _campaign_results(state, campaign_id)
         if format == "csv":
             return Response(table.to_csv(index=False), media_type="text/csv")
         if format == "parquet":
@@ -877,8 +883,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
         from service.plots import campaign_figure
 
-        c = _campaign_or_404(state, campaign_id)
-        table = _table(state, campaign_id)
+        c, table = _campaign_results(state, campaign_id)
         if not len(table):
             raise HTTPException(409, "the campaign has no finished runs to plot yet")
         with tempfile.TemporaryDirectory() as tmp:  # a fixed name in a private folder

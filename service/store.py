@@ -836,22 +836,7 @@ class Store:
         Nested spec dicts become dotted columns. See IDENTITY_FIELDS for shared names. An
         unknown campaign or one without done runs gives an empty frame (columns run_id, key).
         """
-        rows = (
-            self._conn()
-            .execute(
-                "SELECT id, key, spec, summary FROM runs WHERE campaign_id = ? AND status = 'done' "
-                "ORDER BY id",
-                (campaign_id,),
-            )
-            .fetchall()
-        )
-        records = []
-        for rid, key, spec, summary in rows:
-            base = {"run_id": rid, "key": key, **_flatten(_loads(spec) or {})}
-            records.append(_merge_record(base, _loads(summary) or {}))
-        if not records:
-            return pd.DataFrame({"run_id": pd.Series(dtype="int64"), "key": pd.Series(dtype=str)})
-        return pd.DataFrame.from_records(records)
+        return self._run_table(self._conn(), campaign_id)
 
     @_guarded
     def campaign_event_table(self, campaign_id: str) -> pd.DataFrame:
@@ -861,18 +846,64 @@ class Store:
         seed, ...), then the event's fields. Empty frame (run_id, key) if there are none.
         """
         with self._tx(immediate=False) as c:
-            runs = {
-                rid: {"run_id": rid, "key": key, **_flatten(_loads(spec) or {})}
-                for rid, key, spec in c.execute(
-                    "SELECT id, key, spec FROM runs WHERE campaign_id = ? AND status = 'done'",
-                    (campaign_id,),
-                )
-            }
-            events = c.execute(
-                "SELECT e.run_id, e.data FROM run_events e JOIN runs r ON r.id = e.run_id "
-                "WHERE r.campaign_id = ? AND r.status = 'done' ORDER BY e.run_id, e.seq",
+            return self._event_table(c, campaign_id)
+
+    @_guarded
+    def campaign_snapshot(
+        self, campaign_id: str
+    ) -> tuple[dict[str, Any] | None, pd.DataFrame, pd.DataFrame]:
+        """The campaign (as `get_campaign`), its run table and its event table, from one read.
+
+        All three come from one read transaction (one WAL snapshot), so a run finishing
+        meanwhile is in all of them or in none: the run counts, the run rows and the event rows
+        agree. Calling `get_campaign`, `campaign_run_table` and `campaign_event_table` one after
+        the other can mix runs finished between the calls. An unknown campaign gives
+        ``(None, empty, empty)`` (the tables as for an unknown id).
+        """
+        with self._tx(immediate=False) as c:
+            row = c.execute(
+                f"SELECT {self._CAMPAIGN_COLS} FROM campaigns WHERE id = ?", (campaign_id,)
+            ).fetchone()
+            campaign = (
+                None
+                if row is None
+                else self._campaign_dict(row, self._counts(c, [campaign_id])[campaign_id])
+            )
+            runs = self._run_table(c, campaign_id)
+            events = self._event_table(c, campaign_id)
+        return campaign, runs, events
+
+    @staticmethod
+    def _run_table(c: sqlite3.Connection, campaign_id: str) -> pd.DataFrame:
+        """`campaign_run_table` read on ``c`` (inside the caller's transaction, if any)."""
+        rows = c.execute(
+            "SELECT id, key, spec, summary FROM runs WHERE campaign_id = ? AND status = 'done' "
+            "ORDER BY id",
+            (campaign_id,),
+        ).fetchall()
+        records = []
+        for rid, key, spec, summary in rows:
+            base = {"run_id": rid, "key": key, **_flatten(_loads(spec) or {})}
+            records.append(_merge_record(base, _loads(summary) or {}))
+        if not records:
+            return pd.DataFrame({"run_id": pd.Series(dtype="int64"), "key": pd.Series(dtype=str)})
+        return pd.DataFrame.from_records(records)
+
+    @staticmethod
+    def _event_table(c: sqlite3.Connection, campaign_id: str) -> pd.DataFrame:
+        """`campaign_event_table` read on ``c``; call it inside a read transaction (two SELECTs)."""
+        runs = {
+            rid: {"run_id": rid, "key": key, **_flatten(_loads(spec) or {})}
+            for rid, key, spec in c.execute(
+                "SELECT id, key, spec FROM runs WHERE campaign_id = ? AND status = 'done'",
                 (campaign_id,),
-            ).fetchall()
+            )
+        }
+        events = c.execute(
+            "SELECT e.run_id, e.data FROM run_events e JOIN runs r ON r.id = e.run_id "
+            "WHERE r.campaign_id = ? AND r.status = 'done' ORDER BY e.run_id, e.seq",
+            (campaign_id,),
+        ).fetchall()
         records = [_merge_record(runs[rid], _loads(data) or {}) for rid, data in events]
         if not records:
             return pd.DataFrame({"run_id": pd.Series(dtype="int64"), "key": pd.Series(dtype=str)})
