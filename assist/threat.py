@@ -7,8 +7,9 @@ minus leader, lateral is left positive, accelerations are signed (negative = bra
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -27,12 +28,19 @@ class ThreatParams:
     delay_steer_s: float = DEFAULT_DELAY_S
     """T_L,a: steering reaction/actuation delay used by LACA [s]."""
     cap_mps2: float = DEFAULT_CAP_MPS2
-    """Cap on reported DCA and |LACA| [m/s^2]."""
+    """Cap on reported DCA and |LACA| [m/s^2] (inf: none). It is for reporting: where a
+    decision compares an index with a level that may lie above the cap (mu g > cap from mu
+    ~1.02), the indices are computed uncapped (`uncapped`) and clipped for the rest
+    (`capped`), since a value at the cap only says "the cap or more"."""
     potential_decel_mps2: float = POTENTIAL_DECEL_MPS2
     """Leader deceleration assumed by PDCA [m/s^2], positive."""
     lateral_margin_m: float = 0.0
     """Clearance LACA adds to w/2 [m]: 0 is the report's formula (the front-end centres pass
     exactly w/2 apart); fleetsafe's traffic runs can add room for the yawed body."""
+
+    def uncapped(self) -> ThreatParams:
+        """The same parameters without a cap (contact inside the delay: DCA inf, LACA +-inf)."""
+        return replace(self, cap_mps2=math.inf)
 
     def __post_init__(self) -> None:
         for name in ("delay_brake_s", "delay_steer_s"):
@@ -223,6 +231,23 @@ class ThreatIndices(NamedTuple):
     """Time to collision at constant speeds [s]."""
     thw: FloatArray
     """Time headway [s]."""
+
+
+def capped(idx: ThreatIndices, cap_mps2: float) -> ThreatIndices:
+    """``idx`` computed without a cap, as `compute_threat` gives it with ``cap_mps2``: DCA, ODCA,
+    PDCA and LACA clipped to [-cap, cap] (which is all the cap does: the same values to the
+    bit); TTC and THW as they are."""
+
+    def clip(a: FloatArray) -> FloatArray:
+        return np.clip(a, -cap_mps2, cap_mps2)
+
+    return idx._replace(
+        dca=clip(idx.dca),
+        odca=clip(idx.odca),
+        pdca=clip(idx.pdca),
+        laca_right=clip(idx.laca_right),
+        laca_left=clip(idx.laca_left),
+    )
 
 
 class ThreatKernels(NamedTuple):

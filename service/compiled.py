@@ -1049,9 +1049,11 @@ def _commands_kernel(
         wp[i] = width_li[i] if h else 1.8
         ap_m[i] = ap_in[i]
     idx = np.empty((6, k))
+    # Uncapped for the avoidance law's decisions (a level may lie above the cap), then capped
+    # for everything else (`assist.threat.capped`: clipping is all the cap does).
     _threat_k(
         xr, yr, vf, vp_in, ax_st, ap_in, vry, ary, apy, width, wp, p[_C_DELAY_B],
-        p[_C_DELAY_S], p[_C_CAP], p[_C_POT], p[_C_MARGIN], idx,
+        p[_C_DELAY_S], math.inf, p[_C_POT], p[_C_MARGIN], idx,
     )  # fmt: skip
     # Automatic avoidance.
     acting = np.empty(k, dtype=np.bool_)
@@ -1072,6 +1074,10 @@ def _commands_kernel(
         index_v, idx[2], idx[3], xr_av, mu_v, was, has, free_r, free_l, av_side, started,
         running, ints, cmd, p[_C_FACTOR], G_MPS2, _ROOM,
     )  # fmt: skip
+    cap_idx = p[_C_CAP]
+    for row_c in range(4):  # DCA, PDCA, LACA right and left, capped from here on
+        for i_c in range(k):
+            idx[row_c, i_c] = _clip(idx[row_c, i_c], -cap_idx, cap_idx)
     wb, stab, ratio = p[_C_WB], p[_C_STAB], p[_C_RATIO]
     for i in range(k):
         responder = resp[i]

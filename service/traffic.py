@@ -58,7 +58,7 @@ from assist.guidance import (
     guidance_active,
     guidance_torque,
 )
-from assist.threat import ThreatParams, ttc
+from assist.threat import ThreatParams, capped, ttc
 from assist.vehicle import (
     BicycleState,
     VehicleParams,
@@ -996,8 +996,9 @@ class TrafficRun:
             apy,
             c["width"],
             np.where(has_leader, arr.width_m[li], 1.8),
-            cfg.threat,
+            cfg.threat.uncapped(),  # the avoidance law's decisions; the rest takes them capped
         )
+        raw, idx = idx, capped(idx, cfg.threat.cap_mps2)
         resp = c["role"] == ROLE_RESPONDER
         mu = cfg.mu
         lim = mu * G_MPS2
@@ -1005,13 +1006,13 @@ class TrafficRun:
         free_left, free_right = self._free_sides(arr, me, geo)
         # Automatic avoidance.
         acting = resp & c["equipped"] & (cfg.variant in ("auto", "guided")) & cfg.auto_avoidance
-        index_v = idx.dca if cfg.avoidance.activation_index is ActivationIndex.DCA else idx.odca
+        index_v = raw.dca if cfg.avoidance.activation_index is ActivationIndex.DCA else raw.odca
         cmd = avoidance_step(
             active=c["av_active"] & acting,
             side=c["av_side"],
             index_mps2=np.where(acting, index_v, -np.inf),
-            laca_right_mps2=idx.laca_right,
-            laca_left_mps2=idx.laca_left,
+            laca_right_mps2=raw.laca_right,
+            laca_left_mps2=raw.laca_left,
             xr_m=np.where(has_leader, -gap, 1.0),
             mu=mu,
             has_leader=has_leader,

@@ -23,7 +23,7 @@ import pandas as pd
 from assist.avoidance import ActivationIndex, AvoidanceParams, Mode, Side, avoidance_step
 from assist.constants import G_MPS2
 from assist.friction import utilisation, workload
-from assist.threat import ThreatParams, compute_threat
+from assist.threat import ThreatParams, capped, compute_threat
 from assist.vehicle import (
     BicycleState,
     PointMassState,
@@ -71,6 +71,8 @@ class NumericalStudy:
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     threat: ThreatParams = field(default_factory=ThreatParams)
     avoidance: AvoidanceParams = field(default_factory=AvoidanceParams.numerical_study)
+    system: bool = True
+    """False: the report's "w/o system" condition (the driver alone, no automatic avoidance)."""
     driver_lateral_gain_per_s: float = 1.0
     """After the intervention the driver cancels lateral velocity: ay = -k vy [1/s]."""
     graze_tolerance_m: float = 0.01
@@ -152,17 +154,18 @@ def run_numerical_study(study: NumericalStudy | None = None) -> StudyResult:
         ay_meas = (vy - vy_prev) / s.dt_s if k > 0 else 0.0
         vy_prev = vy
         ap = _leader_accel(s, t) if vp > 0.0 else 0.0
-        idx = compute_threat(
+        raw = compute_threat(
             xf - xp, yf - s.leader_y_m, vf, vp, af, ap, vy, ay_meas, 0.0,
-            veh.width_m, s.leader_width_m, s.threat,
+            veh.width_m, s.leader_width_m, s.threat.uncapped(),
         )  # fmt: skip
-        index = idx.dca if s.avoidance.activation_index is ActivationIndex.DCA else idx.odca
+        idx = capped(raw, s.threat.cap_mps2)  # what is reported; the law decides on raw
+        index = raw.dca if s.avoidance.activation_index is ActivationIndex.DCA else raw.odca
         cmd = avoidance_step(
             active=active,
             side=side,
-            index_mps2=index.reshape(1),
-            laca_right_mps2=idx.laca_right.reshape(1),
-            laca_left_mps2=idx.laca_left.reshape(1),
+            index_mps2=index.reshape(1) if s.system else np.full(1, -np.inf),
+            laca_right_mps2=raw.laca_right.reshape(1),
+            laca_left_mps2=raw.laca_left.reshape(1),
             xr_m=np.asarray([xf - xp]),
             mu=s.mu,
             params=s.avoidance,

@@ -283,6 +283,7 @@ class _Recorder:
         ("guided", 0.5, 1.0, False, False),
         ("off", 0.8, 1.0, True, False),
         ("guided", 0.7, 0.7, True, True),
+        ("auto", 1.15, 1.0, True, False),  # mu g above the indices' cap
     ],
 )
 def test_compiled_control_step_equals_its_numpy_definition(

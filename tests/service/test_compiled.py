@@ -118,6 +118,16 @@ def test_compiled_threat_indices_equal_assists_bit_for_bit():
         for name in ref._fields:
             assert _same_bits(getattr(kernels, name), getattr(ref, name)), (trial, name)
             assert _same_bits(getattr(whole, name), getattr(ref, name)), (trial, name)
+        # Uncapped, then clipped (what the avoidance law and the rest of a run take): the
+        # capped values to the bit, in both forms; a value at the cap was the cap or more.
+        raw = threat.compute_threat(*args, params.uncapped())
+        raw_c = compiled.compute_threat(*args, params.uncapped())
+        for name in ref._fields:
+            assert _same_bits(getattr(raw_c, name), getattr(raw, name)), (trial, name)
+        for back in (threat.capped(raw, params.cap_mps2), threat.capped(raw_c, params.cap_mps2)):
+            for name in ref._fields:
+                assert _same_bits(getattr(back, name), getattr(ref, name)), (trial, name)
+        assert np.all(raw.laca_left[ref.laca_left == params.cap_mps2] >= params.cap_mps2)
         seen_contact += int(np.count_nonzero(np.isfinite(t_ref) & (t_ref > 0)))
         seen_free += int(np.count_nonzero(ap >= 0))
         steer = np.isfinite(ref.laca_right) & (np.abs(ref.laca_right) < params.cap_mps2)

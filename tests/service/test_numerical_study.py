@@ -10,7 +10,6 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from assist.avoidance import ActivationIndex, AvoidanceParams
 from service.studies.numerical import NumericalStudy, VehicleModel, run_numerical_study
 
 HALF_W = 1.8  # (wf + wp) / 2 [m]
@@ -72,11 +71,7 @@ def test_activation_is_when_dca_first_exceeds_mu_g():
 
 
 def test_without_the_system_the_driver_crashes():
-    # An activation level never reached is the "w/o system" condition.
-    off = NumericalStudy(
-        avoidance=AvoidanceParams(activation_index=ActivationIndex.DCA, activation_factor=2.0)
-    )
-    r = run_numerical_study(off)
+    r = run_numerical_study(NumericalStudy(system=False))  # the "w/o system" condition
     s = r.summary
     assert s["activation_time_s"] is None
     assert s["collision"] is True
@@ -103,3 +98,15 @@ def test_study_is_deterministic():
     b = run_numerical_study().timeseries
     pd.testing.assert_frame_equal(a, b)
     assert np.isfinite(a["utilisation"]).all()
+
+
+@pytest.mark.parametrize("mu", [1.0, 1.05, 1.1, 1.2])
+def test_more_friction_never_makes_the_assist_fail(mu):
+    # The indices are capped at 10 m/s^2 for reporting, below mu g from mu ~1.02; the law
+    # decides on the uncapped ones, so it activates and passes as at mu 0.8 (a capped DCA
+    # never reached mu g: no activation, a collision at 9.25 m/s).
+    r = run_numerical_study(NumericalStudy(mu=mu))
+    s = r.summary
+    assert s["activation_time_s"] is not None
+    assert s["collision"] is False and s["pass_side"] == "right"
+    assert r.timeseries["dca_mps2"].max() <= 10.0  # still reported capped
