@@ -81,7 +81,7 @@ def campaign_figure(table: pd.DataFrame, path: Path, *, title: str) -> Path:
     """Collision rate and utilisation against penetration rate, one line per variant and mu.
 
     ``table`` is the campaign statistics (service.stats); the collision-rate panel shades the
-    Wilson 95 % interval.
+    exact Poisson (Garwood) 95 % interval of the collisions per hazard.
     """
     import matplotlib
 
@@ -109,7 +109,7 @@ def campaign_figure(table: pd.DataFrame, path: Path, *, title: str) -> Path:
         ax2.plot(x, g["utilisation_p95"], ls="--", color=line.get_color(), label=f"{label} p95")
     ax1.set_xlabel("penetration rate [%]")
     ax1.set_ylabel("collisions per hazard [-]")
-    ax1.set_title("Collision rate (Wilson 95 % band)")
+    ax1.set_title("Collision rate (exact Poisson 95 % band)")
     ax1.set_ylim(bottom=0.0)
     ax2.set_xlabel("penetration rate [%]")
     ax2.set_ylabel("friction utilisation η [-]")

@@ -13,16 +13,29 @@ Two checks, both reported:
 - **Exact**: every column of every row against the baseline. With the same code, SUMO version,
   assist settings and seeds the results are identical; any difference is listed metric by
   metric. When the baseline was produced by the same clean commit, SUMO version and assist
-  settings, a difference is a determinism failure (exit code 1).
+  settings, a difference is a determinism failure (exit code 1). The baseline's collision-rate
+  interval columns are first restated from its own counts with the current methods
+  (`service.stats.collision_rate_columns`), so a baseline recorded before those methods changed
+  stays usable; every other value is compared as recorded.
 - **Statistical** (for intended changes): each metric with a tolerance in the suite is
-  classified *improved*, *unchanged* or *regressed*:
+  classified *improved*, *unchanged*, *regressed*, *missing* (defined in the baseline, undefined
+  now: no hazards now, or a null; fails the night like a regression) or *new* (undefined in the
+  baseline, defined now: a note):
 
-  - ``collision_rate``: two-proportion score test (statsmodels ``test_proportions_2indep``) on
-    min(collisions, hazards) of hazards, or ``method = "interval-overlap"`` (95 % Wilson
-    intervals that do not overlap); a change counts when p < ``alpha`` and
-    |difference| >= ``min_difference``.
-  - ``auto_activations_per_hazard``, ``guidance_activations_per_hazard``: Poisson rate score
-    test (``test_poisson_2indep``) of activations per hazard, same rule.
+  - ``collision_rate`` (collisions per hazard; a hazard can end in several collisions) and
+    ``auto_activations_per_hazard``, ``guidance_activations_per_hazard``: Poisson rates with the
+    hazards as exposure, compared by the exact conditional test (statsmodels
+    ``test_poisson_2indep(method="exact-cond")``: the current count of the sum is binomial),
+    one-sided in the direction of the change. The p-values are corrected for multiple
+    comparisons by Holm's step-down method (``multipletests(method="holm")``) over all the
+    run's tests of one metric (every case and group, one family per metric and ``alpha``; the
+    worse-direction p-values for regressions and the better-direction ones for improvements),
+    so ``alpha`` bounds the chance that a night without a real change flags that metric
+    anywhere. A change counts when the adjusted p < ``alpha`` and it is large enough:
+    |difference| >= ``min_difference`` or the rate ratio (larger over smaller; a rise from 0 is
+    infinite) >= ``min_ratio``. ``collision_rate`` can instead use ``method =
+    "interval-overlap"``: 95 % exact Poisson intervals that do not overlap, and the same size
+    rule (not part of the correction).
   - distribution quantiles (``utilisation_p50/p95/max``, ``workload_p50/p95/max``,
     ``conflict_share``, ``collisions_per_million_vkm``, ``ttc_p5``...): a change counts when
     |difference| > ``tolerance`` (absolute, in the metric's unit).
@@ -62,7 +75,9 @@ BASELINE_VERSION = 1
 GROUP_COLUMNS = ("variant", "mu", "penetration_rate")
 """A case's rows are identified by these (the scenario is the case's)."""
 
-Verdict = Literal["improved", "unchanged", "regressed"]
+Verdict = Literal["improved", "unchanged", "regressed", "missing", "new"]
+"""``missing`` (defined in the baseline, undefined now) fails the night like ``regressed``;
+``new`` (undefined in the baseline, defined now) is a note."""
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
 """Suite and case names (a case's name becomes a file name in the report)."""
 
@@ -73,7 +88,7 @@ class RegressError(Exception):
 
 # ============================================================================ suite model
 METRIC_KINDS: dict[str, str] = {
-    "collision_rate": "proportion",
+    "collision_rate": "count",
     "auto_activations_per_hazard": "rate",
     "guidance_activations_per_hazard": "rate",
     "utilisation_mean": "quantile",
@@ -90,7 +105,11 @@ METRIC_KINDS: dict[str, str] = {
     "laca_max": "quantile",
     "ttc_p5": "quantile",
 }
-"""Metrics the statistical check knows, and how each is compared (see the module docstring)."""
+"""Metrics the statistical check knows, and how each is compared (see the module docstring):
+``count``: the row's collisions, a Poisson count with the hazards as exposure; ``rate``: the
+metric times the hazards, likewise; ``quantile``: an absolute tolerance."""
+
+TESTED_KINDS = ("count", "rate")
 
 
 class Tolerance(BaseModel):
@@ -100,13 +119,19 @@ class Tolerance(BaseModel):
 
     better: Literal["lower", "higher"] = "lower"
     alpha: Annotated[float, Field(gt=0.0, lt=1.0)] = 0.05
-    """Significance level of the test (proportion and rate metrics) [-]."""
+    """Family-wise significance level of the tests (count and rate metrics) [-]: the Holm
+    adjusted p-value must be below it, the family being all the run's tests of the metric."""
     min_difference: Annotated[float, Field(ge=0.0)] = 0.0
-    """Smallest |current - baseline| that counts as a change (proportion and rate metrics)."""
+    """|current - baseline| that counts as a large enough change (count and rate metrics)."""
+    min_ratio: Annotated[float, Field(ge=1.0)] = 2.0
+    """Rate ratio (the larger rate over the smaller; a rise or fall from 0 is infinite) that
+    counts as a large enough change even below ``min_difference`` (count and rate metrics);
+    ``inf`` disables it. A change counts when significant and either is reached."""
     tolerance: Annotated[float, Field(ge=0.0)] = 0.0
     """Largest |current - baseline| still unchanged (quantile metrics), in the metric's unit."""
-    method: Literal["two-proportion", "interval-overlap"] = "two-proportion"
-    """collision_rate only: the score test, or non-overlapping 95 % Wilson intervals."""
+    method: Literal["exact-poisson", "interval-overlap"] = "exact-poisson"
+    """collision_rate only: the exact conditional Poisson test (corrected for multiple
+    comparisons), or non-overlapping 95 % exact Poisson intervals (not corrected)."""
 
 
 def _check_metric_names(v: dict[str, Any]) -> dict[str, Any]:
@@ -571,7 +596,27 @@ class MetricResult:
     current: float | None
     verdict: Verdict
     test: str
-    """How it was judged, e.g. "two-proportion p=0.003" or "|diff| 0.02 <= 0.05"."""
+    """How it was judged, e.g. "exact conditional Poisson test ... p=0.003 (...)" or
+    "|diff| 0.02 <= tolerance 0.05"; `how` adds the multiple-comparison correction."""
+    p_value: float | None = None
+    """Tested metrics: the test's one-sided p-value in the direction of the change (1 when
+    there is no change); None when nothing was tested."""
+    p_adjusted: float | None = None
+    """That p-value adjusted by Holm's method over its family (`correct_verdicts`)."""
+    family_size: int | None = None
+    """How many tests the family has: the run's tests of this metric at this alpha."""
+    worse: bool | None = None
+    """Whether the change is in the worse direction; None when there is no change."""
+    sizeable: bool = False
+    """Whether the change reaches min_difference or min_ratio."""
+    alpha: float | None = None
+    """The family-wise significance level it is judged at (tested metrics)."""
+
+    @property
+    def how(self) -> str:
+        if self.p_adjusted is None or self.family_size is None:
+            return self.test
+        return f"{self.test}; Holm over {self.family_size} test(s): p={self.p_adjusted:.3g}"
 
 
 @dataclass
@@ -599,6 +644,16 @@ class CaseComparison:
         return [m for m in self.metrics if m.verdict == "regressed"]
 
     @property
+    def missing(self) -> list[MetricResult]:
+        """Metrics defined in the baseline and undefined now: they fail the night."""
+        return [m for m in self.metrics if m.verdict == "missing"]
+
+    @property
+    def new(self) -> list[MetricResult]:
+        """Metrics undefined in the baseline and defined now: a note."""
+        return [m for m in self.metrics if m.verdict == "new"]
+
+    @property
     def improved(self) -> list[MetricResult]:
         return [m for m in self.metrics if m.verdict == "improved"]
 
@@ -613,69 +668,235 @@ def _num(v: Any) -> float | None:
     return f if math.isfinite(f) else None
 
 
+def _is_worse(diff: float, tol: Tolerance) -> bool:
+    return diff > 0 if tol.better == "lower" else diff < 0
+
+
 def _direction(diff: float, tol: Tolerance) -> Verdict:
-    worse = diff > 0 if tol.better == "lower" else diff < 0
-    return "regressed" if worse else "improved"
+    return "regressed" if _is_worse(diff, tol) else "improved"
 
 
-def _pvalue(fn: Callable[..., Any], *args: float) -> float:
+RESTATED_COLUMNS = (
+    "collision_rate_ci_low",
+    "collision_rate_ci_high",
+    "collision_rate_change_ci_low",
+    "collision_rate_change_ci_high",
+)
+"""Columns of a stored table that `restate_intervals` recomputes from its counts."""
+
+
+def restate_intervals(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """A stored case's rows with their `RESTATED_COLUMNS` recomputed from their counts.
+
+    The intervals are functions of the group's and its penetration-0 group's hazards and
+    collisions (`service.stats.collision_rate_columns`), so a table recorded with older
+    interval methods compares exactly with one computed now. Only columns a row has are
+    replaced; rows without the group columns, hazards and collisions are returned as they are.
+    """
+    import pandas as pd
+
+    from service.stats import collision_rate_columns
+
+    need = (*GROUP_COLUMNS, "hazards", "collisions")
+    if not rows or not all(all(k in r for k in need) for r in rows):
+        return rows
+    frame = pd.DataFrame(
+        {
+            "scenario": [str(r.get("scenario", "")) for r in rows],
+            **{k: [r[k] for r in rows] for k in need},
+        }
+    )
+    table = collision_rate_columns(frame)
+    out = []
+    for i, r in enumerate(rows):
+        r = dict(r)
+        for col in RESTATED_COLUMNS:
+            if col in r:
+                r[col] = _num(float(table[col].iloc[i]))
+        out.append(r)
+    return out
+
+
+@dataclass(frozen=True)
+class _Assessment:
+    verdict: Verdict
+    how: str
+    baseline: float | None
+    current: float | None
+    p_value: float | None = None
+    worse: bool | None = None
+    sizeable: bool = False
+
+
+def _events(metric: str, row: dict[str, Any]) -> tuple[int | None, int]:
+    """(events, hazards) of a tested metric: the collisions, or the rate times the hazards;
+    events is None when the metric is undefined (no hazards, or a null)."""
+    h = _num(row.get("hazards"))
+    n = int(h) if h is not None and h > 0 else 0
+    if metric == "collision_rate":
+        k = _num(row.get("collisions"))
+    else:
+        v = _num(row.get(metric))
+        k = None if v is None else v * n
+    if n == 0 or k is None or k < 0:
+        return None, n
+    return round(k), n
+
+
+def _poisson_pvalue(kc: int, nc: int, kb: int, nb: int, alternative: str) -> float:
+    """One-sided exact conditional test that the current rate is larger / smaller."""
     import warnings
+
+    from statsmodels.stats.rates import test_poisson_2indep
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        p = float(fn(*args, method="score").pvalue)
-    return p if math.isfinite(p) else 1.0
+        p = float(
+            test_poisson_2indep(kc, nc, kb, nb, method="exact-cond", alternative=alternative).pvalue
+        )
+    return min(p, 1.0) if math.isfinite(p) else 1.0
+
+
+def _assess_poisson(
+    metric: str, base: dict[str, Any], cur: dict[str, Any], tol: Tolerance
+) -> _Assessment:
+    kb, nb = _events(metric, base)
+    kc, nc = _events(metric, cur)
+    unit = "collisions" if metric == "collision_rate" else "activations"
+    if kb is None and kc is None:
+        return _Assessment(
+            "unchanged", "undefined in both (no hazards or null): not compared", None, None
+        )
+    if kc is None:
+        assert kb is not None
+        why = "no hazards now" if nc == 0 else f"{metric} is null now"
+        return _Assessment(
+            "missing",
+            f"{why}, the baseline has {kb} {unit} in {nb} hazards: this value was lost",
+            kb / nb if metric == "collision_rate" else _num(base.get(metric)),
+            None,
+        )
+    if kb is None:
+        why = "no hazards in the baseline" if nb == 0 else f"{metric} is null in the baseline"
+        return _Assessment(
+            "new",
+            f"{why}, now {kc} {unit} in {nc} hazards: new, not compared",
+            None,
+            kc / nc if metric == "collision_rate" else _num(cur.get(metric)),
+        )
+    rb: float | None
+    rc: float | None
+    if metric == "collision_rate":
+        rb, rc = kb / nb, kc / nc
+    else:  # the rows' values, not the rounded counts
+        rb, rc = _num(base.get(metric)), _num(cur.get(metric))
+    diff = kc / nc - kb / nb
+    lo_rate, hi_rate = min(kb / nb, kc / nc), max(kb / nb, kc / nc)
+    ratio = hi_rate / lo_rate if lo_rate > 0 else (math.inf if hi_rate > 0 else 1.0)
+    sizeable = abs(diff) >= tol.min_difference or (
+        math.isfinite(tol.min_ratio) and ratio >= tol.min_ratio
+    )
+    counts = f"{kb}/{nb} vs {kc}/{nc} {unit} per hazard, ratio {ratio:.3g}"
+    small = (
+        ""
+        if sizeable
+        else f"; below min_difference {tol.min_difference:g} and min_ratio {tol.min_ratio:g}"
+    )
+    worse = None if diff == 0 else _is_worse(diff, tol)
+    if metric == "collision_rate" and tol.method == "interval-overlap":
+        from service.stats import poisson_rate_interval
+
+        lo_b, hi_b = poisson_rate_interval(kb, nb)
+        lo_c, hi_c = poisson_rate_interval(kc, nc)
+        changed = (lo_c > hi_b or hi_c < lo_b) and sizeable
+        how = (
+            f"exact Poisson 95 % [{lo_b:.3f}, {hi_b:.3f}] vs [{lo_c:.3f}, {hi_c:.3f}] ({counts}; "
+            f"not corrected for multiple comparisons){small}"
+        )
+        return _Assessment(
+            _direction(diff, tol) if changed else "unchanged", how, rb, rc, None, worse, sizeable
+        )
+    if kb + kc == 0:
+        return _Assessment("unchanged", f"no {unit} in either ({counts}): nothing to test", rb, rc)
+    if diff == 0:
+        p = 1.0
+        side = "no change"
+    else:
+        p = _poisson_pvalue(kc, nc, kb, nb, "larger" if diff > 0 else "smaller")
+        side = "one-sided, worse" if worse else "one-sided, better"
+    how = f"exact conditional Poisson test ({side}) p={p:.3g} ({counts}){small}"
+    changed = worse is not None and p < tol.alpha and sizeable
+    return _Assessment(
+        _direction(diff, tol) if changed else "unchanged", how, rb, rc, p, worse, sizeable
+    )
+
+
+def _assess(metric: str, base: dict[str, Any], cur: dict[str, Any], tol: Tolerance) -> _Assessment:
+    if METRIC_KINDS[metric] in TESTED_KINDS:
+        return _assess_poisson(metric, base, cur, tol)
+    b, c = _num(base.get(metric)), _num(cur.get(metric))
+    if b is None and c is None:
+        return _Assessment("unchanged", "both undefined", None, None)
+    if c is None:
+        return _Assessment("missing", f"undefined now (null), {b:.4g} in the baseline", b, None)
+    if b is None:
+        return _Assessment("new", f"undefined in the baseline, {c:.4g} now: not compared", None, c)
+    diff = c - b
+    changed = abs(diff) > tol.tolerance
+    how = f"|diff| {abs(diff):.4g} {'>' if changed else '<='} tolerance {tol.tolerance:g}"
+    return _Assessment(_direction(diff, tol) if changed else "unchanged", how, b, c)
 
 
 def judge_metric(
     metric: str, base: dict[str, Any], cur: dict[str, Any], tol: Tolerance
 ) -> tuple[Verdict, str, float | None, float | None]:
-    """Classify one metric of one group: (verdict, how, baseline value, current value)."""
-    from statsmodels.stats.proportion import test_proportions_2indep
-    from statsmodels.stats.rates import test_poisson_2indep
+    """Classify one metric of one group on its own: (verdict, how, baseline, current value).
 
-    from service.stats import wilson_interval
+    A tested metric's verdict here is that of a single test (no multiple-comparison
+    correction); `compare_case` and `compare` correct it over all their tests.
+    """
+    a = _assess(metric, base, cur, tol)
+    return a.verdict, a.how, a.baseline, a.current
 
-    kind = METRIC_KINDS[metric]
-    b, c = _num(base.get(metric)), _num(cur.get(metric))
-    if kind == "proportion":
-        nb, nc = int(base.get("hazards") or 0), int(cur.get("hazards") or 0)
-        if nb == 0 or nc == 0:
-            return "unchanged", "no hazards in one of the groups: not comparable", b, c
-        kb = min(int(base.get("collisions") or 0), nb)
-        kc = min(int(cur.get("collisions") or 0), nc)
-        pb, pc = kb / nb, kc / nc
-        diff = pc - pb
-        if tol.method == "interval-overlap":
-            lo_b, hi_b = (float(x) for x in wilson_interval(kb, nb))
-            lo_c, hi_c = (float(x) for x in wilson_interval(kc, nc))
-            changed = (lo_c > hi_b or hi_c < lo_b) and abs(diff) >= tol.min_difference
-            how = (
-                f"Wilson 95 % [{lo_b:.3f}, {hi_b:.3f}] vs [{lo_c:.3f}, {hi_c:.3f}] "
-                f"({kb}/{nb} vs {kc}/{nc})"
-            )
-        else:
-            p = 1.0 if (kb == kc and nb == nc) else _pvalue(test_proportions_2indep, kc, nc, kb, nb)
-            changed = p < tol.alpha and abs(diff) >= tol.min_difference
-            how = f"two-proportion score test p={p:.3g} ({kb}/{nb} vs {kc}/{nc})"
-        return (_direction(diff, tol) if changed else "unchanged"), how, pb, pc
-    if kind == "rate":
-        nb, nc = int(base.get("hazards") or 0), int(cur.get("hazards") or 0)
-        if nb == 0 or nc == 0 or b is None or c is None:
-            return "unchanged", "no hazards in one of the groups: not comparable", b, c
-        yb, yc = round(b * nb), round(c * nc)
-        p = 1.0 if (yb == yc and nb == nc) else _pvalue(test_poisson_2indep, yc, nc, yb, nb)
-        diff = c - b
-        changed = p < tol.alpha and abs(diff) >= tol.min_difference
-        how = f"Poisson rate score test p={p:.3g} ({yb}/{nb} vs {yc}/{nc} per hazard)"
-        return (_direction(diff, tol) if changed else "unchanged"), how, b, c
-    if b is None or c is None:
-        same = b is None and c is None
-        return "unchanged", ("both undefined" if same else "undefined in one: not compared"), b, c
-    diff = c - b
-    changed = abs(diff) > tol.tolerance
-    how = f"|diff| {abs(diff):.4g} {'>' if changed else '<='} tolerance {tol.tolerance:g}"
-    return (_direction(diff, tol) if changed else "unchanged"), how, b, c
+
+def correct_verdicts(
+    comparisons: list[CaseComparison], *, method: Literal["holm", "none"] = "holm"
+) -> None:
+    """Set the tested metrics' verdicts from p-values corrected for multiple comparisons.
+
+    A family is every test of one metric at one alpha across ``comparisons`` (all cases and
+    groups of a run). Holm's step-down method (statsmodels ``multipletests``) adjusts the
+    worse-direction p-values (a change in the better direction counts as p = 1 there) for
+    regressions and the better-direction ones for improvements, so for each metric the chance
+    that a night without a real change flags it anywhere is at most its alpha. A change counts
+    when its adjusted p < alpha and it is sizeable (min_difference or min_ratio). ``method =
+    "none"`` applies no correction (each test at alpha on its own; for comparison). Metrics
+    without a p-value (quantiles, missing, new, interval-overlap) keep their verdicts.
+    """
+    from statsmodels.stats.multitest import multipletests
+
+    families: dict[tuple[str, float], list[MetricResult]] = {}
+    for comp in comparisons:
+        for m in comp.metrics:
+            if m.p_value is not None and m.alpha is not None:
+                families.setdefault((m.metric, m.alpha), []).append(m)
+    for (_metric, alpha), ms in families.items():
+        adjusted = {}
+        for direction in (True, False):
+            pv = [m.p_value if m.worse is direction and m.p_value is not None else 1.0 for m in ms]
+            if method == "holm":
+                adj = [float(x) for x in multipletests(pv, alpha=alpha, method="holm")[1]]
+            else:
+                adj = [float(x) for x in pv]
+            adjusted[direction] = adj
+        for i, m in enumerate(ms):
+            p_adj = 1.0 if m.worse is None else adjusted[m.worse][i]
+            m.p_adjusted = p_adj
+            m.family_size = len(ms) if method == "holm" else 1
+            if m.worse is not None and m.sizeable and p_adj < alpha:
+                m.verdict = "regressed" if m.worse else "improved"
+            else:
+                m.verdict = "unchanged"
 
 
 def compare_case(
@@ -683,8 +904,14 @@ def compare_case(
     base_rows: list[dict[str, Any]],
     cur_rows: list[dict[str, Any]],
     tolerances: dict[str, Tolerance],
+    *,
+    correct: bool = True,
 ) -> CaseComparison:
-    """Exact and statistical comparison of one case's rows."""
+    """Exact and statistical comparison of one case's rows.
+
+    With ``correct`` the tests are corrected for multiple comparisons over this case
+    (`correct_verdicts`); `compare` corrects over all the run's cases instead.
+    """
     base = {group_key(r): r for r in base_rows}
     cur = {group_key(r): r for r in cur_rows}
     exact: list[ExactDiff] = []
@@ -696,9 +923,23 @@ def compare_case(
             if b.get(col) != c.get(col):
                 exact.append(ExactDiff(name, label, col, b.get(col), c.get(col)))
         for metric, tol in tolerances.items():
-            verdict, how, bv, cv = judge_metric(metric, b, c, tol)
-            metrics.append(MetricResult(name, label, metric, bv, cv, verdict, how))
-    return CaseComparison(
+            a = _assess(metric, b, c, tol)
+            metrics.append(
+                MetricResult(
+                    name,
+                    label,
+                    metric,
+                    a.baseline,
+                    a.current,
+                    a.verdict,
+                    a.how,
+                    p_value=a.p_value,
+                    worse=a.worse,
+                    sizeable=a.sizeable,
+                    alpha=tol.alpha if a.p_value is not None else None,
+                )
+            )
+    comp = CaseComparison(
         name=name,
         metrics=metrics,
         exact=exact,
@@ -707,6 +948,9 @@ def compare_case(
         baseline_rows=base_rows,
         current_rows=cur_rows,
     )
+    if correct:
+        correct_verdicts([comp])
+    return comp
 
 
 @dataclass
@@ -726,7 +970,7 @@ class Outcome:
     @property
     def regressed(self) -> bool:
         return self.nondeterministic or any(
-            c.regressed or c.missing_groups for c in self.comparisons
+            c.regressed or c.missing or c.missing_groups for c in self.comparisons
         )
 
     @property
@@ -741,16 +985,19 @@ def compare(
     results: list[CaseResult],
     prov: dict[str, Any],
 ) -> Outcome:
+    """Compare the cases with the baseline; the tests are corrected over all of them."""
     by_name = {r.name: r for r in results}
     comps = [
         compare_case(
             c.name,
-            baseline["cases"][c.name]["rows"],
+            restate_intervals(baseline["cases"][c.name]["rows"]),
             by_name[c.name].rows,
             loaded.suite.tolerances_for(c),
+            correct=False,
         )
         for c in cases
     ]
+    correct_verdicts(comps)
     base_provs = [baseline["cases"][c.name]["produced_by"] for c in cases]
     same = all(same_producer(bp, prov) for bp in base_provs)
     return Outcome(comps, base_provs[0] if base_provs else {}, prov, same)
@@ -768,17 +1015,27 @@ def _fmt(v: Any) -> str:
 def markdown_report(outcome: Outcome, suite: Suite, *, quick: bool) -> str:
     lines = [f"# Regression: {suite.name}{' (quick)' if quick else ''}", ""]
     n_reg = sum(len(c.regressed) for c in outcome.comparisons)
+    n_miss = sum(len(c.missing) for c in outcome.comparisons)
+    n_new = sum(len(c.new) for c in outcome.comparisons)
     n_imp = sum(len(c.improved) for c in outcome.comparisons)
     n_exact = sum(len(c.exact) for c in outcome.comparisons)
+    n_tests = sum(1 for c in outcome.comparisons for m in c.metrics if m.p_value is not None)
     verdict = "REGRESSED" if outcome.regressed else "OK"
     lines += [
-        f"**{verdict}**: {n_reg} metric(s) regressed, {n_imp} improved; exact check: "
+        f"**{verdict}**: {n_reg} metric(s) regressed, {n_miss} missing (defined in the baseline, "
+        f"undefined now), {n_imp} improved, {n_new} new; exact check: "
         + ("identical to the baseline" if n_exact == 0 else f"{n_exact} value(s) differ")
         + (
             " (same code, SUMO and assist settings as the baseline: a determinism failure)"
             if outcome.nondeterministic
             else ""
         ),
+        "",
+        f"Rates ({n_tests} tests: collisions and activations per hazard) by the exact "
+        "conditional Poisson test, one-sided in the direction of the change, with Holm's "
+        "correction over all of this run's tests of each metric; a change counts when the "
+        "adjusted p < alpha and |difference| >= min_difference or the rate ratio >= min_ratio. "
+        "A missing value fails the night; a new one is a note.",
         "",
         "| | baseline | current |",
         "|---|---|---|",
@@ -802,10 +1059,13 @@ def markdown_report(outcome: Outcome, suite: Suite, *, quick: bool) -> str:
                 if m.current is not None and m.baseline is not None
                 else "-"
             )
-            mark = {"regressed": "**regressed**", "improved": "improved"}.get(m.verdict, m.verdict)
+            mark = {"regressed": "**regressed**", "missing": "**missing**"}.get(
+                m.verdict, m.verdict
+            )
+            how = m.how.replace("|", "\\|")  # a bar inside a table cell
             lines.append(
                 f"| {m.group} | {m.metric} | {_fmt(m.baseline)} | {_fmt(m.current)} | {change} "
-                f"| {mark} | {m.test} |"
+                f"| {mark} | {how} |"
             )
         if comp.exact:
             lines += ["", f"Exact differences ({len(comp.exact)}):", ""]
@@ -842,11 +1102,11 @@ def junit_report(outcome: Outcome, suite: Suite, path: Path) -> None:
             ts.add_testcase(tc)
         for m in comp.metrics:
             tc = TestCase(f"{m.group} {m.metric}", classname=f"{suite.name}.{comp.name}")
-            if m.verdict == "regressed":
+            if m.verdict in ("regressed", "missing"):
                 tc.result = [
-                    Failure(f"regressed: {_fmt(m.baseline)} -> {_fmt(m.current)} ({m.test})")
+                    Failure(f"{m.verdict}: {_fmt(m.baseline)} -> {_fmt(m.current)} ({m.how})")
                 ]
-            tc.system_out = f"{m.verdict}: {_fmt(m.baseline)} -> {_fmt(m.current)} ({m.test})"
+            tc.system_out = f"{m.verdict}: {_fmt(m.baseline)} -> {_fmt(m.current)} ({m.how})"
             ts.add_testcase(tc)
         ts.update_statistics()
         xml.add_testsuite(ts)
@@ -855,7 +1115,7 @@ def junit_report(outcome: Outcome, suite: Suite, path: Path) -> None:
 
 
 def plot_case(comp: CaseComparison, path: Path) -> None:
-    """Collision rate (with Wilson intervals) against penetration rate, baseline vs current."""
+    """Collision rate (with exact Poisson intervals) against penetration, baseline vs current."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -886,8 +1146,7 @@ def plot_case(comp: CaseComparison, path: Path) -> None:
             if not pts:
                 continue
             x_, y_, l_, h_ = zip(*pts, strict=True)
-            # The interval is of min(collisions, hazards) / hazards while the rate can exceed 1
-            # (secondary collisions): clip the bars at the point.
+            # Exact Poisson intervals contain the rate; the clip only guards old tables.
             err = [
                 [
                     max(0.0, y - (lo_ if lo_ is not None else y))
@@ -908,7 +1167,7 @@ def plot_case(comp: CaseComparison, path: Path) -> None:
             )
     ax.set_xlabel("penetration rate [-]")
     ax.set_ylabel("collisions per hazard [1/event]")
-    ax.set_title(f"{comp.name}: collision rate, baseline vs current (95 % Wilson)")
+    ax.set_title(f"{comp.name}: collision rate, baseline vs current (95 % exact Poisson)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
@@ -1037,7 +1296,7 @@ def write_report(
                     "nondeterministic": outcome.nondeterministic,
                     "cases": {
                         c.name: {
-                            "metrics": [m.__dict__ for m in c.metrics],
+                            "metrics": [{**m.__dict__, "how": m.how} for m in c.metrics],
                             "exact": [d.__dict__ for d in c.exact],
                             "missing_groups": c.missing_groups,
                             "new_groups": c.new_groups,
@@ -1065,9 +1324,10 @@ def add_parser(sub: Any) -> None:
             "Run the cases of a regression SUITE (TOML) through the campaign machinery and compare "
             "them with a BASELINE (JSON): an exact check (identical results with the same code, "
             "SUMO and seeds; any difference listed metric by metric) and a statistical check "
-            "(collision rates by a two-proportion test, activations per hazard by a Poisson rate "
-            "test, utilisation and workload quantiles by a tolerance), each metric classified "
-            "improved / unchanged / regressed against the suite's tolerances.\n\n"
+            "(collisions and activations per hazard by exact conditional Poisson tests, "
+            "Holm-corrected over the run's tests of each metric; utilisation and workload "
+            "quantiles by a tolerance), each metric classified improved / unchanged / regressed "
+            "/ missing (undefined now: fails) / new against the suite's tolerances.\n\n"
             "Exit code: 0 nothing regressed, 1 something regressed, 2 the suite could not run.\n\n"
             "  fleetsafe regress regression/nightly.toml --baseline "
             "regression/baselines/nightly.json --quick --report out/regress\n"
@@ -1152,7 +1412,7 @@ def _load_results(
         CaseResult(
             c.name,
             doc["cases"][c.name]["spec"],
-            doc["cases"][c.name]["rows"],
+            restate_intervals(doc["cases"][c.name]["rows"]),
             list(doc["cases"][c.name].get("failed", [])),
         )
         for c in cases
@@ -1281,7 +1541,8 @@ def _print_outcome(outcome: Outcome) -> None:
         for col in ("group", "metric", "baseline", "current", "verdict"):
             t.add_column(col)
         for m in comp.metrics:
-            style = {"regressed": "bold red", "improved": "green"}.get(m.verdict, "")
+            style = {"regressed": "bold red", "missing": "bold red", "improved": "green",
+                     "new": "yellow"}.get(m.verdict, "")  # fmt: skip
             t.add_row(m.group, m.metric, _fmt(m.baseline), _fmt(m.current), m.verdict, style=style)
         console.print(t)
         if comp.exact:
@@ -1292,6 +1553,8 @@ def _print_outcome(outcome: Outcome) -> None:
             console.print("exact check: identical to the baseline")
         for g in comp.missing_groups:
             console.print(f"[bold red]missing group {g} (no finished runs)[/]")
+        for m in comp.missing:
+            console.print(f"[bold red]missing {m.group} {m.metric}: {m.test}[/]")
     verdict = "REGRESSED" if outcome.regressed else "OK"
     if outcome.nondeterministic:
         verdict += " (results differ although code, SUMO and assist settings are the baseline's)"

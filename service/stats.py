@@ -4,20 +4,26 @@ Inputs are the store's tables (`service.store.Store.campaign_run_table` and
 ``campaign_event_table``): one row per finished run and one row per hazard responder. The output
 columns and their units are documented in `COLUMNS` (that dict is the reference).
 
-Intervals come from statsmodels rather than hand-rolled formulas:
+Intervals come from statsmodels rather than hand-rolled formulas. The collision rate is
+collisions per hazard, and a hazard can end in more than one collision (secondary ones), so the
+rate can exceed 1: it is treated as a Poisson rate, the collisions a Poisson count with the
+hazards as exposure (`poisson_rate_interval`, `rate_ratio_interval`):
 
-- ``collision_rate_ci_low/high``: Wilson score interval (``proportion_confint(method="wilson")``)
-  of min(collisions, hazards) successes out of hazards. A hazard can end in more than one
-  collision (secondary ones); the cap keeps the count a binomial one, and only matters when a
-  group has more collisions than hazards.
-- ``collision_rate_change_ci_low/high``: Katz log interval of the ratio of two proportions
-  (``confint_proportions_2indep(compare="ratio", method="log")``), the group against the
-  penetration-0 group of the same scenario, variant and mu, on the same capped counts, minus 1.
-  It is undefined (nan) when either group has no collision (log of zero); the point estimate
-  ``collision_rate_change`` is still -1 when the group has none and its baseline some.
+- ``collision_rate_ci_low/high``: exact (Garwood, chi-square based) interval of the count
+  (``confint_poisson(method="exact-c")``) divided by the hazards. It always contains the rate.
+- ``collision_rate_change_ci_low/high``: interval of the rate ratio rate / rate0 against the
+  penetration-0 group of the same scenario, variant and mu, minus 1: the log-rate-ratio (Wald)
+  interval, var(log ratio) = 1/k + 1/k0 (``confint_poisson_2indep(method="wald-log")``), centred
+  on the point estimate ``collision_rate_change``; when the group has no collision (k = 0, the
+  log is undefined) the exact conditional interval instead: k of k + k0 is binomial given the
+  sum, its Clopper-Pearson interval (``proportion_confint(method="beta")``) turned into a ratio,
+  so the lower bound is -1, the point estimate. Undefined (nan) where the point estimate is
+  (no penetration-0 group, or rate0 = 0).
 
-Both treat hazards as independent trials, which they are not quite (hazards of one run share
-its traffic); with many runs per group the difference is small.
+Both treat hazards as independent, which they are not quite (hazards of one run share its
+traffic); with many runs per group the difference is small. `collision_rate_columns` computes
+these columns from a table's counts alone, so a stored table's intervals can be restated with
+these methods (`fleetsafe regress` does so for its baseline).
 """
 
 from __future__ import annotations
@@ -29,17 +35,20 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
-from statsmodels.stats.proportion import confint_proportions_2indep, proportion_confint
+from statsmodels.stats.proportion import proportion_confint
+from statsmodels.stats.rates import confint_poisson, confint_poisson_2indep
 
 __all__ = [
     "COLUMNS",
     "EVENT_COLUMNS",
     "GROUP_KEYS",
+    "RATE_COLUMNS",
     "RUN_COLUMNS",
     "campaign_statistics",
-    "katz_ratio_interval",
+    "collision_rate_columns",
+    "poisson_rate_interval",
+    "rate_ratio_interval",
     "results_json",
-    "wilson_interval",
 ]
 
 GROUP_KEYS = ("scenario", "variant", "mu", "penetration_rate")
@@ -92,9 +101,11 @@ COLUMNS: dict[str, str] = {
     "responder), summed [collisions]",
     "collision_rate": "collisions per hazard: sum collisions / sum hazards [1/event]; nan "
     "without hazards",
-    "collision_rate_ci_low": "lower bound of the 95 % Wilson interval of the collision rate, on "
-    "min(collisions, hazards) of hazards [1/event]",
-    "collision_rate_ci_high": "upper bound of that Wilson interval [1/event]",
+    "collision_rate_ci_low": "lower bound of the 95 % exact Poisson (Garwood, chi-square) "
+    "interval of the collision rate: of the collisions as a Poisson count with the hazards as "
+    "exposure, divided by the hazards [1/event]; contains collision_rate (which can exceed 1: "
+    "secondary collisions); nan without hazards",
+    "collision_rate_ci_high": "upper bound of that exact Poisson interval [1/event]",
     "collisions_per_million_vkm": "collisions per 10^6 vehicle-km [1/(10^6 km)]; nan with no "
     "distance driven",
     "auto_activations_per_hazard": "automatic avoidance activations per hazard [1/event]",
@@ -123,10 +134,12 @@ COLUMNS: dict[str, str] = {
     "collision_rate_change": "relative change of collision_rate against the penetration-0 group "
     "of the same scenario, variant and mu: rate / rate0 - 1 [-]; 0 in that group itself; nan "
     "without such a group or when rate0 is 0",
-    "collision_rate_change_ci_low": "lower bound of the 95 % Katz log interval of rate / rate0, "
-    "minus 1, on min(collisions, hazards) of hazards of both groups [-]; nan when either group "
-    "has no collision or there is no baseline; 0 in the baseline group",
-    "collision_rate_change_ci_high": "upper bound of that Katz interval, minus 1 [-]",
+    "collision_rate_change_ci_low": "lower bound of the 95 % interval of the Poisson rate ratio "
+    "rate / rate0, minus 1 [-]: log-rate-ratio interval with var = 1/collisions + "
+    "1/collisions0, or, when the group has no collision, the exact conditional interval "
+    "(Clopper-Pearson of collisions of collisions + collisions0), whose lower bound is -1; nan "
+    "where collision_rate_change is; 0 in the baseline group",
+    "collision_rate_change_ci_high": "upper bound of that rate-ratio interval, minus 1 [-]",
 }
 """Every output column of `campaign_statistics`, in order, with its meaning and unit."""
 
@@ -149,58 +162,135 @@ def _check_confidence(confidence: float) -> None:
         raise ValueError(f"confidence must be in (0, 1), got {confidence}")
 
 
-def wilson_interval(
-    k: npt.ArrayLike, n: npt.ArrayLike, confidence: float = 0.95
+def poisson_rate_interval(
+    k: npt.ArrayLike, exposure: npt.ArrayLike, confidence: float = 0.95
 ) -> tuple[Any, Any]:
-    """Wilson score interval of a binomial proportion k / n (statsmodels), vectorised.
+    """Exact (Garwood) interval of a Poisson rate k / exposure (statsmodels), vectorised.
 
-    ``k`` and ``n`` broadcast against each other; scalars give a pair of floats, arrays a pair of
-    arrays. ``n == 0`` gives (nan, nan). The bounds always bracket k / n (they are widened by at
-    most a rounding error to do so). ValueError unless 0 <= k <= n.
+    ``confint_poisson(method="exact-c")``: chi-square quantiles of the count, divided by the
+    exposure; the lower bound is 0 for k = 0. ``k`` and ``exposure`` broadcast; scalars give a
+    pair of floats, arrays a pair of arrays. An exposure of 0 (or a nan) gives (nan, nan).
+    ValueError for a negative count or exposure.
     """
     _check_confidence(confidence)
-    scalar = np.ndim(k) == 0 and np.ndim(n) == 0
-    k_a, n_a = np.broadcast_arrays(np.asarray(k, dtype=float), np.asarray(n, dtype=float))
-    if np.any(k_a < 0) or np.any(k_a > n_a):
-        raise ValueError("wilson_interval needs 0 <= k <= n")
+    scalar = np.ndim(k) == 0 and np.ndim(exposure) == 0
+    k_a, n_a = np.broadcast_arrays(np.asarray(k, dtype=float), np.asarray(exposure, dtype=float))
+    if np.any(k_a < 0) or np.any(n_a < 0):
+        raise ValueError("poisson_rate_interval needs k >= 0 and exposure >= 0")
     low = np.full(k_a.shape, np.nan)
     high = np.full(k_a.shape, np.nan)
-    ok = n_a > 0
+    ok = (n_a > 0) & np.isfinite(k_a) & np.isfinite(n_a)
     if np.any(ok):
-        kk, nn = k_a[ok], n_a[ok]
-        lo, hi = proportion_confint(kk, nn, alpha=1.0 - confidence, method="wilson")
-        p = kk / nn
-        low[ok] = np.minimum(np.asarray(lo, dtype=float), p)
-        high[ok] = np.maximum(np.asarray(hi, dtype=float), p)
+        lo, hi = confint_poisson(k_a[ok], n_a[ok], method="exact-c", alpha=1.0 - confidence)
+        low[ok] = lo
+        high[ok] = hi
     if scalar:
-        return float(low), float(high)
+        return float(low[()]), float(high[()])
     return low, high
 
 
-def katz_ratio_interval(
+def rate_ratio_interval(
     k1: npt.ArrayLike,
     n1: npt.ArrayLike,
     k0: npt.ArrayLike,
     n0: npt.ArrayLike,
     confidence: float = 0.95,
 ) -> tuple[FloatArray, FloatArray]:
-    """Katz log interval of the ratio (k1 / n1) / (k0 / n0) of two proportions (statsmodels).
+    """Interval of the ratio (k1 / n1) / (k0 / n0) of two Poisson rates (statsmodels).
 
-    Vectorised; nan where any of k1, k0 is 0 or n1, n0 is 0 (the log interval is undefined).
+    Both counts positive: the log-rate-ratio (Wald) interval, var(log ratio) = 1/k1 + 1/k0
+    (``confint_poisson_2indep(method="wald-log")``), which is centred on the point estimate.
+    One count 0: the exact conditional interval: given k1 + k0, k1 is binomial with
+    p = n1 R / (n1 R + n0), so the Clopper-Pearson interval of k1 of k1 + k0
+    (``proportion_confint(method="beta")``) maps to R = p / (1 - p) * n0 / n1: [0, finite] for
+    k1 = 0, [finite, inf] for k0 = 0. Vectorised; nan where both counts are 0 or an exposure is
+    0 (or any input is nan).
     """
     _check_confidence(confidence)
+    alpha = 1.0 - confidence
     arrs = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (k1, n1, k0, n0)))
     a1, b1, a0, b0 = (np.atleast_1d(x) for x in arrs)
     low = np.full(a1.shape, np.nan)
     high = np.full(a1.shape, np.nan)
-    ok = (a1 > 0) & (a0 > 0) & (b1 > 0) & (b0 > 0)
-    if np.any(ok):
-        lo, hi = confint_proportions_2indep(
-            a1[ok], b1[ok], a0[ok], b0[ok], compare="ratio", method="log", alpha=1 - confidence
+    valid = np.isfinite(a1) & np.isfinite(a0) & (b1 > 0) & (b0 > 0)
+    both = valid & (a1 > 0) & (a0 > 0)
+    if np.any(both):
+        lo, hi = confint_poisson_2indep(
+            a1[both], b1[both], a0[both], b0[both], method="wald-log", compare="ratio", alpha=alpha
         )
-        low[ok] = lo
-        high[ok] = hi
+        low[both] = lo
+        high[both] = hi
+    one = valid & ((a1 > 0) != (a0 > 0))
+    if np.any(one):
+        lo_p, hi_p = proportion_confint(a1[one], a1[one] + a0[one], alpha=alpha, method="beta")
+        scale = b0[one] / b1[one]
+        with np.errstate(divide="ignore"):
+            low[one] = np.asarray(lo_p, dtype=float) / (1.0 - np.asarray(lo_p, dtype=float))
+            high[one] = np.asarray(hi_p, dtype=float) / (1.0 - np.asarray(hi_p, dtype=float))
+        low[one] *= scale
+        high[one] *= scale
     return low, high
+
+
+RATE_COLUMNS = (
+    "collision_rate",
+    "collision_rate_ci_low",
+    "collision_rate_ci_high",
+    "collision_rate_change",
+    "collision_rate_change_ci_low",
+    "collision_rate_change_ci_high",
+)
+"""The columns `collision_rate_columns` computes from a table's counts."""
+
+
+def collision_rate_columns(groups: pd.DataFrame, confidence: float = 0.95) -> pd.DataFrame:
+    """The `RATE_COLUMNS` of a statistics table, from its `GROUP_KEYS`, hazards and collisions.
+
+    One row per row of ``groups`` (same index). ``campaign_statistics`` uses it, and it
+    restates a stored table's collision-rate columns with the current methods (only counts are
+    read, so the result depends on nothing else).
+    """
+    _check_confidence(confidence)
+    _require(groups, (*GROUP_KEYS, "hazards", "collisions"), "groups")
+    hazards = pd.to_numeric(groups["hazards"], errors="coerce").astype(float)
+    collisions = pd.to_numeric(groups["collisions"], errors="coerce").astype(float)
+    out = pd.DataFrame(index=groups.index)
+    out["collision_rate"] = _ratio(collisions, hazards)
+    low, high = poisson_rate_interval(collisions.to_numpy(), hazards.to_numpy(), confidence)
+    out["collision_rate_ci_low"] = low
+    out["collision_rate_ci_high"] = high
+
+    # Relative change against the penetration-0 group of the same scenario, variant and mu.
+    base_keys = ["scenario", "variant", "mu"]
+    frame = pd.DataFrame({k: groups[k].to_numpy() for k in base_keys})
+    frame["_p"] = pd.to_numeric(groups["penetration_rate"], errors="coerce").to_numpy(float)
+    frame["_k"] = collisions.to_numpy()
+    frame["_n"] = hazards.to_numpy()
+    frame["_rate"] = out["collision_rate"].to_numpy()
+    base = frame.loc[frame["_p"] == 0, [*base_keys, "_rate", "_k", "_n"]]
+    base = base.drop_duplicates(subset=base_keys, keep="first")
+    base = base.rename(columns={"_rate": "_rate0", "_k": "_k0", "_n": "_n0"})
+    merged = frame.merge(base, on=base_keys, how="left")  # keeps the left rows' order
+    rate0 = merged["_rate0"].astype(float)
+    rate = merged["_rate"].astype(float)
+    change = (rate / rate0.where(rate0 > 0) - 1.0).where(rate.notna())
+    lo, hi = rate_ratio_interval(
+        merged["_k"].to_numpy(float),
+        merged["_n"].to_numpy(float),
+        merged["_k0"].to_numpy(float),
+        merged["_n0"].to_numpy(float),
+        confidence,
+    )
+    defined = change.notna().to_numpy()
+    ch_lo = np.where(defined, lo - 1.0, np.nan)
+    ch_hi = np.where(defined, hi - 1.0, np.nan)
+    is_base = (merged["_p"] == 0).to_numpy() & defined
+    ch_lo[is_base] = 0.0
+    ch_hi[is_base] = 0.0
+    out["collision_rate_change"] = change.to_numpy()
+    out["collision_rate_change_ci_low"] = ch_lo
+    out["collision_rate_change_ci_high"] = ch_hi
+    return out
 
 
 # --------------------------------------------------------------------------------- statistics
@@ -266,7 +356,8 @@ def campaign_statistics(
     ``runs`` needs `RUN_COLUMNS`, ``events`` `EVENT_COLUMNS` (an empty ``events`` frame may have
     no columns: the event-based columns are then nan). Groups come from ``runs``; events of a
     group without runs are ignored. ``confidence`` applies to both intervals (default 0.95, as
-    documented in `COLUMNS`). Empty ``runs`` gives an empty frame with the columns.
+    documented in `COLUMNS`; see `collision_rate_columns`). Empty ``runs`` gives an empty frame
+    with the columns.
     """
     _check_confidence(confidence)
     if len(runs) == 0:
@@ -307,37 +398,12 @@ def campaign_statistics(
 
     hazards = out["hazards"].astype(float)
     collisions = out["collisions"].astype(float)
-    out["collision_rate"] = _ratio(collisions, hazards)
-    k_capped = np.minimum(collisions.to_numpy(), hazards.to_numpy())
-    low, high = wilson_interval(k_capped, hazards.to_numpy(), confidence)
-    out["collision_rate_ci_low"] = low
-    out["collision_rate_ci_high"] = high
+    rates = collision_rate_columns(out, confidence)
+    for c in RATE_COLUMNS:
+        out[c] = rates[c]
     out["collisions_per_million_vkm"] = _ratio(collisions, out["vehicle_km"]) * 1e6
     out["auto_activations_per_hazard"] = _ratio(out["auto_activations"], hazards)
     out["guidance_activations_per_hazard"] = _ratio(out["guidance_activations"], hazards)
-
-    # Relative change against the penetration-0 group of the same scenario, variant and mu.
-    out["_k"] = k_capped
-    out["_n"] = hazards
-    base_keys = ["scenario", "variant", "mu"]
-    base = out.loc[out["penetration_rate"] == 0, [*base_keys, "collision_rate", "_k", "_n"]]
-    base = base.rename(columns={"collision_rate": "_rate0", "_k": "_k0", "_n": "_n0"})
-    out = out.merge(base, on=base_keys, how="left")
-    rate0 = out["_rate0"].astype(float)
-    rate = out["collision_rate"].astype(float)
-    out["collision_rate_change"] = (rate / rate0.where(rate0 > 0) - 1.0).where(rate.notna())
-    lo, hi = katz_ratio_interval(
-        out["_k"].to_numpy(float),
-        out["_n"].to_numpy(float),
-        out["_k0"].to_numpy(float),
-        out["_n0"].to_numpy(float),
-        confidence,
-    )
-    defined = out["collision_rate_change"].notna().to_numpy()
-    out["collision_rate_change_ci_low"] = np.where(defined, lo - 1.0, np.nan)
-    out["collision_rate_change_ci_high"] = np.where(defined, hi - 1.0, np.nan)
-    is_base = (out["penetration_rate"] == 0).to_numpy() & defined
-    out.loc[is_base, ["collision_rate_change_ci_low", "collision_rate_change_ci_high"]] = 0.0
 
     for c in COLUMNS:
         if c not in out.columns:

@@ -94,7 +94,8 @@ def test_the_same_code_passes_with_identical_results(made: dict[str, Path]) -> N
     for case in comp["cases"].values():
         assert case["exact"] == [] and case["missing_groups"] == []
         assert {m["verdict"] for m in case["metrics"]} == {"unchanged"}
-    assert "identical to the baseline" in (report / "summary.md").read_text()
+    summary = (report / "summary.md").read_text()
+    assert "identical to the baseline" in summary and "Holm" in summary
     junit = ET.parse(report / "junit.xml").getroot()
     assert int(junit.get("failures", "-1")) == 0 and int(junit.get("tests", "0")) > 10
     assert (report / "ds1-auto.png").stat().st_size > 5000
@@ -154,6 +155,39 @@ def test_an_improved_assist_is_reported_as_improved_not_as_a_failure(
     assert v == {"ds1-auto/auto mu=0.6 p=1": "improved"}
     assert comparison(report)["cases"]["ds1-auto"]["exact"]  # the values did change
     assert not (report / "history.jsonl").exists()  # re-judged results are not a night
+
+
+def test_a_night_that_lost_its_hazards_or_a_metric_fails(made: dict[str, Path]) -> None:
+    # This code's results with one group's hazards gone and another's utilisation nulled,
+    # judged again: before, every verdict was "unchanged" (not comparable) and the night passed.
+    doc = json.loads((made["report"] / "results.json").read_text())
+    for r in doc["cases"]["motorway-quick"]["rows"]:
+        if r["penetration_rate"] == 1.0:
+            r.update(
+                hazards=0, responders=0, collisions=0, collision_rate=None, utilisation_p95=None
+            )
+            r.update(auto_activations_per_hazard=None, guidance_activations_per_hazard=None)
+    for r in doc["cases"]["ds1-auto"]["rows"]:
+        r["utilisation_p95"] = None
+    saved = made["dir"] / "lost.json"
+    saved.write_text(json.dumps(doc))
+    report = made["dir"] / "lost"
+    r = regress(str(SUITE), "--quick", "--baseline", str(made["baseline"]),
+                "--results", str(saved), "--report", str(report))  # fmt: skip
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "REGRESSED" in r.stdout and "missing" in r.stdout
+    assert verdicts(report, "collision_rate")["motorway-quick/guided mu=0.8 p=1"] == "missing"
+    assert verdicts(report, "collision_rate")["motorway-quick/guided mu=0.8 p=0"] == "unchanged"
+    assert verdicts(report, "utilisation_p95") == {
+        "ds1-auto/auto mu=0.6 p=1": "missing",
+        "motorway-quick/guided mu=0.8 p=0": "unchanged",
+        "motorway-quick/guided mu=0.8 p=1": "missing",
+    }
+    assert "**missing**" in (report / "summary.md").read_text()
+    junit = ET.parse(report / "junit.xml").getroot()
+    failed = {tc.get("name") for tc in junit.iter("testcase") if tc.find("failure") is not None}
+    assert "guided mu=0.8 p=1 collision_rate" in failed
+    assert "auto mu=0.6 p=1 utilisation_p95" in failed
 
 
 def test_missing_or_corrupt_baselines_exit_2_and_change_nothing(

@@ -12,15 +12,17 @@ import pandas as pd
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from scipy.stats import binomtest, norm
+from scipy.stats import binomtest, chi2, norm
 
 from service.stats import (
     COLUMNS,
     GROUP_KEYS,
+    RATE_COLUMNS,
     campaign_statistics,
-    katz_ratio_interval,
+    collision_rate_columns,
+    poisson_rate_interval,
+    rate_ratio_interval,
     results_json,
-    wilson_interval,
 )
 from service.store import Store
 
@@ -76,9 +78,17 @@ def _event(**kw: Any) -> dict[str, Any]:
     return row
 
 
-def _scipy_wilson(k: int, n: int) -> tuple[float, float]:
-    ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
-    return float(ci.low), float(ci.high)
+def _garwood(k: int, n: float) -> tuple[float, float]:
+    """The exact Poisson interval of k events in exposure n, from the chi-square quantiles."""
+    low = 0.0 if k == 0 else chi2.ppf(0.025, 2 * k) / 2
+    return low / n, chi2.ppf(0.975, 2 * k + 2) / 2 / n
+
+
+def _conditional_ratio(k1: int, n1: float, k0: int, n0: float) -> tuple[float, float]:
+    """The exact conditional interval of (k1/n1)/(k0/n0): Clopper-Pearson of k1 of k1 + k0."""
+    ci = binomtest(k1, k1 + k0).proportion_ci(confidence_level=0.95, method="exact")
+    odds = [p / (1 - p) if p < 1 else math.inf for p in (ci.low, ci.high)]
+    return odds[0] * n0 / n1, odds[1] * n0 / n1
 
 
 def _row(table: pd.DataFrame, **keys: Any) -> pd.Series:
@@ -90,50 +100,70 @@ def _row(table: pd.DataFrame, **keys: Any) -> pd.Series:
 
 
 # ------------------------------------------------------------------------------------ intervals
-@pytest.mark.parametrize(("k", "n"), [(0, 10), (3, 10), (10, 10), (1, 1), (7, 250), (0, 1)])
-def test_wilson_agrees_with_scipy(k: int, n: int) -> None:
-    low, high = wilson_interval(k, n)
-    ref_low, ref_high = _scipy_wilson(k, n)
-    assert low == pytest.approx(ref_low, abs=1e-12)
-    assert high == pytest.approx(ref_high, abs=1e-12)
+@pytest.mark.parametrize(
+    ("k", "n"), [(0, 10), (3, 10), (10, 10), (1, 1), (7, 250), (0, 1), (154, 148), (30, 4)]
+)
+def test_poisson_interval_is_garwoods(k: int, n: int) -> None:
+    low, high = poisson_rate_interval(k, n)
+    ref_low, ref_high = _garwood(k, n)
+    assert low == pytest.approx(ref_low, rel=1e-12, abs=1e-15)
+    assert high == pytest.approx(ref_high, rel=1e-12)
     assert low <= k / n <= high
 
 
-def test_wilson_vectorised_zero_rate_and_empty() -> None:
-    k = np.array([0, 4, 0, 9])
+def test_poisson_interval_vectorised_zero_count_and_no_exposure() -> None:
+    k = np.array([0, 4, 0, 12])
     n = np.array([20, 9, 0, 9])
-    low, high = wilson_interval(k, n)
+    low, high = poisson_rate_interval(k, n)
     assert low.shape == high.shape == (4,)
-    assert low[0] == 0.0 and high[0] > 0
+    assert low[0] == 0.0 and high[0] == pytest.approx(-math.log(0.025) / 20, rel=1e-12)
     assert math.isnan(low[2]) and math.isnan(high[2])
-    assert high[3] == 1.0
+    assert low[3] < 12 / 9 < high[3]  # a rate above 1 is inside its interval
     for i in (0, 1, 3):
-        assert (low[i], high[i]) == pytest.approx(_scipy_wilson(int(k[i]), int(n[i])), abs=1e-12)
+        assert (low[i], high[i]) == pytest.approx(_garwood(int(k[i]), int(n[i])), rel=1e-12)
     with pytest.raises(ValueError):
-        wilson_interval(5, 4)
+        poisson_rate_interval(-1, 4)
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.integers(min_value=1, max_value=10_000).flatmap(lambda n: st.tuples(
-    st.integers(min_value=0, max_value=n), st.just(n))))  # fmt: skip
-def test_wilson_brackets_the_rate(kn: tuple[int, int]) -> None:
-    k, n = kn
-    low, high = wilson_interval(k, n)
-    assert 0.0 <= low <= k / n <= high <= 1.0
+@given(st.integers(min_value=0, max_value=5_000), st.integers(min_value=1, max_value=5_000))
+def test_poisson_interval_brackets_the_rate(k: int, n: int) -> None:
+    low, high = poisson_rate_interval(k, n)
+    assert 0.0 <= low <= k / n < high
     if k == 0:
         assert low == 0.0
 
 
-def test_katz_interval_against_the_formula() -> None:
+def test_rate_ratio_interval_against_the_formulas() -> None:
     k1, n1, k0, n0 = 4, 40, 12, 50
-    low, high = katz_ratio_interval(k1, n1, k0, n0)
+    low, high = rate_ratio_interval(k1, n1, k0, n0)
     rr = (k1 / n1) / (k0 / n0)
-    se = math.sqrt(1 / k1 - 1 / n1 + 1 / k0 - 1 / n0)
+    se = math.sqrt(1 / k1 + 1 / k0)  # log rate ratio of two Poisson counts
     z = norm.ppf(0.975)
     assert low[0] == pytest.approx(rr * math.exp(-z * se), rel=1e-12)
     assert high[0] == pytest.approx(rr * math.exp(z * se), rel=1e-12)
-    low, high = katz_ratio_interval([0, 3], [10, 10], [5, 0], [10, 10])
-    assert np.isnan(low).all() and np.isnan(high).all()
+    # One count zero: the exact conditional interval; both zero or no exposure: nan.
+    low, high = rate_ratio_interval([0, 3, 0, 3], [10, 10, 10, 0], [5, 0, 0, 5], [20, 10, 10, 10])
+    assert (low[0], high[0]) == pytest.approx(_conditional_ratio(0, 10, 5, 20), rel=1e-9)
+    assert low[0] == 0.0
+    assert low[1] == pytest.approx(_conditional_ratio(3, 10, 0, 10)[0], rel=1e-9)
+    assert high[1] == math.inf
+    assert np.isnan(low[2:]).all() and np.isnan(high[2:]).all()
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.integers(min_value=0, max_value=500),
+    st.integers(min_value=1, max_value=500),
+    st.integers(min_value=1, max_value=500),
+    st.integers(min_value=1, max_value=500),
+)
+def test_rate_ratio_interval_contains_the_point_estimate(
+    k1: int, n1: int, k0: int, n0: int
+) -> None:
+    low, high = rate_ratio_interval(k1, n1, k0, n0)
+    rr = (k1 / n1) / (k0 / n0)
+    assert low[0] <= rr * (1 + 1e-12) and rr <= high[0] * (1 + 1e-12)
 
 
 # ----------------------------------------------------------------------------------- statistics
@@ -164,7 +194,7 @@ def test_grouping_counts_sums_and_collision_rate() -> None:
     # Pooled rate 4 / 20 = 0.2, not the mean of the run rates (0.75 + 0.0625) / 2.
     assert off["collision_rate"] == pytest.approx(0.2)
     assert (off["collision_rate_ci_low"], off["collision_rate_ci_high"]) == pytest.approx(
-        _scipy_wilson(4, 20), abs=1e-12
+        _garwood(4, 20), rel=1e-12
     )
     assert off["collisions_per_million_vkm"] == pytest.approx(4 / 200 * 1e6)
 
@@ -172,7 +202,7 @@ def test_grouping_counts_sums_and_collision_rate() -> None:
     assert auto["runs"] == 3 and auto["hazards"] == 20 and auto["vehicle_km"] == 200.0
     assert auto["collision_rate"] == 0.0
     assert auto["collision_rate_ci_low"] == 0.0
-    assert auto["collision_rate_ci_high"] == pytest.approx(_scipy_wilson(0, 20)[1], abs=1e-12)
+    assert auto["collision_rate_ci_high"] == pytest.approx(_garwood(0, 20)[1], rel=1e-12)
     assert auto["auto_activations_per_hazard"] == pytest.approx(6 / 20)
     assert auto["odca_max"] == 9.0 and auto["ttc_p5"] == 2.0  # max; median of 2, 3, 1
     # No events given: the event-based columns are nan.
@@ -182,12 +212,29 @@ def test_grouping_counts_sums_and_collision_rate() -> None:
     assert low_mu["runs"] == 1 and low_mu["collision_rate"] == pytest.approx(0.5)
 
 
-def test_more_collisions_than_hazards_caps_the_interval_count() -> None:
-    runs = pd.DataFrame([_run(hazards=3, collisions=5)])
-    row = campaign_statistics(runs, pd.DataFrame()).iloc[0]
-    assert row["collision_rate"] == pytest.approx(5 / 3)
-    assert (row["collision_rate_ci_low"], row["collision_rate_ci_high"]) == pytest.approx(
-        _scipy_wilson(3, 3), abs=1e-12
+def test_more_collisions_than_hazards_is_a_poisson_rate_with_its_interval_around_it() -> None:
+    # The review's case: 200 collisions in 148 hazards at penetration 0, 141 in 153 at 0.5
+    # (the capped binomial gave an interval [0.975, 1.0] for a rate of 1.351, and a change of
+    # -0.318 with an interval [-0.120, -0.035]).
+    runs = pd.DataFrame(
+        [
+            _run(penetration_rate=0.0, hazards=148, collisions=200),
+            _run(penetration_rate=0.5, hazards=153, collisions=141),
+        ]
+    )
+    t = campaign_statistics(runs, pd.DataFrame())
+    p0, half = _row(t, penetration_rate=0.0), _row(t, penetration_rate=0.5)
+    assert p0["collision_rate"] == pytest.approx(200 / 148)
+    assert (p0["collision_rate_ci_low"], p0["collision_rate_ci_high"]) == pytest.approx(
+        _garwood(200, 148), rel=1e-12
+    )
+    assert p0["collision_rate_ci_low"] < p0["collision_rate"] < p0["collision_rate_ci_high"]
+    change = (141 / 153) / (200 / 148) - 1
+    assert half["collision_rate_change"] == pytest.approx(change)
+    assert half["collision_rate_change_ci_low"] < change < half["collision_rate_change_ci_high"]
+    lo, hi = rate_ratio_interval(141, 153, 200, 148)
+    assert (half["collision_rate_change_ci_low"], half["collision_rate_change_ci_high"]) == (
+        pytest.approx((lo[0] - 1, hi[0] - 1), rel=1e-12)
     )
 
 
@@ -237,7 +284,7 @@ def test_relative_change_against_penetration_zero() -> None:
 
     off = _row(t, variant="off", penetration_rate=0.5)
     assert off["collision_rate_change"] == pytest.approx((4 / 40) / (10 / 50) - 1)  # -0.5
-    lo, hi = katz_ratio_interval(4, 40, 10, 50)
+    lo, hi = rate_ratio_interval(4, 40, 10, 50)
     assert off["collision_rate_change_ci_low"] == pytest.approx(lo[0] - 1)
     assert off["collision_rate_change_ci_high"] == pytest.approx(hi[0] - 1)
     assert off["collision_rate_change_ci_low"] < off["collision_rate_change"]
@@ -249,10 +296,13 @@ def test_relative_change_against_penetration_zero() -> None:
     auto0 = _row(t, variant="auto", penetration_rate=0.0)
     assert auto0["collision_rate_change"] == 0.0
     assert auto0["collision_rate_change_ci_low"] == auto0["collision_rate_change_ci_high"] == 0.0
-    # No collisions at all: -100 %, but the log interval is undefined.
+    # No collisions at all: -100 %, with the exact conditional interval (0 of 0 + 12).
     auto_half = _row(t, variant="auto", penetration_rate=0.5, mu=0.8)
     assert auto_half["collision_rate_change"] == pytest.approx(-1.0)
-    assert math.isnan(auto_half["collision_rate_change_ci_low"])
+    assert auto_half["collision_rate_change_ci_low"] == -1.0
+    ref_high = _conditional_ratio(0, 40, 12, 50)[1] - 1
+    assert auto_half["collision_rate_change_ci_high"] == pytest.approx(ref_high, rel=1e-9)
+    assert -1.0 < auto_half["collision_rate_change_ci_high"] < 0.0
     # Per mu: no penetration-0 group at mu 0.5.
     no_base = _row(t, variant="auto", mu=0.5)
     assert math.isnan(no_base["collision_rate_change"])
@@ -261,6 +311,24 @@ def test_relative_change_against_penetration_zero() -> None:
     guided = _row(t, variant="guided", penetration_rate=0.5)
     assert math.isnan(guided["collision_rate_change"])
     assert math.isnan(_row(t, variant="guided", penetration_rate=0.0)["collision_rate_change"])
+
+
+def test_the_rate_columns_come_from_the_counts_alone() -> None:
+    runs = pd.DataFrame(
+        [
+            _run(variant="off", penetration_rate=0.0, hazards=50, collisions=60),
+            _run(variant="off", penetration_rate=0.5, hazards=40, collisions=4),
+            _run(variant="off", penetration_rate=1.0, hazards=0, collisions=0),
+            _run(variant="auto", penetration_rate=0.5, hazards=40, collisions=0),
+        ]
+    )
+    t = campaign_statistics(runs, pd.DataFrame())
+    counts = t[[*GROUP_KEYS, "hazards", "collisions"]]
+    again = collision_rate_columns(counts.iloc[::-1])  # any row order
+    pd.testing.assert_frame_equal(again.sort_index(), t[list(RATE_COLUMNS)], check_exact=True)
+    none = _row(t, penetration_rate=1.0)
+    assert math.isnan(none["collision_rate"]) and math.isnan(none["collision_rate_ci_low"])
+    assert math.isnan(none["collision_rate_change"])
 
 
 def test_empty_inputs_and_missing_columns() -> None:
