@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import subprocess
 import threading
 import time
 import tomllib
@@ -24,7 +23,7 @@ from typing import Annotated, Any, Literal, Protocol
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from service.run_process import RunFailed as RunFailed  # re-exported: run_in_child raises it
-from service.run_process import close_idle
+from service.run_process import RunHandle, close_idle
 
 log = logging.getLogger("fleetsafe.campaign")
 
@@ -286,7 +285,7 @@ def run_in_child(
     *,
     campaign: str = "local",
     timeout_s: float = RUN_TIMEOUT_S,
-    on_start: Callable[[subprocess.Popen[str]], None] | None = None,
+    on_start: Callable[[RunHandle], None] | None = None,
 ) -> dict[str, Any]:
     """Execute one run in a child process: this thread's warm run process
     (`python -m service.worker --serve`, see `service.run_process`: started on the thread's
@@ -294,8 +293,10 @@ def run_in_child(
 
     The same function runs on Dask workers, so both executors isolate libsumo the same way.
     A crash, a non-zero exit or a time-out raises RunFailed with the reason. ``on_start``
-    receives the child process (the local executor keeps it so that a cancel can stop it: the
-    child ends, and the thread's next run starts a fresh one). The child dies with the thread
+    receives the run's `RunHandle` (the local executor keeps it so that a cancel can stop the
+    run: its child ends, and the thread's next run starts a fresh one; a cancel that comes
+    after the run ended stops nothing). A `stop_run` of this run's key that came before its
+    start (a Dask cancel racing the task) stops it at its start. The child dies with the thread
     that started it (a killed service or Dask worker leaves no run behind, see
     `service.worker`), and it runs with a fixed PYTHONHASHSEED (a run's results do not depend
     on it; a safeguard).
@@ -304,11 +305,14 @@ def run_in_child(
 
     key = run_key(spec, campaign)
 
-    def started(proc: subprocess.Popen[str]) -> None:
+    def started(handle: RunHandle) -> None:
         with _RUNNING_LOCK:
-            _RUNNING[key] = proc
+            _RUNNING[key] = handle
+            stopped = _STOPPED.pop(key, None) is not None
         if on_start is not None:
-            on_start(proc)
+            on_start(handle)
+        if stopped:
+            handle.kill()  # cancelled before it started here
 
     job = {"spec": spec, "campaign": campaign, "parent": os.getpid()}
     try:
@@ -324,21 +328,34 @@ def run_key(spec: dict[str, Any], campaign: str) -> str:
     return json.dumps([campaign, spec], sort_keys=True)
 
 
-_RUNNING: dict[str, subprocess.Popen[str]] = {}
-"""`run_key` -> the child process running it, in this process (a Dask worker's, or the
+_RUNNING: dict[str, RunHandle] = {}
+"""`run_key` -> the handle of the job running it, in this process (a Dask worker's, or the
 service's)."""
+_STOPPED: dict[str, float] = {}
+"""`run_key` -> when `stop_run` asked for it while it was not running here (yet): a run that
+starts within `_STOP_HOLD_S` after that is stopped at its start."""
+_STOP_HOLD_S = 120.0
 _RUNNING_LOCK = threading.Lock()
 
 
 def stop_run(key: str) -> bool:
-    """Kill the child running `run_key` ``key`` in this process, if any (what a cancel runs on
-    every Dask worker: cancelling a Dask future does not stop a task that has started)."""
+    """Stop the run of `run_key` ``key`` in this process: kill its child if it runs here, else
+    remember the key for a while (what a cancel runs on every Dask worker: cancelling a Dask
+    future does not stop a task that has started, and the task may be starting). True if a
+    child was killed."""
+    now = time.monotonic()
     with _RUNNING_LOCK:
-        proc = _RUNNING.get(key)
-    if proc is None or proc.poll() is not None:
-        return False
-    proc.kill()
-    return True
+        handle = _RUNNING.get(key)
+        for k in [k for k, at in _STOPPED.items() if now - at > _STOP_HOLD_S]:
+            del _STOPPED[k]
+        if handle is None:
+            _STOPPED[key] = now
+    return handle.kill() if handle is not None else False
+
+
+def stop_runs(keys: list[str]) -> int:
+    """`stop_run` each key; return how many children were killed."""
+    return sum(stop_run(k) for k in keys)
 
 
 # --------------------------------------------------------------------------- executors
@@ -363,7 +380,7 @@ class LocalExecutor:
     def __init__(self, workers: int | None = None) -> None:
         self._workers = workers or max(1, os.cpu_count() or 1)
         self._pool = ThreadPoolExecutor(self._workers, thread_name_prefix="fleetsafe-run")
-        self._procs: dict[str, subprocess.Popen[str]] = {}
+        self._procs: dict[str, RunHandle] = {}
         self._lock = threading.Lock()
 
     @property
@@ -373,9 +390,9 @@ class LocalExecutor:
     def submit(self, spec: dict[str, Any], campaign: str = "local") -> Future[dict[str, Any]]:
         key = run_key(spec, campaign)
 
-        def keep(proc: subprocess.Popen[str]) -> None:
+        def keep(handle: RunHandle) -> None:
             with self._lock:
-                self._procs[key] = proc
+                self._procs[key] = handle
 
         def job() -> dict[str, Any]:
             try:
@@ -388,16 +405,15 @@ class LocalExecutor:
 
     def cancel(self, spec: dict[str, Any], campaign: str = "local") -> None:
         with self._lock:
-            proc = self._procs.get(run_key(spec, campaign))
-        if proc is not None and proc.poll() is None:
-            proc.kill()
+            handle = self._procs.get(run_key(spec, campaign))
+        if handle is not None:
+            handle.kill()  # only while that run is the one its child runs
 
     def shutdown(self) -> None:
         with self._lock:
-            procs = list(self._procs.values())
-        for proc in procs:
-            if proc.poll() is None:
-                proc.kill()
+            handles = list(self._procs.values())
+        for handle in handles:
+            handle.kill()
         self._pool.shutdown(wait=False, cancel_futures=True)
         close_idle()  # the warm run processes waiting for a next run
 
@@ -484,6 +500,15 @@ class DaskExecutor:
             log.warning("cancel: could not reach the Dask workers: %s", exc)
 
     def shutdown(self) -> None:
+        """Stop the runs still in flight where they run (a started task's child would go on
+        after the client closes), then close the client."""
+        with self._lock:
+            keys = list(self._futures)
+        if keys:
+            try:
+                self._client.run(stop_runs, keys)
+            except Exception as exc:  # best effort: the runs' time limit still holds
+                log.warning("shutdown: could not reach the Dask workers: %s", exc)
         self._client.close()
 
 

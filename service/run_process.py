@@ -24,6 +24,7 @@ and ends when its stdin closes; `close_idle` ends the idle ones now (an executor
 from __future__ import annotations
 
 import collections
+import itertools
 import json
 import os
 import subprocess
@@ -75,6 +76,23 @@ def child_environment() -> dict[str, str]:
     return env
 
 
+class RunHandle:
+    """One job in a warm child, for whoever may stop it (a cancel): `kill` ends the child only
+    while this job is the one it runs, never a later job of the same child."""
+
+    def __init__(self, rp: RunProcess, token: int) -> None:
+        self._rp, self._token = rp, token
+        self.pid = rp.proc.pid
+
+    def poll(self) -> int | None:
+        """None while this job runs; otherwise the child's exit status (or 0: job over)."""
+        return None if self._rp.running(self._token) else (self._rp.proc.poll() or 0)
+
+    def kill(self) -> bool:
+        """End the child if it still runs this job; True if it did."""
+        return self._rp.kill_job(self._token)
+
+
 class RunProcess:
     """One warm child: runs one job at a time, in the order they are sent."""
 
@@ -85,6 +103,10 @@ class RunProcess:
         self.busy = False
         self.closed = False
         self._timed_out = False
+        self._job_lock = threading.Lock()
+        self._job = 0  # the token of the job in progress, 0: none
+        self._tokens = itertools.count(1)
+        self._killed = 0  # the token of a job whose child `kill_job` ended
         self._stderr: collections.deque[str] = collections.deque(maxlen=_STDERR_LINES)
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "service.worker", "--serve"],
@@ -92,6 +114,7 @@ class RunProcess:
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
+            errors="replace",  # whatever bytes SUMO writes to stderr, its reader goes on
             cwd=ROOT,
             env=env,
         )
@@ -108,25 +131,55 @@ class RunProcess:
     def alive(self) -> bool:
         return not self.closed and self.proc.poll() is None
 
-    def run(self, job: dict[str, Any], timeout_s: float) -> dict[str, Any] | None:
+    def running(self, token: int) -> bool:
+        with self._job_lock:
+            return self._job == token
+
+    def kill_job(self, token: int) -> bool:
+        """Kill the child if job ``token`` is the one in progress (atomic with the job's end:
+        a cancel arriving after its result never hits the child's next job)."""
+        with self._job_lock:
+            if self._job != token or self.proc.poll() is not None:
+                return False
+            self._killed = token
+            self.proc.kill()
+            return True
+
+    def run(
+        self,
+        job: dict[str, Any],
+        timeout_s: float,
+        on_start: Callable[[RunHandle], None] | None = None,
+    ) -> dict[str, Any] | None:
         """Send one job and wait for its result. None: the child had ended before it took
         the job (nothing started; send it to a fresh one). RunFailed: the run failed, timed
-        out or its child was killed (the child has ended)."""
+        out or its child was killed (the child has ended). ``on_start`` gets the job's
+        `RunHandle` before the job is sent."""
         assert self.proc.stdin is not None and self.proc.stdout is not None
         self._stderr.clear()
+        with self._job_lock:
+            self._job = token = next(self._tokens)
         try:
-            self.proc.stdin.write(json.dumps(job) + "\n")
-            self.proc.stdin.flush()
-        except (BrokenPipeError, OSError, ValueError):
-            self.close()
-            return None
-        timer = threading.Timer(timeout_s, self._expire)
-        timer.daemon = True
-        timer.start()
-        try:
-            line = self.proc.stdout.readline()
+            if on_start is not None:
+                on_start(RunHandle(self, token))
+            try:
+                self.proc.stdin.write(json.dumps(job) + "\n")
+                self.proc.stdin.flush()
+            except (BrokenPipeError, OSError, ValueError):
+                self.close()
+                if self._killed == token:
+                    raise RunFailed("the run was stopped before it started") from None
+                return None
+            timer = threading.Timer(timeout_s, self._expire, (token,))
+            timer.daemon = True
+            timer.start()
+            try:
+                line = self.proc.stdout.readline()
+            finally:
+                timer.cancel()
         finally:
-            timer.cancel()
+            with self._job_lock:
+                self._job = 0
         if line:
             try:
                 out: dict[str, Any] = json.loads(line)
@@ -150,9 +203,12 @@ class RunProcess:
         )
         raise RunFailed(f"{how}: {reason}" if reason else how)
 
-    def _expire(self) -> None:
-        self._timed_out = True
-        self.proc.kill()
+    def _expire(self, token: int) -> None:
+        with self._job_lock:
+            if self._job != token or self.proc.poll() is not None:
+                return  # that job is over: the child may be running the next one
+            self._timed_out = True
+            self.proc.kill()
 
     def close(self) -> None:
         """End the child: its stdin closed (it exits between runs), killed if it lingers."""
@@ -199,17 +255,16 @@ def run_job(
     job: dict[str, Any],
     *,
     timeout_s: float,
-    on_start: Callable[[subprocess.Popen[str]], None] | None = None,
+    on_start: Callable[[RunHandle], None] | None = None,
 ) -> dict[str, Any]:
-    """Execute one job in this thread's warm child (see the module docstring)."""
+    """Execute one job in this thread's warm child (see the module docstring). ``on_start``
+    gets the job's `RunHandle` (its `kill` stops this job only)."""
     env = child_environment()
     limit = runs_per_process(env)
     for _ in range(2):  # a child that had ended unseen gets one fresh successor
         rp = _take(env, limit)
         try:
-            if on_start is not None:
-                on_start(rp.proc)
-            out = rp.run(job, timeout_s)
+            out = rp.run(job, timeout_s, on_start)
         except BaseException:
             with _lock:
                 _every.discard(rp)

@@ -249,7 +249,15 @@ class CampaignRunner:
         for cid in [None] if self.campaigns is None else self.campaigns:
             if free <= 0 or self._stop.is_set():
                 break
-            for run in self.store.claim_runs(limit=free, campaign_id=cid):
+            claimed = self.store.claim_runs(limit=free, campaign_id=cid)
+            if self._stop.is_set() and claimed:
+                # Stopped while the claim waited on the store (stop() waits only so long):
+                # back in the queue, the attempt not counted, nothing launched.
+                ids = [run["id"] for run in claimed]
+                self.store.requeue_runs(ids, reason="re-queued: the dispatcher stopped")
+                log.info("claimed as the dispatcher stopped: re-queued", extra={"run_ids": ids})
+                break
+            for run in claimed:
                 ok = self._launch(run) and ok
                 free -= 1
         return ok

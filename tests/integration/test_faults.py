@@ -218,6 +218,33 @@ def test_cancelling_a_campaign_on_dask_stops_its_running_run(tmp_path, monkeypat
     assert record["status"] == "cancelled" and record["counts"]["done"] == 0
 
 
+def test_the_dask_executors_shutdown_stops_the_runs_in_flight(tmp_path, monkeypatch, dask_cluster):
+    # Closing the client releases the futures but not a started task's child: shutdown stops
+    # the runs still in flight where they run (a stopped service re-queues them).
+    monkeypatch.setenv("FLEETSAFE_TELEMETRY", "off")
+    cluster = dask_cluster(["--nthreads", "1", "--no-nanny", "--name", "w1"], n_workers=1)
+    ex = DaskExecutor(cluster.address)
+    spec = {
+        "scenario": "motorway-hazards",
+        "penetration_rate": 1.0,
+        "mu": 0.8,
+        "variant": "auto",
+        "seed": 1,
+    }  # the whole reference, 600 s: ~5 s a run
+    ex.submit(spec, "c1")
+    victim = psutil.Process(cluster.workers[0].pid)
+    deadline = time.monotonic() + 60
+    while True:
+        kids = [p for p in victim.children() if "service.worker" in " ".join(p.cmdline())]
+        if kids and time.time() - kids[0].create_time() > 1.0:
+            break
+        assert time.monotonic() < deadline, "the run never started"
+        time.sleep(0.05)
+    ex.shutdown()
+    _gone, alive = psutil.wait_procs(kids, timeout=2.5)
+    assert alive == []
+
+
 # --------------------------------------------------------------------------- Zenoh goes away
 class Collector:
     """A client session on the router collecting every fleetsafe sample with its arrival time."""

@@ -110,3 +110,23 @@ def test_close_idle_ends_the_idle_children():
     assert close_idle() == 1
     assert not psutil.pid_exists(pid)
     assert warm_processes() == []
+
+
+def test_a_stop_reaches_only_its_own_run_of_the_warm_child():
+    from service.campaign import run_key, stop_run
+
+    handles = []
+    first = spec(duration_s=65.0)
+    run_in_child(first, on_start=handles.append)
+    (pid,) = warm_processes()
+    # A cancel that comes after its run ended stops nothing: the child's next run goes on.
+    assert handles[0].kill() is False and stop_run(run_key(first, "local")) is False
+    out = run_in_child(spec(duration_s=66.0), on_start=handles.append)
+    assert warm_processes() == [pid] and out["summary"]["vehicle_km"] > 0
+    # A stop asked for before the run starts here (a Dask cancel racing its task) stops it
+    # at its start; the child ends with it.
+    late = spec(duration_s=67.0)
+    stop_run(run_key(late, "local"))
+    with pytest.raises(RunFailed, match=r"signal 9|stopped before it started"):
+        run_in_child(late)
+    assert not psutil.pid_exists(pid)

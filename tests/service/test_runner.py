@@ -184,3 +184,25 @@ def test_cancelling_a_campaign_stops_only_its_own_run_of_an_equal_spec(tmp_path,
     (run_b,), _ = store.list_runs(b)
     assert record_b["status"] == "done" and (run_b["status"], run_b["attempts"]) == ("done", 1)
     assert record_a["status"] == "cancelled" and record_a["counts"]["done"] == 0
+
+
+def test_runs_claimed_while_the_dispatcher_stops_go_back_to_the_queue(tmp_path):
+    # The claim waited on a locked store longer than stop() waits for the dispatcher: what it
+    # then returns is re-queued (the attempt not counted), not launched.
+    ex = FakeExecutor(hold=True)
+    store = Store(tmp_path)
+    cid = submit_campaign(store, parse_campaign(SPEC))
+    runner = CampaignRunner(store=store, executor=ex, poll_s=0.01)
+    real_claim = store.claim_runs
+
+    def slow_claim(**kw):
+        runner._stop.set()  # stop() gave up waiting while this claim was in the store
+        return real_claim(**kw)
+
+    store.claim_runs = slow_claim  # type: ignore[method-assign]
+    runner.start()
+    runner._thread.join(10)
+    assert not runner._thread.is_alive()
+    runs, _ = store.list_runs(cid)
+    assert ex.calls == []
+    assert [(r["status"], r["attempts"]) for r in runs] == [("queued", 0)] * 4
