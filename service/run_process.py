@@ -232,18 +232,22 @@ _lock = threading.Lock()
 _every: set[RunProcess] = set()
 
 
+def _retire(rp: RunProcess) -> None:
+    """Forget a child and end it (what has ended already is only reaped)."""
+    with _lock:
+        _every.discard(rp)
+    rp.close()
+
+
 def _take(env: dict[str, str], limit: int) -> RunProcess:
     """This thread's warm child for a run under ``env``, started or replaced as needed."""
     rp: RunProcess | None = getattr(_local, "proc", None)
-    with _lock:
-        stale = rp is not None and (not rp.alive() or rp.env != env or rp.runs >= limit)
-        if rp is not None and not stale:
-            rp.busy = True
-            return rp
-        if rp is not None:
-            _every.discard(rp)
     if rp is not None:
-        rp.close()
+        with _lock:
+            if rp.alive() and rp.env == env and rp.runs < limit:
+                rp.busy = True
+                return rp
+        _retire(rp)
     rp = _local.proc = RunProcess(env)
     with _lock:
         rp.busy = True
@@ -266,21 +270,14 @@ def run_job(
         try:
             out = rp.run(job, timeout_s, on_start)
         except BaseException:
-            with _lock:
-                _every.discard(rp)
-            if not rp.closed:
-                rp.close()
+            _retire(rp)
             raise
         finally:
             rp.busy = False
+        if out is None or rp.runs >= limit:
+            _retire(rp)
         if out is not None:
-            if rp.runs >= limit:
-                with _lock:
-                    _every.discard(rp)
-                rp.close()
             return out
-        with _lock:
-            _every.discard(rp)
     raise RunFailed("the worker process ended before it took the run")
 
 

@@ -1,17 +1,15 @@
-"""Child-process entry point of one run.
-
-`python -m service.worker` reads {"spec": RunSpec, "campaign": id, "parent": pid} as JSON on
-stdin and writes {"summary": ..., "events": [...]} as JSON on stdout. Errors go to stderr with
-exit code 1.
+"""Child-process entry point of runs.
 
 `python -m service.worker --serve` is a warm run process (what `service.campaign.run_in_child`
-starts): it reads one such job per line on stdin and answers each with one line of JSON on
-stdout, running the simulations one after another (libsumo holds one simulation at a time; each
-run starts and closes its own). It saves a run the interpreter's start, the imports, numba's and
-the native reader's caches and the network's tables (~2 s a run of the reference). Whatever
-else would write to stdout (SUMO's C++ included) goes to stderr. A run that fails ends the
-process with its reason on stderr and exit code 1, so that nothing of a failed simulation is
-left for the next run; so does the end of stdin.
+starts, see `service.run_process`): it reads one job {"spec": RunSpec, "campaign": id,
+"parent": pid} per line on stdin and answers each with one line of JSON on stdout
+({"summary": ..., "events": [...]}), running the simulations one after another (libsumo holds
+one simulation at a time; each run starts and closes its own). It saves a run the
+interpreter's start, the imports, numba's and the native reader's caches and the network's
+tables (~2 s a run of the reference). Whatever else would write to stdout (SUMO's C++
+included) goes to stderr. A run that fails ends the process with its reason on stderr and
+exit code 1, so that nothing of a failed simulation is left for the next run; so does the end
+of stdin.
 
 The process dies with the thread that started it (Linux: ``PR_SET_PDEATHSIG``; that thread
 waits in `service.campaign.run_in_child` until the run ends, and a run whose parent is already
@@ -199,17 +197,10 @@ def serve() -> int:
 def main(argv: list[str] | None = None) -> int:
     die_with_parent()
     args = sys.argv[1:] if argv is None else argv
-    if args == ["--serve"]:
-        return serve()
-    if args:
-        print("usage: python -m service.worker [--serve]", file=sys.stderr)
+    if args != ["--serve"]:
+        print("usage: python -m service.worker --serve", file=sys.stderr)
         return 2
-    try:
-        out = _execute(json.loads(sys.stdin.read()))
-    except Exception as exc:
-        return _fail(exc)
-    sys.stdout.write(json.dumps(out))
-    return 0
+    return serve()
 
 
 if __name__ == "__main__":

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import threading
 import time
-from concurrent.futures import Future
-from typing import Any
+
+from fake_executor import FakeExecutor
 
 from service.campaign import parse_campaign
 from service.runner import CampaignRunner, submit_campaign
@@ -20,41 +20,6 @@ SPEC = {
     "variants": ["auto"],
     "seeds": 2,
 }
-
-
-class FakeExecutor:
-    """Finishes runs at once; seeds listed in `crash` always fail like a dying worker."""
-
-    workers = 2
-
-    def __init__(self, crash: set[int] | None = None, hold: bool = False) -> None:
-        self.crash = crash or set()
-        self.calls: list[dict[str, Any]] = []
-        self.cancelled: list[dict[str, Any]] = []
-        self.hold = hold
-        self.pending: list[Future[dict[str, Any]]] = []
-        self.lock = threading.Lock()
-
-    def submit(self, spec: dict[str, Any], campaign: str = "local") -> Future[dict[str, Any]]:
-        fut: Future[dict[str, Any]] = Future()
-        with self.lock:
-            self.calls.append(spec)
-        if self.hold:
-            self.pending.append(fut)
-        elif spec["seed"] in self.crash:
-            fut.set_exception(RuntimeError("the worker process died (signal 9)"))
-        else:
-            fut.set_result({"summary": {"hazards": 1, "collisions": 0}, "events": []})
-        return fut
-
-    def cancel(self, spec: dict[str, Any], campaign: str = "local") -> None:
-        self.cancelled.append(spec)
-        for fut in self.pending:
-            if not fut.done():
-                fut.set_exception(RuntimeError("cancelled"))
-
-    def shutdown(self) -> None:
-        pass
 
 
 def run_with(executor, tmp_path, max_attempts=3):

@@ -11,11 +11,11 @@ import sqlite3
 import threading
 import time
 from collections.abc import Callable, Iterator
-from concurrent.futures import Future
 from pathlib import Path
 from typing import Any
 
 import pytest
+from fake_executor import EVENTS, FakeExecutor
 
 import service.store as store_mod
 from service.campaign import parse_campaign
@@ -30,59 +30,6 @@ ONE_RUN = {
     "variants": ["auto"],
     "seeds": 1,
 }
-EVENTS = [{"x": 1}, {"x": 2}]
-
-
-class FakeExecutor:
-    """Finishes runs at once (like tests/service/test_runner.py's); ``on_submit(n)`` is called
-    at the n-th submit before its result, ``refuse`` submits raise first, seeds in ``crash``
-    fail like a dying worker, ``hold`` keeps the futures pending."""
-
-    def __init__(
-        self,
-        workers: int = 2,
-        *,
-        crash: set[int] | None = None,
-        hold: bool = False,
-        refuse: int = 0,
-        on_submit: Callable[[int], None] | None = None,
-    ) -> None:
-        self.workers = workers
-        self.crash = crash or set()
-        self.hold = hold
-        self.refuse = refuse
-        self.on_submit = on_submit
-        self.calls: list[dict[str, Any]] = []
-        self.cancelled: list[dict[str, Any]] = []
-        self.pending: list[Future[dict[str, Any]]] = []
-        self.lock = threading.Lock()
-
-    def submit(self, spec: dict[str, Any], campaign: str = "local") -> Future[dict[str, Any]]:
-        with self.lock:
-            self.calls.append(spec)
-            n = len(self.calls)
-            if self.refuse:
-                self.refuse -= 1
-                raise RuntimeError("the Dask scheduler is unreachable")
-        if self.on_submit is not None:
-            self.on_submit(n)
-        fut: Future[dict[str, Any]] = Future()
-        if self.hold:
-            self.pending.append(fut)
-        elif spec["seed"] in self.crash:
-            fut.set_exception(RuntimeError("the worker process died (signal 9)"))
-        else:
-            fut.set_result({"summary": {"hazards": 1, "collisions": 0}, "events": EVENTS})
-        return fut
-
-    def cancel(self, spec: dict[str, Any], campaign: str = "local") -> None:
-        self.cancelled.append(spec)
-        for fut in self.pending:
-            if not fut.done():
-                fut.set_exception(RuntimeError("cancelled"))
-
-    def shutdown(self) -> None:
-        pass
 
 
 @pytest.fixture
