@@ -1328,9 +1328,13 @@ class TrafficRun:
             c.keep(~done)
 
     def _end_all_events(self) -> None:
+        """The simulation ends. A pair study's trial ends with it ("avoided" without a
+        collision); in traffic an event still going (younger than its timeout) has no outcome
+        yet: "unfinished", a censored event, unless it already had a collision."""
         c = self.ctl
+        outcome = "avoided" if self.cfg.scenario.pair_study is not None else "unfinished"
         for i in range(len(c)):
-            self._finish_row(i, outcome_if_none="avoided")
+            self._finish_row(i, outcome_if_none=outcome)
         c.keep(np.zeros(len(c), dtype=np.bool_))
 
     def _finish_row(self, i: int, *, outcome_if_none: str) -> None:

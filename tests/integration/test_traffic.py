@@ -462,3 +462,21 @@ def test_run_config_refuses_a_pattern_or_seed_the_run_cannot_use():
             RunConfig(scenario=motorway, penetration_rate=1.0, mu=0.6, variant="auto", seed=seed)
     RunConfig(scenario=ds1, penetration_rate=1.0, mu=0.6, variant="auto", seed=np.int64(2),
               pattern=ds1.pair_study.patterns[1])  # fmt: skip
+
+
+def test_an_event_still_going_when_the_run_ends_is_unfinished_not_avoided():
+    # Dense hazards in the 10 s after the warm-up, each event running up to its 20 s timeout:
+    # the run ends while some are still going. Their outcome is not known (censored), so they
+    # must not count as avoided; an event older than its timeout never is "unfinished".
+    s = with_overrides(load_scenario("motorway-hazards"), duration_s=70.0,
+                       hazard_rate_per_veh_h=40.0)  # fmt: skip
+    res = run(RunConfig(scenario=s, penetration_rate=0.5, mu=0.8, variant="guided", seed=3))
+    ev = res.events
+    unfinished = ev[ev["outcome"] == "unfinished"]
+    assert len(unfinished) > 0
+    assert (unfinished["t_start_s"] > s.duration_s - s.hazard.timeout_s).all()
+    assert not unfinished["collision"].any()
+    assert set(ev["outcome"]) <= {
+        "avoided", "unfinished", "released", "left", "collision_rear_end", "collision_side_swipe",
+        "collision_unknown",
+    }  # fmt: skip
