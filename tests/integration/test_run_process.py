@@ -130,3 +130,18 @@ def test_a_stop_reaches_only_its_own_run_of_the_warm_child():
     with pytest.raises(RunFailed, match=r"signal 9|stopped before it started"):
         run_in_child(late)
     assert not psutil.pid_exists(pid)
+
+
+def test_bytes_that_are_not_text_on_a_childs_stderr_do_not_stall_its_run(monkeypatch, tmp_path):
+    # A child whose stderr starts with bytes that are not UTF-8 and then writes more than a
+    # pipe holds (64 KiB): were its reader to stop at the first of them, the child would block
+    # on the full pipe before its run and the run would end at its time limit.
+    (tmp_path / "sitecustomize.py").write_text(
+        "import os\n"
+        "os.write(2, b'\\xff\\xfe\\x80 not text\\n' + b'x' * 199 + b'\\n')\n"
+        "for _ in range(1000):\n"
+        "    os.write(2, b'y' * 199 + b'\\n')\n"
+    )
+    monkeypatch.setenv("PYTHONPATH", str(tmp_path))
+    out = run_in_child(spec(duration_s=65.0), timeout_s=30.0)
+    assert out["summary"]["vehicle_km"] > 0
