@@ -15,6 +15,7 @@ import os
 import threading
 import time
 import tomllib
+import uuid
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
@@ -286,6 +287,7 @@ def run_in_child(
     campaign: str = "local",
     timeout_s: float = RUN_TIMEOUT_S,
     on_start: Callable[[RunHandle], None] | None = None,
+    attempt: str | None = None,
 ) -> dict[str, Any]:
     """Execute one run in a child process: this thread's warm run process
     (`python -m service.worker --serve`, see `service.run_process`: started on the thread's
@@ -295,15 +297,16 @@ def run_in_child(
     A crash, a non-zero exit or a time-out raises RunFailed with the reason. ``on_start``
     receives the run's `RunHandle` (the local executor keeps it so that a cancel can stop the
     run: its child ends, and the thread's next run starts a fresh one; a cancel that comes
-    after the run ended stops nothing). A `stop_run` of this run's key that came before its
-    start (a Dask cancel racing the task) stops it at its start. The child dies with the thread
+    after the run ended stops nothing). ``attempt`` names this attempt for `stop_run` (default:
+    a name of its own, see `attempt_key`); a `stop_run` of it that came before its start (a
+    Dask cancel racing the task) stops it at its start. The child dies with the thread
     that started it (a killed service or Dask worker leaves no run behind, see
     `service.worker`), and it runs with a fixed PYTHONHASHSEED (a run's results do not depend
     on it; a safeguard).
     """
     from service.run_process import run_job
 
-    key = run_key(spec, campaign)
+    key = attempt_key(spec, campaign) if attempt is None else attempt
 
     def started(handle: RunHandle) -> None:
         with _RUNNING_LOCK:
@@ -328,21 +331,29 @@ def run_key(spec: dict[str, Any], campaign: str) -> str:
     return json.dumps([campaign, spec], sort_keys=True)
 
 
+def attempt_key(spec: dict[str, Any], campaign: str) -> str:
+    """A name of one attempt at a run, unique to it: what `stop_run` stops. A stop is
+    remembered for a while where the attempt is not running (on every other Dask worker); an
+    attempt key never names the run's later attempts (a retry, or the run re-queued after a
+    restart), which that memory would otherwise stop at their start."""
+    return f"{run_key(spec, campaign)}#{uuid.uuid4().hex}"
+
+
 _RUNNING: dict[str, RunHandle] = {}
-"""`run_key` -> the handle of the job running it, in this process (a Dask worker's, or the
+"""`attempt_key` -> the handle of the job running it, in this process (a Dask worker's, or the
 service's)."""
 _STOPPED: dict[str, float] = {}
-"""`run_key` -> when `stop_run` asked for it while it was not running here (yet): a run that
+"""`attempt_key` -> when `stop_run` asked for it while it was not running here (yet): a run that
 starts within `_STOP_HOLD_S` after that is stopped at its start."""
 _STOP_HOLD_S = 120.0
 _RUNNING_LOCK = threading.Lock()
 
 
 def stop_run(key: str) -> bool:
-    """Stop the run of `run_key` ``key`` in this process: kill its child if it runs here, else
-    remember the key for a while (what a cancel runs on every Dask worker: cancelling a Dask
-    future does not stop a task that has started, and the task may be starting). True if a
-    child was killed."""
+    """Stop the attempt ``key`` (`attempt_key`) in this process: kill its child if it runs
+    here, else remember the key for a while (what a cancel runs on every Dask worker:
+    cancelling a Dask future does not stop a task that has started, and the task may be
+    starting). True if a child was killed."""
     now = time.monotonic()
     with _RUNNING_LOCK:
         handle = _RUNNING.get(key)
@@ -442,7 +453,8 @@ class DaskExecutor:
         from distributed import Client
 
         self._client = Client(address, timeout=30)
-        self._futures: dict[str, Any] = {}
+        self._futures: dict[str, tuple[Any, str]] = {}
+        """`run_key` -> the Dask future of its attempt in flight and the `attempt_key`."""
         self._lock = threading.Lock()
         self._workers = 1
         self._workers_at = -float("inf")
@@ -467,9 +479,12 @@ class DaskExecutor:
     def submit(self, spec: dict[str, Any], campaign: str = "local") -> Future[dict[str, Any]]:
         fut: Future[dict[str, Any]] = Future()
         key = run_key(spec, campaign)
-        dfut = self._client.submit(run_in_child, spec, campaign=campaign, pure=False)
+        attempt = attempt_key(spec, campaign)  # not Dask's `key=`: the task's own name
+        dfut = self._client.submit(
+            run_in_child, spec, campaign=campaign, attempt=attempt, pure=False
+        )
         with self._lock:
-            self._futures[key] = dfut
+            self._futures[key] = (dfut, attempt)
 
         def done(d: Any) -> None:
             try:
@@ -480,7 +495,7 @@ class DaskExecutor:
                 fut.set_result(result)
             finally:
                 with self._lock:
-                    if self._futures.get(key) is d:
+                    if self._futures.get(key, (None,))[0] is d:
                         del self._futures[key]
                 d.release()
 
@@ -490,12 +505,13 @@ class DaskExecutor:
     def cancel(self, spec: dict[str, Any], campaign: str = "local") -> None:
         key = run_key(spec, campaign)
         with self._lock:
-            dfut = self._futures.pop(key, None)
-        if dfut is None:
+            entry = self._futures.pop(key, None)
+        if entry is None:
             return
+        dfut, attempt = entry
         dfut.cancel()  # a task not started yet never starts
         try:  # one that runs: its child is killed where it runs
-            self._client.run(stop_run, key)
+            self._client.run(stop_run, attempt)
         except Exception as exc:  # best effort: the run's time limit still holds
             log.warning("cancel: could not reach the Dask workers: %s", exc)
 
@@ -503,10 +519,10 @@ class DaskExecutor:
         """Stop the runs still in flight where they run (a started task's child would go on
         after the client closes), then close the client."""
         with self._lock:
-            keys = list(self._futures)
-        if keys:
+            attempts = [attempt for _, attempt in self._futures.values()]
+        if attempts:
             try:
-                self._client.run(stop_runs, keys)
+                self._client.run(stop_runs, attempts)
             except Exception as exc:  # best effort: the runs' time limit still holds
                 log.warning("shutdown: could not reach the Dask workers: %s", exc)
         self._client.close()

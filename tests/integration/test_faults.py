@@ -245,6 +245,32 @@ def test_the_dask_executors_shutdown_stops_the_runs_in_flight(tmp_path, monkeypa
     assert alive == []
 
 
+def test_a_run_stopped_at_shutdown_runs_again_after_a_restart(tmp_path, monkeypatch, dask_cluster):
+    # shutdown stops a run in flight where it runs, and the other workers remember the stop
+    # for a while (a cancel may race its task's start there). The run re-queued by the next
+    # start (the same run of the same campaign) is another attempt: no worker may stop it.
+    monkeypatch.setenv("FLEETSAFE_TELEMETRY", "off")
+    worker = ["--nthreads", "1", "--no-nanny"]
+    cluster = dask_cluster(*([*worker, "--name", f"w{i}"] for i in (1, 2)), n_workers=2)
+    spec = {"scenario": "motorway-hazards", "penetration_rate": 1.0, "mu": 0.8,
+            "variant": "auto", "seed": 1, "duration_s": 200.0}  # fmt: skip
+    ex = DaskExecutor(cluster.address)
+    ex.submit(spec, "c1")
+    procs = [psutil.Process(w.pid) for w in cluster.workers]
+    deadline = time.monotonic() + 60
+    while not any("service.worker" in " ".join(k.cmdline()) for p in procs for k in p.children()):
+        assert time.monotonic() < deadline, "the run never started"
+        time.sleep(0.05)
+    ex.shutdown()
+    again = DaskExecutor(cluster.address)
+    try:  # two attempts at once: one on each worker
+        futures = [again.submit(spec, "c1"), again.submit(dict(spec), "c1")]
+        results = [f.result(timeout=120) for f in futures]
+    finally:
+        again.shutdown()
+    assert all(r["summary"]["vehicle_km"] > 0 for r in results)
+
+
 # --------------------------------------------------------------------------- Zenoh goes away
 class Collector:
     """A client session on the router collecting every fleetsafe sample with its arrival time."""

@@ -113,22 +113,25 @@ def test_close_idle_ends_the_idle_children():
 
 
 def test_a_stop_reaches_only_its_own_run_of_the_warm_child():
-    from service.campaign import run_key, stop_run
+    from service.campaign import stop_run
 
     handles = []
     first = spec(duration_s=65.0)
-    run_in_child(first, on_start=handles.append)
+    run_in_child(first, on_start=handles.append, attempt="first-attempt")
     (pid,) = warm_processes()
-    # A cancel that comes after its run ended stops nothing: the child's next run goes on.
-    assert handles[0].kill() is False and stop_run(run_key(first, "local")) is False
+    # A cancel that comes after its run ended stops nothing: the child's next run goes on,
+    # and so does a later attempt at the same run (a retry, or re-queued after a restart).
+    assert handles[0].kill() is False and stop_run("first-attempt") is False
     out = run_in_child(spec(duration_s=66.0), on_start=handles.append)
+    again = run_in_child(first)
     assert warm_processes() == [pid] and out["summary"]["vehicle_km"] > 0
-    # A stop asked for before the run starts here (a Dask cancel racing its task) stops it
-    # at its start; the child ends with it.
+    assert again["summary"]["vehicle_km"] > 0
+    # A stop asked for before the attempt starts here (a Dask cancel racing its task) stops
+    # it at its start; the child ends with it.
     late = spec(duration_s=67.0)
-    stop_run(run_key(late, "local"))
+    stop_run("late-attempt")
     with pytest.raises(RunFailed, match=r"signal 9|stopped before it started"):
-        run_in_child(late)
+        run_in_child(late, attempt="late-attempt")
     assert not psutil.pid_exists(pid)
 
 
