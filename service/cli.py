@@ -12,6 +12,7 @@ from pathlib import Path
 from assist.constants import DEFAULT_CAP_MPS2, DEFAULT_DELAY_S
 
 EXIT_OK = 0
+EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
 EXIT_DATA_DIR = 73
 """The data directory cannot be used (read-only, disk full, not a directory)."""
@@ -324,6 +325,9 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
         print(f"results in {out} (results.json/csv/parquet, collision_rate.png)", file=sys.stderr)
         if failed:
             print(f"{failed} run(s) failed; see the store in {args.data}", file=sys.stderr)
+    if record["status"] == "failed":  # every run failed: nothing to show for it
+        print(f"campaign {cid}: every run failed", file=sys.stderr)
+        return EXIT_FAILED
     return EXIT_OK
 
 
@@ -636,7 +640,9 @@ def build_parser() -> argparse.ArgumentParser:
             "Run a campaign spec (TOML: name, scenario, penetration_rates, mu, variants, seeds, "
             "optional duration_s and hazard_rate_per_veh_h) through the same store and "
             "dispatcher as the service, with a progress bar; print the statistics table and "
-            "write results.json/csv/parquet and collision_rate.png."
+            "write results.json/csv/parquet and collision_rate.png. Exit status 0 when the "
+            "campaign is done (a run that failed is reported, with the count), 1 when every "
+            "run failed, 2 for a bad spec or options, 73 for an unusable data folder."
         ),
     )
     crun.add_argument("spec", type=Path, help="campaign spec (.toml)")

@@ -575,17 +575,18 @@ class Store:
 
     @staticmethod
     def _complete_if_finished(c: sqlite3.Connection, campaign_id: str, now: str) -> None:
-        """A campaign without queued or running runs becomes "done" (a cancelled or failed one
-        keeps its status)."""
-        left = c.execute(
-            "SELECT COUNT(*) FROM runs WHERE campaign_id = ? AND status IN ('queued', 'running')",
+        """A campaign without queued or running runs is over: "done" if a run of it is done,
+        "failed" if every run failed (a cancelled one keeps its status)."""
+        left, done = c.execute(
+            "SELECT COALESCE(SUM(status IN ('queued', 'running')), 0), "
+            "COALESCE(SUM(status = 'done'), 0) FROM runs WHERE campaign_id = ?",
             (campaign_id,),
-        ).fetchone()[0]
+        ).fetchone()
         if left == 0:
             c.execute(
-                "UPDATE campaigns SET status = 'done', updated_at = ? "
-                "WHERE id = ? AND status IN ('queued', 'running')",
-                (now, campaign_id),
+                "UPDATE campaigns SET status = ?1, updated_at = ?2 WHERE id = ?3 AND "
+                "(status IN ('queued', 'running') OR (status = 'failed' AND ?1 = 'done'))",
+                ("done" if done else "failed", now, campaign_id),
             )
 
     # --------------------------------------------------------------------- runs
@@ -715,8 +716,9 @@ class Store:
     def fail_run(self, run_id: int, *, error: str, retry: bool) -> None:
         """Record a failed attempt of a run.
 
-        ``retry``: back to "queued" (attempts kept; "cancelled" instead if its campaign was
-        cancelled; a "done" campaign becomes "running" again); else "failed". The error is
+        ``retry``: back to "queued" (attempts kept; a finished campaign becomes "running"
+        again); else "failed". A run of a cancelled campaign becomes "cancelled" either way (a
+        cancel kills its runs: on a last attempt too, that is not a failure). The error is
         stored either way. A run already done is left as it is. Then the campaign completion
         check of `finish_run`. KeyError for an unknown run.
         """
@@ -741,11 +743,11 @@ class Store:
                 )
                 c.execute(  # a run put back into a campaign that had completed
                     "UPDATE campaigns SET status = 'running', updated_at = ? "
-                    "WHERE id = ? AND status = 'done'",
+                    "WHERE id = ? AND status IN ('done', 'failed')",
                     (now, cid),
                 )
             else:
-                new = "cancelled" if retry else "failed"
+                new = "cancelled" if campaign_status == "cancelled" else "failed"
                 c.execute(
                     "UPDATE runs SET status = ?, error = ?, finished_at = ? WHERE id = ?",
                     (new, error, now, run_id),

@@ -118,6 +118,17 @@ def test_a_worker_that_dies_inside_a_run_is_retried_then_marked_failed(tmp_path)
     assert json.loads(r2.stdout)["campaign"]["counts"]["failed"] == 0
 
 
+def test_a_campaign_whose_every_run_failed_is_failed_and_the_command_says_so(tmp_path):
+    spec = spec_toml(tmp_path / "c.toml", seeds=2, duration_s=70.0)
+    env = {"FLEETSAFE_TELEMETRY": "off", "FLEETSAFE_FAULT_RUN": "*", "FLEETSAFE_MAX_ATTEMPTS": "1"}
+    r = campaign_run(spec, tmp_path / "d", tmp_path / "o", env)
+    assert r.returncode == 1, r.stderr
+    assert "every run failed" in r.stderr
+    payload = json.loads(r.stdout)
+    assert payload["campaign"]["status"] == "failed"
+    assert payload["campaign"]["counts"]["failed"] == 2 and payload["rows"] == []
+
+
 # --------------------------------------------------------------------------- a Dask worker dies
 def _in_process(data: Path, spec: dict, executor, *, during=None) -> tuple[dict, list[dict]]:
     store = Store(data)

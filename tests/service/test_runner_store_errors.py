@@ -217,7 +217,7 @@ def test_a_failure_refused_by_a_locked_database_keeps_its_reason_and_retry(
     assert alive(runner)
     runner.stop()
     (run,), _ = store.list_runs(cid)
-    assert record["status"] == "done" and record["counts"]["failed"] == 1
+    assert record["status"] == "failed" and record["counts"]["failed"] == 1
     assert (run["status"], run["attempts"]) == ("failed", 2)
     assert "signal 9" in run["error"]
     assert len(ex.calls) == 2 and ended == ["retried", "failed"]

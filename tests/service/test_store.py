@@ -206,6 +206,34 @@ def test_fail_with_and_without_retry(store: Store) -> None:
     assert c is not None and c["status"] == "running" and c["counts"]["queued"] == 1
 
 
+def test_a_campaign_whose_every_run_failed_is_failed(store: Store) -> None:
+    cid = store.create_campaign(name="c", spec={}, runs=_runs(2))
+    a, b = store.claim_runs(limit=2)
+    store.fail_run(a["id"], error="sumo crashed", retry=False)
+    store.fail_run(b["id"], error="sumo crashed", retry=False)
+    c = store.get_campaign(cid)
+    assert c is not None and c["status"] == "failed"  # not "done": nothing of it is done
+    assert store.list_campaigns(status="failed")[1] == 1
+    assert store.list_campaigns(status="done")[1] == 0
+    store.fail_run(a["id"], error="retry it", retry=True)  # a retry reopens it
+    c = store.get_campaign(cid)
+    assert c is not None and c["status"] == "running"
+    (again,) = store.claim_runs(limit=1)
+    assert store.finish_run(again["id"], summary=_summary(0), events=[])
+    c = store.get_campaign(cid)
+    assert c is not None and c["status"] == "done" and c["counts"]["failed"] == 1
+
+
+def test_a_cancelled_campaigns_run_killed_on_its_last_attempt_is_cancelled(store: Store) -> None:
+    cid = store.create_campaign(name="c", spec={}, runs=_runs(1))
+    (run,) = store.claim_runs(limit=1)
+    assert store.cancel_campaign(cid)
+    store.fail_run(run["id"], error="the worker process died (signal 9)", retry=False)
+    c = store.get_campaign(cid)
+    assert c is not None and c["status"] == "cancelled"
+    assert (c["counts"]["cancelled"], c["counts"]["failed"]) == (1, 0)
+
+
 def test_requeue_interrupted_after_a_crash(tmp_path: Path) -> None:
     crashed = Store(tmp_path)
     cid = crashed.create_campaign(name="c", spec={}, runs=_runs(3))
