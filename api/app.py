@@ -47,6 +47,7 @@ from service.campaign import (
     CampaignSpec,
     DaskExecutor,
     LocalExecutor,
+    describe_errors,
     parse_campaign,
 )
 from service.keys import KeyRecord, KeysError, KeyStore, allows
@@ -669,10 +670,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         for e in exc.errors():
             loc = [str(p) for p in e["loc"]]
             if e.get("type") == "json_invalid" or loc in (["body"], ["body", "0"]):
-                field = "body"
+                errors.append({"field": "body", "message": str(e["msg"])})
+            elif loc[:1] == ["body"]:  # a campaign spec's: its accepted ranges told
+                (named,) = describe_errors([e], skip=("body",))
+                errors.append({"field": named["field"] or "body", "message": named["message"]})
             else:
-                field = ".".join(p for p in loc if p not in ("body", "query", "path"))
-            errors.append({"field": field or "body", "message": str(e["msg"])})
+                field = ".".join(p for p in loc if p not in ("query", "path"))
+                errors.append({"field": field or "body", "message": str(e["msg"])})
         detail = "; ".join(f"{e['field']}: {e['message']}" for e in errors)
         return problem(422, "Invalid request", detail, errors=errors)
 

@@ -9,6 +9,7 @@ identical results on either, because each run is deterministic in its spec.
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import os
@@ -21,7 +22,15 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Annotated, Any, Literal, Protocol
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Tag,
+    ValidationError,
+    field_validator,
+)
 
 from service.run_process import RunFailed as RunFailed  # re-exported: run_in_child raises it
 from service.run_process import RunHandle, close_idle
@@ -34,6 +43,38 @@ RUN_TIMEOUT_S = 3600.0
 """Wall-clock limit of one run in its child process [s]."""
 
 Variant = Literal["off", "auto", "guided"]
+
+
+def _seeds_kind(value: Any) -> str | None:
+    """Which form of ``seeds`` a value is: a count, a list, or neither (True is no count)."""
+    if isinstance(value, list):
+        return "seed_list"
+    if isinstance(value, int) and not isinstance(value, bool):
+        return "seed_count"
+    return None
+
+
+SEEDS_ACCEPTED = (
+    "a seed count (an integer from 1 to 10000: seeds 1..n) or a list of 1 to 10000 distinct "
+    "seeds (integers from 0 to 2147483647)"
+)
+Seeds = Annotated[
+    Annotated[Annotated[int, Field(ge=1, le=10_000)], Tag("seed_count")]
+    | Annotated[
+        Annotated[
+            list[Annotated[int, Field(ge=0, le=2**31 - 1)]],
+            Field(min_length=1, max_length=10_000),
+        ],
+        Tag("seed_list"),
+    ],
+    Discriminator(
+        _seeds_kind,
+        custom_error_type="seeds_type",
+        custom_error_message=f"Input should be {SEEDS_ACCEPTED}",
+    ),
+]
+"""A seed count or an explicit list (errors name one form: the one the value has)."""
+_SEEDS_TAGS = ("seed_count", "seed_list")
 
 
 class CampaignError(ValueError):
@@ -80,17 +121,18 @@ class CampaignSpec(BaseModel):
 
     name: Annotated[str, Field(min_length=1, max_length=100, pattern=r"^[A-Za-z0-9 _.-]+$")]
     scenario: Annotated[str, Field(min_length=1, max_length=64)]
-    penetration_rates: Annotated[list[Annotated[float, Field(ge=0.0, le=1.0)]], Field(min_length=1)]
-    mu: Annotated[list[Annotated[float, Field(gt=0.0, le=1.2)]], Field(min_length=1)]
+    penetration_rates: Annotated[
+        list[Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]], Field(min_length=1)
+    ]
+    mu: Annotated[
+        list[Annotated[float, Field(gt=0.0, le=1.2, allow_inf_nan=False)]], Field(min_length=1)
+    ]
     variants: Annotated[list[Variant], Field(min_length=1)]
-    seeds: (
-        Annotated[int, Field(ge=1, le=10_000)]
-        | Annotated[
-            list[Annotated[int, Field(ge=0, le=2**31 - 1)]], Field(min_length=1, max_length=10_000)
-        ]
-    )
-    duration_s: Annotated[float, Field(gt=0.0, le=86_400.0)] | None = None
-    hazard_rate_per_veh_h: Annotated[float, Field(ge=0.0, le=1000.0)] | None = None
+    seeds: Seeds
+    duration_s: Annotated[float, Field(gt=0.0, le=86_400.0, allow_inf_nan=False)] | None = None
+    hazard_rate_per_veh_h: (
+        Annotated[float, Field(ge=0.0, le=1000.0, allow_inf_nan=False)] | None
+    ) = None
 
     @field_validator("variants")
     @classmethod
@@ -102,7 +144,9 @@ class CampaignSpec(BaseModel):
     @field_validator("penetration_rates", "mu")
     @classmethod
     def _unique_in_keys(cls, v: list[float]) -> list[float]:
-        """Unique as the run keys write them (`RunSpec.key`: 6 significant digits)."""
+        """Unique as the run keys write them (`RunSpec.key`: 6 significant digits); -0.0 is
+        0.0 (the same runs, which "%g" would write as "-0")."""
+        v = [x + 0.0 for x in v]
         seen: dict[str, float] = {}
         for x in v:
             text = f"{x:g}"
@@ -115,6 +159,11 @@ class CampaignSpec(BaseModel):
                 )
             seen[text] = x
         return v
+
+    @field_validator("duration_s", "hazard_rate_per_veh_h")
+    @classmethod
+    def _no_negative_zero(cls, v: float | None) -> float | None:
+        return None if v is None else v + 0.0
 
     @field_validator("seeds")
     @classmethod
@@ -137,31 +186,92 @@ class CampaignSpec(BaseModel):
         )
 
 
+_NUMBER_ERRORS = frozenset({
+    "greater_than", "greater_than_equal", "less_than", "less_than_equal", "finite_number",
+    "float_type", "float_parsing", "int_type", "int_parsing", "int_from_float",
+})  # fmt: skip
+
+
+def _number(x: float) -> str:
+    return str(int(x)) if float(x).is_integer() else repr(float(x))
+
+
+@functools.cache
+def _accepted_ranges() -> dict[str, str]:
+    """Field of `CampaignSpec` -> its accepted numbers, as its JSON schema bounds them."""
+    out = {"seeds": SEEDS_ACCEPTED}
+    for name, prop in CampaignSpec.model_json_schema()["properties"].items():
+        if name in out:
+            continue
+        prop = next((p for p in prop.get("anyOf", []) if p.get("type") != "null"), prop)
+        prop = prop.get("items", prop)
+        lo = (
+            f"{_number(prop['exclusiveMinimum'])} < "
+            if "exclusiveMinimum" in prop
+            else f"{_number(prop['minimum'])} <= "
+            if "minimum" in prop
+            else ""
+        )
+        hi = (
+            f" < {_number(prop['exclusiveMaximum'])}"
+            if "exclusiveMaximum" in prop
+            else f" <= {_number(prop['maximum'])}"
+            if "maximum" in prop
+            else ""
+        )
+        if lo or hi:
+            out[name] = f"a finite number, {lo}{name}{hi}"
+    return out
+
+
+def describe_errors(errors: list[Any], *, skip: tuple[str, ...] = ()) -> list[dict[str, str]]:
+    """Pydantic errors of a campaign spec as {"field", "message"}: the field a dotted path
+    (leading ``skip`` parts such as FastAPI's "body" left out, and the form ``seeds`` took,
+    which only pydantic knows), and a message about a number given the field's accepted range."""
+    out = []
+    for err in errors:
+        loc = [str(p) for p in err["loc"]]
+        while loc and loc[0] in skip:
+            loc = loc[1:]
+        loc = [
+            p for i, p in enumerate(loc) if not (i == 1 and loc[0] == "seeds" and p in _SEEDS_TAGS)
+        ]
+        message = str(err["msg"])
+        accepted = _accepted_ranges().get(loc[0]) if loc else None
+        if accepted and err.get("type") in _NUMBER_ERRORS:
+            message = f"{message} (accepted: {accepted})"
+        out.append({"field": ".".join(loc), "message": message})
+    return out
+
+
 def parse_campaign(
     data: Any, *, source: str = "campaign", max_runs: int = MAX_RUNS_DEFAULT
 ) -> CampaignSpec:
     """Validate a campaign spec (dict from JSON or TOML) and its grid; CampaignError if bad."""
     from service.scenario import ScenarioError, load_scenario, with_overrides
 
-    try:
-        spec = CampaignSpec.model_validate(data)
+    try:  # the types as written: a TOML or JSON true is not a seed count, "0.8" no number
+        spec = CampaignSpec.model_validate(data, strict=True)
     except ValidationError as exc:
-        lines = []
-        for err in exc.errors():
-            loc = ".".join(str(p) for p in err["loc"])
-            lines.append(f"{loc}: {err['msg']}")
-        first = ".".join(str(p) for p in exc.errors()[0]["loc"]) if exc.errors() else ""
+        errors = describe_errors(exc.errors())
         raise CampaignError(
-            f"{source}: invalid campaign: " + "; ".join(lines), field=first
+            f"{source}: invalid campaign: "
+            + "; ".join(f"{e['field']}: {e['message']}" for e in errors),
+            field=errors[0]["field"] if errors else "",
         ) from None
     try:
-        scenario = with_overrides(
-            load_scenario(spec.scenario),
-            duration_s=spec.duration_s,
-            hazard_rate_per_veh_h=spec.hazard_rate_per_veh_h,
-        )
+        scenario = load_scenario(spec.scenario)
     except ScenarioError as exc:
         raise CampaignError(f"{source}: scenario: {exc}", field="scenario") from None
+    # Each override checked on its own, so that an error names the field that was given.
+    for name, value in (
+        ("duration_s", spec.duration_s),
+        ("hazard_rate_per_veh_h", spec.hazard_rate_per_veh_h),
+    ):
+        try:
+            scenario = with_overrides(scenario, **{name: value})
+        except ScenarioError as exc:
+            raise CampaignError(f"{source}: {name}: {exc}", field=name) from None
     patterns = len(scenario.pair_study.patterns) if scenario.pair_study else 1
     n = spec.grid_size(patterns)
     if n > max_runs:
@@ -178,9 +288,11 @@ def parse_campaign(
 def load_campaign_file(path: Path, *, max_runs: int = MAX_RUNS_DEFAULT) -> CampaignSpec:
     """Read a campaign spec from a TOML file."""
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
     except OSError as exc:
         raise CampaignError(f"{path}: cannot read the campaign file: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise CampaignError(f"{path}: not UTF-8 text (a TOML file is): {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise CampaignError(f"{path}: not valid TOML: {exc}") from None
     return parse_campaign(data, source=str(path), max_runs=max_runs)

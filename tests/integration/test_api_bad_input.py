@@ -80,7 +80,13 @@ CASES = [
      body(scenario="sumo_nets/scenarios/motorway-hazards.toml"), 422, "scenario"),
     ("unknown variant", "POST", "/campaigns", body(variants=["magic"]), 422, "variants"),
     ("negative duration", "POST", "/campaigns", body(duration_s=-5), 422, "duration_s"),
-    ("duration inside the warm-up", "POST", "/campaigns", body(duration_s=10), 422, "scenario"),
+    ("duration inside the warm-up", "POST", "/campaigns", body(duration_s=10), 422,
+     "duration_s"),
+    ("NaN duration", "POST", "/campaigns", b'{"duration_s": NaN}', 422, "duration_s"),
+    ("zero and minus zero", "POST", "/campaigns", body(penetration_rates=[0.0, -0.0]), 422,
+     "penetration_rates"),
+    ("a seed too large", "POST", "/campaigns", body(seeds=[2**31]), 422, "seeds.0"),
+    ("seeds true", "POST", "/campaigns", body(seeds=True), 422, "seeds"),
     ("negative hazard rate", "POST", "/campaigns", body(hazard_rate_per_veh_h=-1), 422,
      "hazard_rate_per_veh_h"),
     ("unknown field", "POST", "/campaigns", body(priority="high"), 422, "priority"),
@@ -148,6 +154,20 @@ def test_bad_input_is_a_4xx_naming_the_field_and_changes_nothing(
     assert field in " ".join(named) or problem["detail"].startswith(field), problem
     assert "root:" not in r.text  # no file content ever comes back
     assert snapshot(server) == before
+
+
+def test_a_number_out_of_range_is_told_its_accepted_range_in_the_field_it_has(server):
+    for change, field, accepted in (
+        ({"seeds": 0}, "seeds", "a seed count (an integer from 1 to 10000"),
+        ({"seeds": [2**31]}, "seeds.0", "integers from 0 to 2147483647"),
+        ({"mu": [float("nan")]}, "mu.0", "0 < mu <= 1.2"),
+        ({"duration_s": 1e9}, "duration_s", "0 < duration_s <= 86400"),
+        ({"penetration_rates": [2]}, "penetration_rates.0", "0 <= penetration_rates <= 1"),
+    ):
+        r = httpx.post(f"{server.url}/campaigns", content=body(**change), headers=JSON)
+        assert r.status_code == 422, r.text
+        (err,) = r.json()["errors"]  # one error, in the form the value has
+        assert err["field"] == field and accepted in err["message"], err
 
 
 def test_the_good_campaign_was_stored_with_its_grid(server):

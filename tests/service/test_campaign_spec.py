@@ -1,0 +1,63 @@
+"""Campaign specs as the CLI reads them (TOML) and the API passes them on: what is refused,
+with which field and message, and what two spellings of one value give."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from service.campaign import CampaignError, expand, load_campaign_file, parse_campaign
+
+GOOD = {"name": "c", "scenario": "motorway-hazards", "penetration_rates": [0.0, 0.5],
+        "mu": [0.8], "variants": ["off"], "seeds": 2, "duration_s": 65.0}  # fmt: skip
+
+
+def refused(**changes) -> CampaignError:
+    with pytest.raises(CampaignError) as err:
+        parse_campaign({**GOOD, **changes})
+    return err.value
+
+
+@pytest.mark.parametrize(
+    ("changes", "field", "words"),
+    [
+        ({"penetration_rates": [0.0, -0.0]}, "penetration_rates", "unique"),
+        ({"seeds": True}, "seeds", "a seed count"),
+        ({"seeds": 0}, "seeds", "an integer from 1 to 10000"),
+        ({"seeds": [2**31]}, "seeds.0", "integers from 0 to 2147483647"),
+        ({"mu": [float("nan")]}, "mu.0", "finite number, 0 < mu <= 1.2"),
+        ({"duration_s": float("nan")}, "duration_s", "0 < duration_s <= 86400"),
+        ({"duration_s": 30.0}, "duration_s", "warmup_s"),
+        ({"hazard_rate_per_veh_h": 2000.0}, "hazard_rate_per_veh_h", "<= 1000"),
+        ({"mu": ["0.8"]}, "mu.0", "valid number"),
+    ],
+)
+def test_bad_values_name_their_field_and_what_is_accepted(changes, field, words):
+    err = refused(**changes)
+    assert err.field == field
+    assert words in str(err)
+    assert "constrained-int" not in str(err) and "seed_list" not in str(err)
+
+
+def test_minus_zero_is_zero_in_the_grid_and_the_run_keys():
+    spec = parse_campaign({**GOOD, "penetration_rates": [-0.0, 0.5], "hazard_rate_per_veh_h": -0.0})
+    assert [str(p) for p in spec.penetration_rates] == ["0.0", "0.5"]
+    assert str(spec.hazard_rate_per_veh_h) == "0.0"
+    assert {r.key().split("/")[1] for r in expand(spec)} == {"p0", "p0.5"}
+
+
+def test_a_campaign_file_that_is_not_text_or_has_true_seeds_is_refused(tmp_path: Path):
+    binary = tmp_path / "binary.toml"
+    binary.write_bytes(b'name = "c"\n\xff\xfe\x00garbage\n')
+    with pytest.raises(CampaignError, match="not UTF-8 text"):
+        load_campaign_file(binary)
+    lax = tmp_path / "lax.toml"
+    lax.write_text(
+        'name = "c"\nscenario = "motorway-hazards"\npenetration_rates = [0.5]\nmu = [0.8]\n'
+        'variants = ["off"]\nseeds = true\n'
+    )
+    with pytest.raises(CampaignError, match="seeds: Input should be a seed count"):
+        load_campaign_file(lax)
+    lax.write_text(lax.read_text().replace("seeds = true", "seeds = 3\nduration_s = 65"))
+    assert load_campaign_file(lax).seed_list() == [1, 2, 3]  # integers are numbers too
