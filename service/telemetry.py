@@ -7,10 +7,11 @@ outside a campaign use the campaign id ``local``):
   published step (congestion control DROP, priority DATA_LOW).
 - ``fleetsafe/<campaign>/<run>/step``: one batch sample per published step holding every vehicle
   published at that step (DROP, DATA_LOW).
-- ``fleetsafe/<campaign>/<run>/event/<kind>``: run events, kinds `EVENT_KINDS` (BLOCK, reliable,
-  DATA_HIGH).
+- ``fleetsafe/<campaign>/<run>/event/<kind>``: run events, kinds `EVENT_KINDS` (reliable,
+  DATA_HIGH, DROP: dropped only towards a subscriber whose queue is full, one that does not
+  keep up; waiting for room would stall the run and the router's delivery to the others).
 - ``fleetsafe/<campaign>/progress``: campaign progress from the endpoint owner (`Hub.progress`;
-  BLOCK, reliable).
+  reliable, DATA_HIGH, DROP).
 - ``fleetsafe/<campaign>/<run>/latest/**``: a queryable; ``latest/vehicle/<vehicle>`` answers
   that vehicle's latest published threat sample, ``latest/step`` the latest batch; wildcards
   (``latest/**``, ``latest/vehicle/*``) answer every match.
@@ -588,7 +589,10 @@ class RunTelemetry:
             kind: session.declare_publisher(
                 event_key(self.campaign, self.run, kind),
                 encoding=json_enc,
-                congestion_control=z.CongestionControl.BLOCK,
+                # DROP: a subscriber that stops reading fills its queue in the router, and
+                # BLOCK would wait for room there (the run, and the router's delivery to
+                # every other subscriber, up to Zenoh's 5 s before it drops that one).
+                congestion_control=z.CongestionControl.DROP,
                 priority=z.Priority.DATA_HIGH,
                 reliability=z.Reliability.RELIABLE,
             )
@@ -846,7 +850,7 @@ class RunTelemetry:
             self._vehicle_pubs.pop(vid).undeclare()
 
     def event(self, kind: str, payload: Mapping[str, Any]) -> None:
-        """Publish a run event (reliable, congestion control BLOCK). ``kind`` is one of
+        """Publish a run event (reliable, DATA_HIGH, congestion control DROP). ``kind`` is one of
         `EVENT_KINDS`; ``payload`` (JSON-able; numpy values and non-finite floats are fine) is
         sent as ``data``. Its ``time_s``, else the last step's time, is the event's time."""
         if kind not in EVENT_KINDS:
@@ -1041,7 +1045,7 @@ class Hub:
 
     def progress(self, campaign: str | None, counts: Mapping[str, int]) -> None:
         """Publish ``{"counts": counts}`` on ``fleetsafe/<campaign>/progress`` (reliable,
-        BLOCK). ``counts`` maps a name (e.g. ``done``, ``failed``, ``total``) to a count >= 0."""
+        DROP). ``counts`` maps a name (e.g. ``done``, ``failed``, ``total``) to a count >= 0."""
         campaign = LOCAL_CAMPAIGN if campaign is None else str(campaign)
         clean: dict[str, int] = {}
         for k, c in counts.items():
@@ -1064,7 +1068,7 @@ class Hub:
                 progress_key(campaign),
                 _ENC(body),
                 encoding=z.Encoding.APPLICATION_JSON,
-                congestion_control=z.CongestionControl.BLOCK,
+                congestion_control=z.CongestionControl.DROP,  # as events: never waits
                 priority=z.Priority.DATA_HIGH,
             )
         except Exception as exc:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -818,3 +819,47 @@ def test_a_slow_subscriber_does_not_slow_the_run():
             slow.wait(10)
         hub.close()
     assert with_slow < 1.15 * alone + 0.3, (alone, with_slow)
+
+
+def test_a_frozen_subscriber_stalls_no_run_and_starves_no_other_subscriber(
+    hub: tm.Hub, port: int
+) -> None:
+    # A subscriber that stops reading (SIGSTOP) fills its queue in the router; events must not
+    # wait for room there (a run would stall up to Zenoh's 5 s before the router drops it,
+    # and the router would hold back everyone else's samples meanwhile).
+    frozen = subprocess.Popen(
+        [sys.executable, "-c", SLOW_SUBSCRIBER % port], cwd=ROOT, env=clean_env(),
+        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+    )  # fmt: skip
+    healthy = None
+    try:
+        assert frozen.stdout is not None and frozen.stdout.readline().strip() == "ready"
+        os.kill(frozen.pid, signal.SIGSTOP)
+        healthy = spawn("subscribe", {"port": port, "runs": 1, "timeout_s": 60})
+        assert healthy.stdout is not None and healthy.stdout.readline().strip() == "ready"
+        st = settings(port, everything=True)
+        tel = tm.open_run_telemetry(campaign="c", run="r", settings=st)
+        assert isinstance(tel, tm.RunTelemetry) and tel.wait_connected(10.0)
+        time.sleep(0.5)  # both subscriptions known to the router
+        cars = fleet(100)
+        n, slowest = 300, 0.0
+        t0 = time.perf_counter()
+        for i in range(n):  # samples fill the buffers towards the frozen one, then events
+            tel.step(0.1 * i, i, cars)
+            t = time.perf_counter()
+            tel.event("collision", {"time_s": 0.1 * i, "a": "x" * 200, "b": f"v{i}"})
+            slowest = max(slowest, time.perf_counter() - t)
+            time.sleep(0.002)
+        tel.event("run_end", {"summary": {"collisions": n}})
+        tel.close()
+        elapsed = time.perf_counter() - t0
+        got = json.loads(finish(healthy, 60.0))
+    finally:
+        os.kill(frozen.pid, signal.SIGCONT)
+        frozen.kill()
+        frozen.wait(10)
+        if healthy is not None and healthy.poll() is None:
+            healthy.kill()
+    assert slowest < 0.5 and elapsed < 6.0, (slowest, elapsed)
+    kinds = [json.loads(p)["kind"] for k, p in got if "/event/" in k]
+    assert kinds.count("collision") == n and kinds[-1] == "run_end"
