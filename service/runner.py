@@ -354,11 +354,14 @@ class CampaignRunner:
             # Only now, after this callback's last use of the store: a graceful stop waits for
             # it, and the store must not be closed under a query of this thread.
             with self._lock:
-                self._specs.pop(run["id"], None)  # finished: nothing left to cancel
+                # Only this attempt's: once a failure is committed as a retry, the dispatcher
+                # may already have launched the next attempt under the same run id.
                 if kept is not None:  # still in flight until the dispatcher commits it
                     self._uncommitted[run["id"]] = kept
-                else:
-                    self._inflight.pop(run["id"], None)
+                if self._inflight.get(run["id"]) is fut:
+                    self._specs.pop(run["id"], None)  # finished: nothing left to cancel
+                    if kept is None:
+                        self._inflight.pop(run["id"], None)
             with self._idle:
                 self._idle.notify_all()
         self._wake.set()

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import threading
 import time
+from concurrent.futures import Future
 
 from fake_executor import FakeExecutor
 
@@ -171,3 +172,51 @@ def test_runs_claimed_while_the_dispatcher_stops_go_back_to_the_queue(tmp_path):
     runs, _ = store.list_runs(cid)
     assert ex.calls == []
     assert [(r["status"], r["attempts"]) for r in runs] == [("queued", 0)] * 4
+
+
+class _FailOnceThenHold(FakeExecutor):
+    """The first attempt fails from another thread (as a real executor's callback comes);
+    every later attempt is held until cancelled."""
+
+    def submit(self, spec, campaign="local"):
+        with self.lock:
+            self.calls.append(spec)
+            first = len(self.calls) == 1
+        fut = Future()
+        if first:
+            threading.Timer(0.05, fut.set_exception, (RuntimeError("worker died"),)).start()
+        else:
+            self.pending.append(fut)
+        return fut
+
+
+def test_a_failed_attempts_end_never_takes_the_record_of_its_retry(tmp_path):
+    # The failure is committed as a retry first; the dispatcher may launch the retry while
+    # the failed attempt's callback still reports progress (here slowly). That callback must
+    # leave the retry's records alone: the retry stays counted and can be cancelled.
+    ex = _FailOnceThenHold(workers=2)
+    store = Store(tmp_path)
+    slow = threading.Event()
+
+    def progress(cid, counts):
+        if not slow.is_set():
+            slow.set()
+            time.sleep(0.5)
+
+    runner = CampaignRunner(store=store, executor=ex, poll_s=0.01, on_progress=progress)
+    spec = {**SPEC, "penetration_rates": [0.5], "seeds": 1}
+    cid = submit_campaign(store, parse_campaign(spec))
+    runner.start()
+    try:
+        deadline = time.monotonic() + 10
+        while len(ex.calls) < 2:
+            assert time.monotonic() < deadline, "the retry was never launched"
+            time.sleep(0.01)
+        time.sleep(0.8)  # the first attempt's callback has ended
+        assert runner.inflight == 1
+        store.cancel_campaign(cid)
+        record = runner.wait(cid, timeout_s=10)
+    finally:
+        runner.stop()
+    assert len(ex.cancelled) == 1 and ex.pending[0].done()  # the retry was stopped
+    assert record["status"] == "cancelled" and record["counts"]["done"] == 0
