@@ -1346,6 +1346,8 @@ class TrafficRun:
         outcome = f"collision_{c['m_ctype'][i]}" if c["m_collision"][i] else outcome_if_none
         if outcome == "collision":
             outcome = "collision_unknown"
+        if c["av_active"][i]:  # the event ends with the intervention still on: it ends too
+            self._event("intervention_end", {"vehicle": c.vid[i], "outcome": outcome})
         self.rows.append(
             {
                 "event_id": ev.event_id,

@@ -480,3 +480,25 @@ def test_an_event_still_going_when_the_run_ends_is_unfinished_not_avoided():
         "avoided", "unfinished", "released", "left", "collision_rear_end", "collision_side_swipe",
         "collision_unknown",
     }  # fmt: skip
+
+
+def test_every_intervention_that_starts_ends_once_in_the_telemetry():
+    # An intervention ends when the avoidance law releases it, and also when its event ends
+    # with it still on (the event's timeout, a collision, the vehicle leaving, the run's end):
+    # then its end says the event's outcome.
+    s = with_overrides(load_scenario("motorway-hazards"), duration_s=200.0,
+                       hazard_rate_per_veh_h=20.0)  # fmt: skip
+    rec = _Recorder()
+    res = run(RunConfig(scenario=s, penetration_rate=1.0, mu=0.8, variant="auto", seed=2), rec)
+    on: dict[str, int] = {}
+    forced = 0
+    for kind, payload in rec.events:
+        if kind == "intervention_start":
+            assert payload["vehicle"] not in on, payload  # no second start before an end
+            on[payload["vehicle"]] = 1
+        elif kind == "intervention_end":
+            assert on.pop(payload["vehicle"], None) == 1, payload  # an end follows a start
+            forced += "outcome" in payload
+    assert on == {}  # none left open at the run's end
+    starts = sum(k == "intervention_start" for k, _ in rec.events)
+    assert starts >= 10 and forced >= 1 and res.summary["auto_activations"] >= starts
