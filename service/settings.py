@@ -168,6 +168,12 @@ def load_settings(**overrides: Any) -> Settings:
         runs_per_process()
     except RunFailed as exc:
         problems.append(str(exc))
+    from service.telemetry import TelemetrySettings  # FLEETSAFE_TELEMETRY, _ZENOH_*, ...
+
+    try:
+        TelemetrySettings()
+    except ValidationError as exc:
+        problems += error_lines(exc, TelemetrySettings, "FLEETSAFE_")
     if any(k.upper().startswith("FLEETSAFE_ASSIST_") for k in os.environ):
         from service.assist_config import assist_settings_problems
 

@@ -87,6 +87,7 @@ from urllib.parse import quote, unquote
 
 import numpy as np
 from pydantic import Field, field_validator
+from pydantic_core import PydanticCustomError
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from service.row_encoder import KIND_BOOL, KIND_COOP, KIND_FLOAT, KIND_STR, RowEncoder
@@ -285,6 +286,17 @@ class TelemetrySettings(BaseSettings):
     @classmethod
     def _lower(cls, value: Any) -> Any:
         return value.strip().lower() if isinstance(value, str) else value
+
+    @field_validator("zenoh_connect")
+    @classmethod
+    def _some_endpoint(cls, value: str) -> str:
+        if not _endpoints(value):  # the router would listen on nothing, the runs find nobody
+            raise PydanticCustomError(
+                "no_endpoint",
+                "names no endpoint ({value!r}): give one or more, comma-separated, e.g. {eg}",
+                {"value": value, "eg": DEFAULT_ENDPOINT},
+            )
+        return value
 
     @field_validator("zenoh_config")
     @classmethod

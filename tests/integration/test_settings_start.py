@@ -185,6 +185,18 @@ def test_load_settings_names_every_bad_setting_at_once(monkeypatch):
         assert var in msg, msg
 
 
+def test_serve_with_bad_telemetry_settings_stops_with_exit_2(tmp_path):
+    # An empty endpoint list had the router listen on nothing, silently: no telemetry at all.
+    for env, words in (
+        ({"FLEETSAFE_ZENOH_CONNECT": " , "}, "FLEETSAFE_ZENOH_CONNECT: names no endpoint"),
+        ({"FLEETSAFE_EVERY_K_STEPS": "0"}, "FLEETSAFE_EVERY_K_STEPS: Input should be"),
+    ):
+        rc, err, took = _serve(tmp_path, **env)
+        line = _one_line(err)
+        assert rc == 2 and took < 10, err
+        assert line.startswith("fleetsafe serve: error:") and words in line, line
+
+
 def test_load_settings_accepts_good_assist_settings(monkeypatch):
     monkeypatch.setenv("FLEETSAFE_ASSIST_ACTIVATION_FACTOR", "2")
     monkeypatch.setenv("FLEETSAFE_ASSIST_LATERAL_MARGIN_M", "0")
