@@ -413,12 +413,14 @@ def run_in_child(
     a name of its own, see `attempt_key`); a `stop_run` of it that came before its start (a
     Dask cancel racing the task) stops it at its start. The child dies with the thread
     that started it (a killed service or Dask worker leaves no run behind, see
-    `service.worker`), and it runs with a fixed PYTHONHASHSEED (a run's results do not depend
-    on it; a safeguard).
+    `service.worker`); on a Dask worker it also ends within `TASK_WATCH_S` once the worker no
+    longer wants its task (its client, the service, killed), and it runs with a fixed
+    PYTHONHASHSEED (a run's results do not depend on it; a safeguard).
     """
     from service.run_process import run_job
 
     key = attempt_key(spec, campaign) if attempt is None else attempt
+    task = _dask_task()
 
     def started(handle: RunHandle) -> None:
         with _RUNNING_LOCK:
@@ -428,6 +430,11 @@ def run_in_child(
             on_start(handle)
         if stopped:
             handle.kill()  # cancelled before it started here
+        elif task is not None:
+            threading.Thread(
+                target=_stop_when_unwanted, args=(*task, handle), name="fleetsafe-task-watch",
+                daemon=True,
+            ).start()  # fmt: skip
 
     job = {"spec": spec, "campaign": campaign, "parent": os.getpid()}
     try:
@@ -435,6 +442,36 @@ def run_in_child(
     finally:
         with _RUNNING_LOCK:
             _RUNNING.pop(key, None)
+
+
+_WANTED_TASK_STATES = frozenset({"executing", "long-running", "resumed"})
+TASK_WATCH_S = 1.0
+"""How often a run on a Dask worker checks that its task is still wanted [s]."""
+
+
+def _dask_task() -> tuple[Any, Any] | None:
+    """The Dask worker and the key of the task this thread executes; None outside a task."""
+    try:
+        from distributed import get_worker
+
+        worker = get_worker()
+        return worker, worker.get_current_task()
+    except (ImportError, ValueError, KeyError):
+        return None
+
+
+def _stop_when_unwanted(worker: Any, task_key: Any, handle: RunHandle) -> None:
+    """End the run's child once the worker no longer wants its task. A task that has started
+    goes on when its client is gone (a service killed with kill -9: the scheduler releases
+    what it asked for, and the worker marks the task cancelled but cannot interrupt its
+    thread); without this its simulation would go on to its time limit, holding the slot."""
+    while handle.poll() is None:
+        ts = worker.state.tasks.get(task_key)
+        if ts is None or ts.state not in _WANTED_TASK_STATES:
+            log.info("run stopped: its Dask task is no longer wanted (%s)", task_key)
+            handle.kill()
+            return
+        time.sleep(TASK_WATCH_S)
 
 
 def run_key(spec: dict[str, Any], campaign: str) -> str:

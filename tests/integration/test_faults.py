@@ -256,6 +256,47 @@ def test_the_dask_executors_shutdown_stops_the_runs_in_flight(tmp_path, monkeypa
     assert alive == []
 
 
+_CLIENT = """
+import sys, time
+from service.campaign import DaskExecutor
+ex = DaskExecutor(sys.argv[1])
+ex.submit({"scenario": "motorway-hazards", "penetration_rate": 1.0, "mu": 0.8,
+           "variant": "auto", "seed": 1, "duration_s": 3000.0}, "c1")
+print("submitted", flush=True)
+time.sleep(600)
+"""
+
+
+def test_a_service_killed_with_kill_9_leaves_no_run_going_on_the_dask_workers(
+    monkeypatch, dask_cluster
+):
+    # Its client gone, the scheduler releases its task; the worker cannot interrupt the
+    # task's thread, so the run's child must notice and end (a 3000 s run: ~40 s here).
+    monkeypatch.setenv("FLEETSAFE_TELEMETRY", "off")
+    cluster = dask_cluster(["--nthreads", "1", "--no-nanny", "--name", "w1"], n_workers=1)
+    client = subprocess.Popen(
+        [sys.executable, "-c", _CLIENT, cluster.address], cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert client.stdout is not None and client.stdout.readline().strip() == "submitted"
+        victim = psutil.Process(cluster.workers[0].pid)
+        deadline = time.monotonic() + 60
+        while True:
+            kids = [p for p in victim.children() if "service.worker" in " ".join(p.cmdline())]
+            if kids and time.time() - kids[0].create_time() > 1.0:
+                break
+            assert time.monotonic() < deadline, "the run never started"
+            time.sleep(0.05)
+        client.kill()
+        client.wait(10)
+        _gone, alive = psutil.wait_procs(kids, timeout=15)
+    finally:
+        if client.poll() is None:
+            client.kill()
+    assert alive == []  # stopped, not left to simulate for its 3000 s
+
+
 def test_a_run_stopped_at_shutdown_runs_again_after_a_restart(tmp_path, monkeypatch, dask_cluster):
     # shutdown stops a run in flight where it runs, and the other workers remember the stop
     # for a while (a cancel may race its task's start there). The run re-queued by the next
