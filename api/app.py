@@ -648,6 +648,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
         titles = {
+            400: "Bad Request",
             401: "Unauthorized",
             403: "Forbidden",
             404: "Not Found",
@@ -657,11 +658,18 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         detail = str(exc.detail)
         if exc.status_code == 404 and "route" not in request.scope:
             detail = "no endpoint at this path (the API is described at /docs)"
+        extra: dict[str, Any] = {}
+        if exc.status_code == 400 and detail == "There was an error parsing the body":
+            # FastAPI's answer to a body it cannot decode at all (not UTF-8, nested too deep,
+            # an integer too long to convert): say so, and name the body as the field.
+            detail = "the body is not JSON this API can read (UTF-8 JSON, an object)"
+            extra["errors"] = [{"field": "body", "message": detail}]
         return problem(
             exc.status_code,
             titles.get(exc.status_code, "Error"),
             detail,
             headers=dict(exc.headers or {}),
+            **extra,
         )
 
     @app.exception_handler(RequestValidationError)
