@@ -422,13 +422,16 @@ def run_in_child(
     key = attempt_key(spec, campaign) if attempt is None else attempt
     task = _dask_task()
 
+    stop_asked: list[bool] = []  # kept across a second start (the first child had ended)
+
     def started(handle: RunHandle) -> None:
         with _RUNNING_LOCK:
             _RUNNING[key] = handle
-            stopped = _STOPPED.pop(key, None) is not None
+            if _STOPPED.pop(key, None) is not None:
+                stop_asked.append(True)
         if on_start is not None:
             on_start(handle)
-        if stopped:
+        if stop_asked:
             handle.kill()  # cancelled before it started here
         elif task is not None:
             threading.Thread(

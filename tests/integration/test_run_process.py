@@ -3,6 +3,8 @@ libsumo simulations one after the other (`service.run_process`)."""
 
 from __future__ import annotations
 
+import time
+
 import psutil
 import pytest
 
@@ -148,3 +150,28 @@ def test_bytes_that_are_not_text_on_a_childs_stderr_do_not_stall_its_run(monkeyp
     monkeypatch.setenv("PYTHONPATH", str(tmp_path))
     out = run_in_child(spec(duration_s=65.0), timeout_s=30.0)
     assert out["summary"]["vehicle_km"] > 0
+
+
+def test_a_stop_before_the_start_holds_when_the_warm_child_had_died_unseen(monkeypatch):
+    import os
+    import signal
+
+    from service.campaign import stop_run
+    from service.run_process import RunProcess
+
+    run_in_child(spec(duration_s=65.0))
+    (pid,) = warm_processes()
+    os.kill(pid, signal.SIGKILL)
+    while psutil.Process(pid).status() != psutil.STATUS_ZOMBIE:  # dead, its pipes closed
+        time.sleep(0.01)
+    seen = []
+    alive = RunProcess.alive
+
+    def dead_but_unseen_once(self):  # the child died just after the check said alive
+        seen.append(1)
+        return True if len(seen) == 1 else alive(self)
+
+    monkeypatch.setattr(RunProcess, "alive", dead_but_unseen_once)
+    stop_run("early-attempt")
+    with pytest.raises(RunFailed, match=r"signal 9|stopped before it started"):
+        run_in_child(spec(duration_s=66.0), attempt="early-attempt")  # in a fresh child
