@@ -545,6 +545,20 @@ def _openapi(app: FastAPI, settings: Settings) -> Callable[[], dict[str, Any]]:
     return build
 
 
+_RESULT_TYPES = {"text/csv": "csv", "application/vnd.apache.parquet": "parquet",
+                 "application/json": "json"}  # fmt: skip
+
+
+def _results_format(accept: str) -> Literal["json", "csv", "parquet"]:
+    """The results format an Accept header asks for: its first media type that is one of
+    `_RESULT_TYPES` (q-values are not weighed), else JSON."""
+    for part in accept.split(","):
+        kind = _RESULT_TYPES.get(part.split(";")[0].strip().lower())
+        if kind is not None:
+            return kind  # type: ignore[return-value]
+    return "json"
+
+
 def _campaign_create_model() -> type[CampaignSpec]:
     """The body of POST /campaigns: the campaign spec, the scenario one of the built-ins (a
     scenario is never read from a path given in a request)."""
@@ -848,7 +862,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         response_model=ResultsPublic,
         responses={
             200: {
-                "description": "Statistics as JSON, CSV or Parquet (`format`)",
+                "description": "Statistics as JSON, CSV or Parquet (`format`, or Accept)",
                 "content": {
                     "text/csv": {"schema": {"type": "string"}},
                     "application/vnd.apache.parquet": {
@@ -863,11 +877,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     def results(
         campaign_id: CampaignId,
         state: StateDep,
-        format: Literal["json", "csv", "parquet"] = "json",
+        request: Request,
+        format: Literal["json", "csv", "parquet"] | None = None,
     ) -> Response:
-        """The campaign's statistics so far (finished runs)."""
+        """The campaign's statistics so far (finished runs): `format`, else the first of CSV,
+        Parquet and JSON that the Accept header names, else JSON."""
         from service.stats import results_json
 
+        if format is None:
+            format = _results_format(request.headers.get("accept", ""))
         c, table = _campaign_results(state, campaign_id)
         if format == "csv":
             return Response(table.to_csv(index=False), media_type="text/csv")

@@ -143,6 +143,15 @@ def test_a_whole_campaign_over_http(server):
     assert by_p[1.0]["collisions"] < by_p[0.0]["collisions"]
     csv = httpx.get(f"{server.url}/campaigns/{cid}/results?format=csv", timeout=30)
     assert csv.headers["content-type"].startswith("text/csv") and "collision_rate" in csv.text
+    for accept, kind in (
+        ("text/csv", "text/csv"),
+        ("application/vnd.apache.parquet;q=0.9, */*", "application/vnd.apache.parquet"),
+        ("*/*", "application/json"),
+    ):
+        got = httpx.get(f"{server.url}/campaigns/{cid}/results", headers={"accept": accept})
+        assert got.headers["content-type"].startswith(kind), (accept, got.headers)
+    assert httpx.get(f"{server.url}/campaigns/{cid}/results", headers={"accept": "text/csv"}).text \
+        == csv.text  # fmt: skip
     png = httpx.get(f"{server.url}/campaigns/{cid}/plots/collision_rate.png", timeout=60)
     assert png.status_code == 200 and png.content[:4] == b"\x89PNG"
     runs = httpx.get(f"{server.url}/campaigns/{cid}/runs?limit=3", timeout=10).json()
