@@ -10,8 +10,10 @@ failure never leaves a partial file.
 
 from __future__ import annotations
 
+import csv
 import os
 import tempfile
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -52,6 +54,11 @@ def _check_range(values: np.ndarray, ok: np.ndarray, column: str, rule: str, sou
         )
 
 
+def _header(path: Path) -> list[str]:
+    with path.open(newline="", encoding="utf-8", errors="replace") as f:
+        return next(csv.reader(f), [])
+
+
 def _read_frame(path: Path) -> pl.DataFrame:
     """The CSV as a frame: numeric columns parsed by polars (all cores); when polars cannot
     parse the file as typed columns (a word in a number column beyond the rows it infers the
@@ -61,7 +68,17 @@ def _read_frame(path: Path) -> pl.DataFrame:
         df = pl.read_csv(path, infer_schema_length=10_000)
     except Exception:  # polars raises several types for malformed or odd CSV
         try:
-            df = pl.from_pandas(pd.read_csv(path, dtype=str, keep_default_na=False))
+            with warnings.catch_warnings():
+                # Rows longer than the header: by default pandas takes the first column for
+                # an index and shifts every value one column left, silently.
+                warnings.simplefilter("error", pd.errors.ParserWarning)
+                frame = pd.read_csv(path, dtype=str, keep_default_na=False, index_col=False)
+            df = pl.from_pandas(frame)
+        except pd.errors.ParserWarning:
+            raise InputError(
+                f"{source}: rows with more fields than the header's {len(_header(path))} "
+                "columns; every row needs exactly one value per header column"
+            ) from None
         except Exception as exc:  # pandas' message names the line (ragged rows, quoting)
             raise InputError(f"{source}: not a readable CSV file ({exc})") from exc
     if df.height and df.null_count().sum_horizontal().item():
