@@ -147,6 +147,7 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from service.assist_config import run_config_overrides
     from service.scenario import ScenarioError, load_scenario, with_overrides
     from service.sumo_adapter import SumoError
     from service.traffic import RunConfig, run
@@ -172,8 +173,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
             seed=args.seed if args.seed is not None else d.seed,
             pattern=pattern,
             gui=args.gui,
+            **run_config_overrides(),  # FLEETSAFE_ASSIST_*, as every run of a campaign
         )
-    except (ScenarioError, ValueError) as exc:
+    except (ScenarioError, ValueError) as exc:  # AssistSettingsError is a ValueError
         print(f"fleetsafe run: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     from service.telemetry import endpoint_owner, open_run_telemetry

@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+from service.assist_config import run_config_overrides
 from service.scenario import Scenario, load_scenario, with_overrides
 from service.traffic import RunConfig, RunResult, run
 
@@ -80,6 +81,7 @@ def study1(
                 variant=variant,
                 seed=seed,
                 pattern=pattern,
+                **run_config_overrides(),  # FLEETSAFE_ASSIST_* of this process
             )
             rows.append({"pattern": pattern.name, **condition_row(run(cfg))})
     return rows
@@ -109,6 +111,7 @@ def study2(
                 variant=variant,
                 seed=seed,
                 pattern=pattern,
+                **run_config_overrides(),  # FLEETSAFE_ASSIST_* of this process
             )
             rows.append({"mu": mu, **condition_row(run(cfg))})
     return rows

@@ -6,6 +6,7 @@ traceback (exit 3), and a bad assist setting started a service whose every run t
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
@@ -121,6 +122,23 @@ def test_campaign_run_with_an_activation_factor_out_of_range_stops_with_exit_2(t
     assert rc == 2, err
     assert "FLEETSAFE_ASSIST_ACTIVATION_FACTOR" in line and "accepted: 0.1 to 2" in line
     assert not (data / "fleetsafe.sqlite3").exists()  # stopped before anything ran
+
+
+def test_fleetsafe_run_applies_the_assist_settings_and_refuses_bad_ones(tmp_path):
+    args = ["run", "paper-ds1", "--variant", "auto", "--penetration", "1", "--pattern", "P3",
+            "--json"]  # fmt: skip
+
+    def activations(**env: str) -> int:
+        cmd = [sys.executable, "-m", "service.cli", *args]
+        proc = subprocess.run(cmd, cwd=ROOT, env=_env(**env), capture_output=True, text=True,
+                              timeout=120)  # fmt: skip
+        assert proc.returncode == 0, proc.stderr
+        return int(json.loads(proc.stdout)["auto_activations"])
+
+    assert activations() > 0
+    assert activations(FLEETSAFE_ASSIST_AUTO_AVOIDANCE="false") == 0  # as a campaign's runs
+    rc, err, _ = _start(args, _env(FLEETSAFE_ASSIST_ACTIVATION_FACTOR="9"))
+    assert rc == 2 and "FLEETSAFE_ASSIST_ACTIVATION_FACTOR" in _one_line(err), err
 
 
 # --------------------------------------------------------------------------- load_settings
