@@ -471,6 +471,24 @@ def _detail(r: Any) -> str:
 
 
 # ============================================================================ baseline
+def _is_number(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool)
+
+
+def _bad_row(row: dict[str, Any]) -> str | None:
+    """What makes a results row unusable (its group columns, its counts), or None."""
+    if not isinstance(row.get("variant"), str):
+        return "'variant' is not a text"
+    for col in ("mu", "penetration_rate"):
+        if not (_is_number(row.get(col)) and math.isfinite(row[col])):
+            return f"{col!r} is not a finite number"
+    for col in ("hazards", "collisions"):
+        value = row.get(col)
+        if col in row and not (_is_number(value) and value >= 0 and float(value).is_integer()):
+            return f"{col!r} is not a count (an integer >= 0): {value!r}"
+    return None
+
+
 def read_baseline(path: Path, *, missing_ok: bool = False) -> dict[str, Any] | None:
     """The baseline at ``path``; RegressError (exit 2) if missing or corrupt."""
     if not path.exists():
@@ -506,6 +524,10 @@ def read_baseline(path: Path, *, missing_ok: bool = False) -> dict[str, Any] | N
                 and isinstance(case.get("produced_by"), dict)
             ):
                 problems.append(f"case {name!r} lacks spec, rows or produced_by")
+            else:
+                for i, row in enumerate(case["rows"]):
+                    if (why := _bad_row(row)) is not None:
+                        problems.append(f"case {name!r} row {i}: {why}")
     if problems:
         raise RegressError(
             f"baseline {path} is corrupt ({'; '.join(problems)}); restore it from version "

@@ -217,6 +217,12 @@ def test_bad_suites_name_the_field(tmp_path: Path, text: str, needle: str) -> No
     assert needle in str(exc.value)
 
 
+_ROWS = (
+    '{"format": "fleetsafe-regression-baseline", "version": 1, "cases": {"a": {"spec": {}, '
+    '"produced_by": {}, "rows": [%s]}}}'
+)
+
+
 @pytest.mark.parametrize(
     ("content", "needle"),
     [
@@ -226,6 +232,12 @@ def test_bad_suites_name_the_field(tmp_path: Path, text: str, needle: str) -> No
         ('{"format": "fleetsafe-regression-baseline", "version": 1, "cases": {"a": {}}}',
          "case 'a' lacks"),
         ("\x00\xff", "corrupt"),
+        (_ROWS % '{"mu": 0.8, "penetration_rate": 0}', "row 0: 'variant' is not a text"),
+        (_ROWS % '{"variant": "auto", "mu": "wet", "penetration_rate": 0}',
+         "row 0: 'mu' is not a finite number"),
+        (_ROWS % '{"variant": "auto", "mu": null, "penetration_rate": 0}', "'mu' is not"),
+        (_ROWS % '{"variant": "auto", "mu": 0.8, "penetration_rate": 0, "hazards": "many"}',
+         "'hazards' is not a count"),
     ],
 )  # fmt: skip
 def test_corrupt_baselines_are_refused_with_a_clear_message(
