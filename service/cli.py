@@ -74,7 +74,19 @@ def _cmd_threat(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _not_a_folder(command: str, flag: str, path: Path | None) -> bool:
+    """Print an error and say True when ``path`` exists and is not a folder (checked before
+    any work: a run must not end in a traceback after its simulation)."""
+    if path is not None and path.exists() and not path.is_dir():
+        print(f"fleetsafe {command}: error: {flag} {path}: exists and is not a folder",
+              file=sys.stderr)  # fmt: skip
+        return True
+    return False
+
+
 def _cmd_paper_numerical(args: argparse.Namespace) -> int:
+    if _not_a_folder("paper numerical", "--out", args.out):
+        return EXIT_BAD_INPUT
     from assist.avoidance import ActivationIndex, AvoidanceParams
     from service.plots import numerical_study_figure
     from service.studies.numerical import NumericalStudy, VehicleModel, run_numerical_study
@@ -147,6 +159,8 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    if _not_a_folder("run", "--out", args.out):
+        return EXIT_BAD_INPUT
     from service.assist_config import run_config_overrides
     from service.scenario import ScenarioError, load_scenario, with_overrides
     from service.sumo_adapter import SumoError
@@ -254,14 +268,18 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
 
     from service.campaign import CampaignError, DaskExecutor, LocalExecutor, load_campaign_file
     from service.runner import CampaignRunner, submit_campaign
-    from service.settings import SettingsError, load_settings
+    from service.settings import SettingsError, check_dask_address, load_settings
     from service.stats import campaign_statistics, results_json
     from service.store import Store, StoreError
 
     try:
         spec = load_campaign_file(args.spec)
         max_attempts = load_settings().max_attempts  # FLEETSAFE_MAX_ATTEMPTS
-    except (CampaignError, SettingsError) as exc:
+        if args.dask:
+            check_dask_address(args.dask)
+        if _not_a_folder("campaign run", "--out", args.out):
+            return EXIT_BAD_INPUT
+    except (CampaignError, SettingsError, ValueError) as exc:
         print(f"fleetsafe campaign run: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     try:
@@ -271,8 +289,14 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
         return EXIT_DATA_DIR
     from service.telemetry import endpoint_owner
 
+    try:
+        executor = DaskExecutor(args.dask) if args.dask else LocalExecutor(args.workers)
+    except Exception as exc:  # an address of the right form where no scheduler answers
+        store.close()
+        print(f"fleetsafe campaign run: error: --dask {args.dask}: cannot reach the Dask "
+              f"scheduler: {exc}", file=sys.stderr)  # fmt: skip
+        return EXIT_BAD_INPUT
     hub = endpoint_owner()  # this process owns the Zenoh endpoint; workers publish through it
-    executor = DaskExecutor(args.dask) if args.dask else LocalExecutor(args.workers)
     cid = submit_campaign(store, spec)
     runner = CampaignRunner(
         store=store,
@@ -431,8 +455,8 @@ def _cmd_campaign_submit(args: argparse.Namespace) -> int:
     import tomllib
 
     try:
-        body = tomllib.loads(args.spec.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as exc:
+        body = tomllib.loads(args.spec.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         print(f"fleetsafe campaign submit: error: {args.spec}: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     r = _client_call(args, "POST", "/campaigns", json=body)

@@ -229,9 +229,11 @@ def load_suite(path: Path, *, max_runs: int = 100_000) -> LoadedSuite:
     from service.campaign import CampaignError, parse_campaign
 
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
     except OSError as exc:
         raise RegressError(f"{path}: cannot read the suite: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise RegressError(f"{path}: not UTF-8 text (a TOML file is): {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise RegressError(f"{path}: not valid TOML: {exc}") from None
     try:
@@ -1234,8 +1236,12 @@ def append_history(path: Path, record: dict[str, Any]) -> None:
 def read_history(path: Path) -> list[dict[str, Any]]:
     if not path.exists():
         raise RegressError(f"history file {path} does not exist (regress --report writes one)")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise RegressError(f"history file {path}: cannot read it as text: {exc}") from None
     records = []
-    for n, line in enumerate(path.read_text().splitlines(), 1):
+    for n, line in enumerate(text.splitlines(), 1):
         if not line.strip():
             continue
         try:
@@ -1244,6 +1250,8 @@ def read_history(path: Path) -> list[dict[str, Any]]:
             raise RegressError(f"{path}:{n}: not a JSON line ({exc})") from None
         if not isinstance(rec, dict) or not isinstance(rec.get("metrics"), dict):
             raise RegressError(f"{path}:{n}: not a history record (no 'metrics')")
+        if not all(isinstance(v, dict) for v in rec["metrics"].values()):
+            raise RegressError(f"{path}:{n}: not a history record ('metrics' of each case)")
         records.append(rec)
     if not records:
         raise RegressError(f"history file {path} has no records")
@@ -1416,6 +1424,8 @@ def _cmd_history(args: argparse.Namespace) -> int:
                 f"--metric: unknown {', '.join(unknown)}; known: {', '.join(sorted(METRIC_KINDS))}"
             )
         out = args.out or args.history_file.parent / "history"
+        if out.exists() and not out.is_dir():
+            raise RegressError(f"--out {out}: exists and is not a folder")
         paths = plot_history(records, out, metrics=args.metric)
     except RegressError as exc:
         return _err(str(exc))
@@ -1468,6 +1478,8 @@ def _cmd_regress(args: argparse.Namespace) -> int:
             cases = [c for c in cases if c.name in set(args.case)]
         if not cases:
             raise RegressError(f"{args.suite}: no case is marked quick = true")
+        if args.report is not None and args.report.exists() and not args.report.is_dir():
+            raise RegressError(f"--report {args.report}: exists and is not a folder")
         baseline = read_baseline(args.baseline, missing_ok=args.update_baseline)
         if baseline is not None and not args.update_baseline:
             check_baseline_cases(baseline, loaded, cases)

@@ -220,3 +220,38 @@ def test_load_settings_accepts_good_assist_settings(monkeypatch):
     monkeypatch.setenv("FLEETSAFE_ASSIST_LATERAL_MARGIN_M", "0")
     monkeypatch.setenv("FLEETSAFE_ASSIST_AUTO_AVOIDANCE", "false")
     load_settings()
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["campaign", "run", "{spec}", "--dask", "notanaddress"], "not a Dask scheduler address"),
+        (["campaign", "run", "{spec}", "--out", "{file}"], "exists and is not a folder"),
+        (["run", "motorway-hazards", "--duration", "65", "--out", "{file}"], "not a folder"),
+        (["paper", "numerical", "--out", "{file}"], "exists and is not a folder"),
+        (["campaign", "submit", "{binary}"], "can't decode"),
+        (["regress", "regression/nightly.toml", "--baseline",
+          "regression/baselines/nightly.json", "--quick", "--report", "{file}"], "not a folder"),
+        (["regress", "history", "{dir}"], "cannot read it as text"),
+        (["regress", "history", "{binary}"], "cannot read it as text"),
+        (["regress", "history", "{history}"], "not a history record"),
+        (["regress", "{binary}", "--baseline", "x.json"], "not UTF-8 text"),
+    ],
+)  # fmt: skip
+def test_bad_paths_and_options_exit_2_with_one_line_before_any_work(tmp_path, args, words):
+    spec = tmp_path / "c.toml"
+    spec.write_text('name = "c"\nscenario = "motorway-hazards"\npenetration_rates = [0.5]\n'
+                    'mu = [0.8]\nvariants = ["off"]\nseeds = 1\nduration_s = 65\n')  # fmt: skip
+    (tmp_path / "file").write_text("")
+    (tmp_path / "binary").write_bytes(b"\xff\xfe\x00")
+    (tmp_path / "history.jsonl").write_text('{"metrics": {"case": 1}}\n')
+    names = {"spec": spec, "file": tmp_path / "file", "binary": tmp_path / "binary",
+             "dir": tmp_path, "history": tmp_path / "history.jsonl"}  # fmt: skip
+    argv = [a.format(**names) for a in args]
+    if argv[0] == "campaign" and argv[1] == "run":
+        argv += ["--data", str(tmp_path / "data")]
+    rc, err, took = _start(argv, _env())
+    line = _one_line(err)
+    assert rc == 2 and took < 15, err
+    assert words in line, line
+    assert not (tmp_path / "data" / "fleetsafe.sqlite3").exists()
