@@ -323,16 +323,20 @@ def _event_stats(events: pd.DataFrame) -> pd.DataFrame:
     e = pd.DataFrame({k: events[k] for k in GROUP_KEYS})
     samples = pd.to_numeric(events["samples"], errors="coerce").astype(float)
     e["samples"] = samples
-    for name in ("utilisation_mean", "workload_mean", "conflict_share"):
-        e[f"_w_{name}"] = pd.to_numeric(events[name], errors="coerce").astype(float) * samples
+    means = ("utilisation_mean", "workload_mean", "conflict_share")
+    for name in means:
+        value = pd.to_numeric(events[name], errors="coerce").astype(float)
+        e[f"_w_{name}"] = value * samples
+        # Each mean over the samples of the events that have it (a NaN is no value: its
+        # samples must not count in the denominator).
+        e[f"_n_{name}"] = samples.where(value.notna(), 0.0)
     for name in ("utilisation_max", "workload_max"):
         e[name] = pd.to_numeric(events[name], errors="coerce").astype(float)
     g = e.groupby(list(GROUP_KEYS), sort=True, dropna=False)
-    sums = g[["samples", "_w_utilisation_mean", "_w_workload_mean", "_w_conflict_share"]].sum()
+    sums = g[[*(f"_w_{n}" for n in means), *(f"_n_{n}" for n in means)]].sum()
     out = pd.DataFrame(index=sums.index)
-    out["conflict_share"] = _ratio(sums["_w_conflict_share"], sums["samples"])
-    out["utilisation_mean"] = _ratio(sums["_w_utilisation_mean"], sums["samples"])
-    out["workload_mean"] = _ratio(sums["_w_workload_mean"], sums["samples"])
+    for name in ("conflict_share", "utilisation_mean", "workload_mean"):
+        out[name] = _ratio(sums[f"_w_{name}"], sums[f"_n_{name}"])
     for name in ("utilisation", "workload"):
         col = g[f"{name}_max"]
         out[f"{name}_p50"] = col.quantile(0.5)

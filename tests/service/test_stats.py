@@ -267,6 +267,20 @@ def test_sample_weighted_means_and_quantiles_from_events() -> None:
     assert row["workload_p95"] == pytest.approx(np.percentile([2.0, 4.0, 1.0], 95))
 
 
+def test_an_event_without_a_value_does_not_weigh_in_the_mean() -> None:
+    runs = pd.DataFrame([_run(seed=1), _run(seed=1, variant="auto")])
+    events = pd.DataFrame(
+        [
+            _event(samples=10, utilisation_mean=0.4),
+            _event(samples=30, utilisation_mean=float("nan")),
+            _event(variant="auto", samples=20, utilisation_mean=float("nan")),
+        ]
+    )
+    table = campaign_statistics(runs, events)
+    assert _row(table, variant="off")["utilisation_mean"] == pytest.approx(0.4)  # not 0.1
+    assert math.isnan(_row(table, variant="auto")["utilisation_mean"])  # no value, not 0
+
+
 def test_relative_change_against_penetration_zero() -> None:
     runs = pd.DataFrame(
         [
