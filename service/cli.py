@@ -413,6 +413,8 @@ def _cmd_keys(args: argparse.Namespace) -> int:
                 print(f"no API keys in {keys.path} or FLEETSAFE_API_KEYS", file=sys.stderr)
         else:
             rec = keys.revoke(args.id)
+            if args.json:
+                print(json.dumps(rec.public()))
             print(f"key {rec.id} revoked at {rec.revoked_at}", file=sys.stderr)
     except (KeysError, SettingsError) as exc:
         print(f"fleetsafe keys: error: {exc}", file=sys.stderr)

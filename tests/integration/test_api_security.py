@@ -81,11 +81,13 @@ def test_a_key_created_and_revoked_with_the_cli_works_and_stops_without_a_restar
     rec = json.loads(made.stdout)
     h = bearer(rec["key"])
     assert httpx.get(f"{locked.url}/campaigns", headers=h).status_code == 200
-    subprocess.run(
-        [sys.executable, "-m", "service.cli", "keys", "revoke", rec["id"],
+    revoked = subprocess.run(
+        [sys.executable, "-m", "service.cli", "keys", "revoke", rec["id"], "--json",
          "--data", str(locked.data_dir)],
         capture_output=True, text=True, cwd=ROOT, timeout=60, check=True,
     )  # fmt: skip
+    out = json.loads(revoked.stdout)
+    assert out["id"] == rec["id"] and out["revoked_at"] and "key" not in out
     r = httpx.get(f"{locked.url}/campaigns", headers=h)
     assert r.status_code == 401 and "revoked" in r.json()["detail"]
 
