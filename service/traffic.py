@@ -304,6 +304,9 @@ class TrafficRun:
         self.ttc_hist = np.zeros(201, dtype=np.int64)  # 0.05 s bins over [0, 10) s, + overflow
         self.step_count = 0
         self._removed_now: set[str] = set()
+        self._av_lead: dict[str, str | None] = {}
+        """Controlled vehicle -> the obstacle its automatic intervention is against (latched
+        at the intervention's start; see `_latched_obstacles`)."""
         """Vehicles taken off the road this step (collided): still rows of its arrays, never
         a hazard vehicle or a responder."""
         # The step of each scheduled hazard: the first whose time (k dt, SUMO's clock after
@@ -734,6 +737,7 @@ class TrafficRun:
             "b_ay_mps2": z.copy(),
             "av_active": np.zeros(k, np.bool_),
             "av_side": np.zeros(k, np.int8),
+            "av_lane": np.full(k, -1, np.int64),  # the lane an intervention started in
             "gain": np.ones(k),
             "pw_c": np.zeros((k, self.window_steps)),
             "pw_das": np.zeros((k, self.window_steps)),
@@ -849,9 +853,59 @@ class TrafficRun:
             c["o_x"], c["o_y"], c["u_x"], c["u_y"], xf, yf, c["width"], c["length"],
             c["lane_w"], me,
         )  # fmt: skip
+        geo = self._latched_obstacles(arr, index, xf, geo)
         row_ctl = np.full(arr.n, -1, dtype=np.int64)
         row_ctl[me] = np.arange(len(c))
         return me, st, yf, geo, row_ctl[geo.leader]
+
+    def _latched_obstacles(
+        self, arr: VehicleArrays, index: dict[str, int], xf: np.ndarray, geo: PathAndSides
+    ) -> PathAndSides:
+        """An automatic intervention is against the leader it started on: it ends when the
+        ego's front passes that leader's rear (SPEC), or when that vehicle is gone. Once the
+        ego is beside it (out of its path), the nearest vehicle in the path is another one,
+        possibly hundreds of metres ahead; taken as the leader, it kept the intervention on
+        (braking at the friction limit when no side was free) until the ego left the road.
+        Rows whose intervention runs get that leader's geometry (as `path_and_sides` computes
+        it: rear-bumper centre and velocity in the ego's road frame); the others latch the
+        obstacle in their path for an intervention that starts at this step."""
+        c = self.ctl
+        active = c["av_active"]
+        ids = arr.ids
+        li = geo.leader.copy()
+        for i, (ego, on) in enumerate(zip(c.vid, active.tolist(), strict=True)):
+            if not on:
+                self._av_lead[ego] = ids[int(li[i])] if geo.has_leader[i] else None
+        if not active.any():
+            return geo
+        lead = [self._av_lead.get(ego) for ego in c.vid]
+        row = np.array(
+            [index.get(v, -1) if (on and v is not None) else -1
+             for v, on in zip(lead, active.tolist(), strict=True)],
+            dtype=np.int64,
+        )  # fmt: skip
+        swap = active & (row >= 0) & ~(geo.has_leader & (row == li))
+        gone = active & (row < 0)
+        if not (swap.any() or gone.any()):
+            return geo
+        has, gap = geo.has_leader.copy(), geo.gap_m.copy()
+        d_rear, v_long, v_lat = geo.d_rear_m.copy(), geo.v_long_mps.copy(), geo.v_lat_mps.copy()
+        has[gone], gap[gone] = False, np.inf
+        if swap.any():
+            j, r = np.flatnonzero(swap), row[swap]
+            hx, hy = arr.heading()
+            ux, uy = c["u_x"][j], c["u_y"][j]
+            rx = arr.x_m[r] - arr.length_m[r] * hx[r] - c["o_x"][j]
+            ry = arr.y_m[r] - arr.length_m[r] * hy[r] - c["o_y"][j]
+            li[j], has[j] = r, True
+            gap[j] = rx * ux + ry * uy - xf[j]
+            d_rear[j] = -rx * uy + ry * ux
+            v_long[j] = arr.speed_mps[r] * (hx[r] * ux + hy[r] * uy)
+            v_lat[j] = arr.speed_mps[r] * (-hx[r] * uy + hy[r] * ux)
+        return geo._replace(
+            leader=li, has_leader=has, gap_m=gap, d_rear_m=d_rear, v_long_mps=v_long,
+            v_lat_mps=v_lat,
+        )  # fmt: skip
 
     def _pseudo_work(
         self, tau_c: np.ndarray, tau: np.ndarray, vlat: np.ndarray
@@ -1150,6 +1204,12 @@ class TrafficRun:
         where = [self.sim.edge_and_lane(arr.ids[j], arr.lane_of(j)) for j in me.tolist()]
         lane_idx = np.array([lane for _, lane in where])
         n_lanes = np.array([self.sim.lane_count(edge) for edge, _ in where])
+        # A running intervention judges which lanes exist from the lane it started in: its
+        # front entering the lane it avoids into must not make that side "no lane" (the side
+        # was then dropped mid-manoeuvre for the friction-limit brake).
+        c = self.ctl
+        lane_idx = np.where(c["av_active"], c["av_lane"], lane_idx)
+        c["av_lane"] = lane_idx
         return (
             (lane_idx < n_lanes - 1) & ~geo.left_blocked,
             (lane_idx > 0) & ~geo.right_blocked,

@@ -502,3 +502,20 @@ def test_every_intervention_that_starts_ends_once_in_the_telemetry():
     assert on == {}  # none left open at the run's end
     starts = sum(k == "intervention_start" for k, _ in rec.events)
     assert starts >= 10 and forced >= 1 and res.summary["auto_activations"] >= starts
+
+
+def test_the_automatic_system_keeps_study1s_drivers_on_the_road():
+    # An intervention is against the leader it started on and ends when the ego's front passes
+    # that leader's rear (SPEC). Taking whatever vehicle was next in the path as the leader
+    # once the ego was beside its obstacle kept interventions braking at the friction limit
+    # far past it, and 10 of 24 drivers of P3 (14 of P4) left the road.
+    s = load_scenario("paper-ds1")
+    for p in (s.pair_study.patterns[2], s.pair_study.patterns[3]):  # P3, P4
+        cfg = RunConfig(scenario=s, penetration_rate=1.0, mu=0.6, variant="auto", seed=1,
+                        pattern=p)  # fmt: skip
+        ev = run(cfg).events
+        assert (ev["auto_activations"] > 0).sum() >= 12, p.name
+        assert set(ev["outcome"]) <= {"avoided", "collision_rear_end", "collision_side_swipe"}, (
+            p.name, ev["outcome"].value_counts().to_dict(),
+        )  # fmt: skip
+        assert int(ev["collision"].sum()) <= 2, p.name
