@@ -1386,7 +1386,8 @@ def add_parser(sub: Any) -> None:
         type=Path,
         default=None,
         help="write results.json, summary.md, junit.xml, comparison.json, one PNG per case, and "
-        "append to history.jsonl in this folder",
+        "append the night to history.jsonl in this folder (not with --results, which re-judges "
+        "a night already run, nor with --update-baseline, which compares nothing)",
     )
     p.add_argument(
         "--history", type=Path, default=None, help="history file (default REPORT/history.jsonl)"
@@ -1404,7 +1405,12 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--workers", type=int, default=None, help="local worker processes")
     p.add_argument("--data", type=Path, default=None, help="store folder (default: temporary)")
     p.add_argument("--out", type=Path, default=None, help="history: folder of the trend plots")
-    p.add_argument("--metric", action="append", default=None, help="history: metric(s) to plot")
+    p.add_argument(
+        "--metric",
+        action="append",
+        default=None,
+        help="history: a metric to plot; repeat it for several (--metric a --metric b)",
+    )
     p.set_defaults(func=_cmd_regress)
 
 
@@ -1526,7 +1532,8 @@ def _cmd_regress(args: argparse.Namespace) -> int:
         )
     _print_outcome(outcome)
     if args.report:
-        print(f"report in {args.report} (summary.md, junit.xml, PNGs, history)", file=sys.stderr)
+        what = "history" if args.results is None else "no history: re-judged results"
+        print(f"report in {args.report} (summary.md, junit.xml, PNGs, {what})", file=sys.stderr)
     return outcome.exit_code
 
 
