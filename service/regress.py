@@ -438,6 +438,12 @@ def run_remote(
                     progress(finished, total)
                 if finished == total:
                     break
+                cancelled = sorted(n for n, rec in recs.items() if rec["status"] == "cancelled")
+                if cancelled:  # its runs will never all finish: a night cut short is no result
+                    raise RegressError(
+                        f"--url {url}: case(s) {', '.join(cancelled)} were cancelled on the "
+                        f"service (campaign {', '.join(ids[n] for n in cancelled)}); run again"
+                    )
                 if time.monotonic() - t0 > timeout_s:
                     raise RegressError(f"--url {url}: the suite did not finish in {timeout_s:g} s")
                 time.sleep(poll_s)

@@ -13,6 +13,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 import xml.etree.ElementTree as ET
 from collections.abc import Iterator
 from pathlib import Path
@@ -26,6 +27,7 @@ pytestmark = [pytest.mark.sumo, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[2]
 SUITE = ROOT / "regression" / "nightly.toml"
+REPO_BASELINE = ROOT / "regression" / "baselines" / "nightly.json"
 
 
 def regress(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
@@ -248,6 +250,35 @@ def test_over_http_the_suite_gives_the_baseline_exactly(
     health = httpx.get(service + "/health").json()["versions"]
     assert prov["commit"] == health["commit"] and len(prov["commit"]) == 40
     assert prov["assist"] == health["assist"] and prov["assist"]["auto_avoidance"] is True
+
+
+def test_over_http_a_case_cancelled_on_the_service_stops_the_night(tmp_path: Path) -> None:
+    # Its runs will never all finish: regress must say so instead of polling to its limit.
+    env = {"FLEETSAFE_DISPATCH": "false", "FLEETSAFE_API_KEYS": "regress-key",
+           "FLEETSAFE_TELEMETRY": "off"}  # fmt: skip
+    with ServerProcess(tmp_path / "svc", env=env) as server:
+        e = {k: v for k, v in os.environ.items() if not k.startswith("FLEETSAFE_")}
+        night = subprocess.Popen(
+            [sys.executable, "-m", "service.cli", "regress", str(SUITE), "--quick", "--case",
+             "ds1-auto", "--baseline", str(REPO_BASELINE), "--url", server.url, "--key",
+             "regress-key"],
+            cwd=ROOT, env={**e, "FLEETSAFE_TELEMETRY": "off"}, stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        try:
+            auth = {"Authorization": "Bearer regress-key"}
+            deadline = time.monotonic() + 60
+            while not (items := httpx.get(f"{server.url}/campaigns").json()["items"]):
+                assert time.monotonic() < deadline and night.poll() is None, night.stderr
+                time.sleep(0.1)
+            cid = items[0]["id"]
+            assert httpx.post(f"{server.url}/campaigns/{cid}/cancel", headers=auth).is_success
+            _, err = night.communicate(timeout=60)
+        finally:
+            if night.poll() is None:
+                night.kill()
+    assert night.returncode == 2, err
+    assert "ds1-auto were cancelled on the service" in err
 
 
 def test_on_a_dask_cluster_the_suite_gives_the_baseline_exactly(
