@@ -64,6 +64,13 @@ def _read_frame(path: Path) -> pl.DataFrame:
     parse the file as typed columns (a word in a number column beyond the rows it infers the
     types from, ragged rows), every column as text, for the checks to name the bad cell."""
     source = str(path)
+    names = [c.strip() for c in _header(path)]
+    repeated = sorted({c for c in names if names.count(c) > 1})
+    if repeated:  # which one would count? (polars renames the second, silently)
+        raise InputError(
+            f"{source}: column(s) {', '.join(repr(c) for c in repeated)} appear more than once "
+            "in the header; each column once"
+        )
     try:
         df = pl.read_csv(path, infer_schema_length=10_000)
     except Exception:  # polars raises several types for malformed or odd CSV

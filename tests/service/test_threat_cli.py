@@ -150,6 +150,11 @@ def test_integers_beyond_64_bits_are_numbers_and_ragged_rows_name_their_line(tmp
     src.write_text(f"{HEADER}\n{ROW}\n{ROW},3,4\n")
     proc = run_cli("--input", str(src), "--output", str(dst))
     assert proc.returncode == 2 and "line 3" in proc.stderr and not dst.exists()
+    # A column named twice: which one counts is not guessed.
+    src.write_text(f"{HEADER},xr\n{ROW},5\n")
+    proc = run_cli("--input", str(src), "--output", str(dst))
+    assert proc.returncode == 2 and "'xr' appear more than once" in proc.stderr
+    assert not dst.exists()
     # Every row one field longer than the header: no value may move to another column.
     src.write_text(f"{HEADER}\n{ROW},5\n{ROW},5\n")
     proc = run_cli("--input", str(src), "--output", str(dst))
