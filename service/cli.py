@@ -274,7 +274,10 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
 
     try:
         spec = load_campaign_file(args.spec)
-        max_attempts = load_settings().max_attempts  # FLEETSAFE_MAX_ATTEMPTS
+        settings = load_settings()  # FLEETSAFE_MAX_ATTEMPTS, _DATA_DIR, _WORKERS, ...
+        max_attempts = settings.max_attempts
+        data: Path = args.data or settings.data_dir
+        workers: int = args.workers or settings.workers
         if args.dask:
             check_dask_address(args.dask)
         if _not_a_folder("campaign run", "--out", args.out):
@@ -283,14 +286,14 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
         print(f"fleetsafe campaign run: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     try:
-        store = Store(args.data)
+        store = Store(data)
     except StoreError as exc:
         print(f"fleetsafe campaign run: error: {exc}", file=sys.stderr)
         return EXIT_DATA_DIR
     from service.telemetry import endpoint_owner
 
     try:
-        executor = DaskExecutor(args.dask) if args.dask else LocalExecutor(args.workers)
+        executor = DaskExecutor(args.dask) if args.dask else LocalExecutor(workers)
     except Exception as exc:  # an address of the right form where no scheduler answers
         store.close()
         print(f"fleetsafe campaign run: error: --dask {args.dask}: cannot reach the Dask "
@@ -350,7 +353,7 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
             _print_table(f"Campaign {spec.name} ({cid})", rows)
         print(f"results in {out} (results.json/csv/parquet, collision_rate.png)", file=sys.stderr)
         if failed:
-            print(f"{failed} run(s) failed; see the store in {args.data}", file=sys.stderr)
+            print(f"{failed} run(s) failed; see the store in {data}", file=sys.stderr)
     if record["status"] == "failed":  # every run failed: nothing to show for it
         print(f"campaign {cid}: every run failed", file=sys.stderr)
         return EXIT_FAILED
@@ -674,12 +677,17 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     crun.add_argument("spec", type=Path, help="campaign spec (.toml)")
-    crun.add_argument("--data", type=Path, default=Path("fleetsafe-data"), help="data folder")
+    crun.add_argument(
+        "--data",
+        type=Path,
+        default=None,
+        help="data folder (default: FLEETSAFE_DATA_DIR, else fleetsafe-data)",
+    )
     crun.add_argument(
         "--workers",
         type=_int_in("--workers", 1, 256),
         default=None,
-        help="local worker processes (default: one per core)",
+        help="local worker processes (default: FLEETSAFE_WORKERS, else one per core)",
     )
     crun.add_argument(
         "--dask", default=None, metavar="ADDR", help="Dask scheduler, tcp://HOST:8786"

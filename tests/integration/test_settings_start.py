@@ -255,3 +255,19 @@ def test_bad_paths_and_options_exit_2_with_one_line_before_any_work(tmp_path, ar
     assert rc == 2 and took < 15, err
     assert words in line, line
     assert not (tmp_path / "data" / "fleetsafe.sqlite3").exists()
+
+
+def test_campaign_run_takes_its_data_folder_from_the_settings(tmp_path):
+    spec = tmp_path / "c.toml"
+    spec.write_text('name = "c"\nscenario = "motorway-hazards"\npenetration_rates = [0.5]\n'
+                    'mu = [0.8]\nvariants = ["off"]\nseeds = 1\nduration_s = 65\n')  # fmt: skip
+    data = tmp_path / "from-settings"
+    proc = subprocess.run(
+        [sys.executable, "-m", "service.cli", "campaign", "run", str(spec), "--out",
+         str(tmp_path / "out")],
+        cwd=tmp_path, env={**_env(FLEETSAFE_DATA_DIR=str(data)), "PYTHONPATH": str(ROOT)},
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert (data / "fleetsafe.sqlite3").exists()
+    assert not (tmp_path / "fleetsafe-data").exists()
