@@ -63,6 +63,32 @@ class PathAndSides(NamedTuple):
     """A vehicle occupies the space to the ego's right (bool)."""
 
 
+def leader_geometry(
+    x_m: FloatArray,
+    y_m: FloatArray,
+    hx: FloatArray,
+    hy: FloatArray,
+    length_m: FloatArray,
+    speed_mps: FloatArray,
+    o_x_m: FloatArray,
+    o_y_m: FloatArray,
+    u_x: FloatArray,
+    u_y: FloatArray,
+    xf_m: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Gap [m], rear-bumper lateral offset [m], velocity along and across the road [m/s] of
+    given leaders (their rows' values, (K,)) in their egos' road frames (K,): the quantities
+    `path_and_sides` reports for the obstacle it finds, for a leader named instead."""
+    rx = x_m - length_m * hx - o_x_m
+    ry = y_m - length_m * hy - o_y_m
+    return (
+        rx * u_x + ry * u_y - xf_m,
+        -rx * u_y + ry * u_x,
+        speed_mps * (hx * u_x + hy * u_y),
+        speed_mps * (-hx * u_y + hy * u_x),
+    )
+
+
 def path_and_sides(
     x_m: FloatArray,
     y_m: FloatArray,

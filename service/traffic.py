@@ -81,7 +81,7 @@ from service.compiled import (  # assist's functions, compiled: the same values 
     monitor_indices,
     path_and_sides,
 )
-from service.event_geometry import PathAndSides
+from service.event_geometry import PathAndSides, leader_geometry
 from service.scenario import PAIR_STUDY_EDGE, PairPattern, Scenario, write_route_file
 from service.sumo_adapter import LeaderPairs, SumoSim, VehicleArrays
 from service.telemetry import BOOL_FIELDS, BOOL_ROW, FLOAT_FIELDS, FLOAT_ROW, StepColumns
@@ -894,14 +894,11 @@ class TrafficRun:
         if swap.any():
             j, r = np.flatnonzero(swap), row[swap]
             hx, hy = arr.heading()
-            ux, uy = c["u_x"][j], c["u_y"][j]
-            rx = arr.x_m[r] - arr.length_m[r] * hx[r] - c["o_x"][j]
-            ry = arr.y_m[r] - arr.length_m[r] * hy[r] - c["o_y"][j]
             li[j], has[j] = r, True
-            gap[j] = rx * ux + ry * uy - xf[j]
-            d_rear[j] = -rx * uy + ry * ux
-            v_long[j] = arr.speed_mps[r] * (hx[r] * ux + hy[r] * uy)
-            v_lat[j] = arr.speed_mps[r] * (-hx[r] * uy + hy[r] * ux)
+            gap[j], d_rear[j], v_long[j], v_lat[j] = leader_geometry(
+                arr.x_m[r], arr.y_m[r], hx[r], hy[r], arr.length_m[r], arr.speed_mps[r],
+                c["o_x"][j], c["o_y"][j], c["u_x"][j], c["u_y"][j], xf[j],
+            )  # fmt: skip
         return geo._replace(
             leader=li, has_leader=has, gap_m=gap, d_rear_m=d_rear, v_long_mps=v_long,
             v_lat_mps=v_lat,

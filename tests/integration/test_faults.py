@@ -46,6 +46,18 @@ def campaign_run(spec: Path, data: Path, out: Path, env: dict[str, str], workers
     )  # fmt: skip
 
 
+def running_child(worker_pid: int, never: str = "the run never started") -> list[psutil.Process]:
+    """The run child(ren) of a worker process, once one has been simulating for a second."""
+    victim = psutil.Process(worker_pid)
+    deadline = time.monotonic() + 60
+    while True:
+        kids = [p for p in victim.children() if "service.worker" in " ".join(p.cmdline())]
+        if kids and time.time() - kids[0].create_time() > 1.0:
+            return kids
+        assert time.monotonic() < deadline, never
+        time.sleep(0.05)
+
+
 def runs_by_seed(data: Path) -> dict[int, dict]:
     with Store(data) as store:
         ((c,), _) = store.list_campaigns()
@@ -162,14 +174,7 @@ def test_a_dask_worker_killed_mid_campaign_has_its_runs_rescheduled(
     killed: dict[str, object] = {}
 
     def kill_one_mid_run(store: Store, cid: str) -> None:
-        victim = psutil.Process(workers[0].pid)
-        deadline = time.monotonic() + 60
-        while True:  # until w1 has been inside a run (SUMO stepping) for a while
-            kids = [p for p in victim.children() if "service.worker" in " ".join(p.cmdline())]
-            if kids and time.time() - kids[0].create_time() > 1.0:
-                break
-            assert time.monotonic() < deadline, "w1 never ran a run"
-            time.sleep(0.05)
+        kids = running_child(workers[0].pid, "w1 never ran a run")
         killed["running"] = store.get_campaign(cid)["counts"]["running"]
         os.kill(workers[0].pid, signal.SIGKILL)
         workers[0].wait(10)
@@ -210,14 +215,7 @@ def test_cancelling_a_campaign_on_dask_stops_its_running_run(tmp_path, monkeypat
     cid = submit_campaign(store, parse_campaign(spec))
     runner.start()
     try:
-        victim = psutil.Process(cluster.workers[0].pid)
-        deadline = time.monotonic() + 60
-        while True:  # until the run's child has started simulating
-            kids = [p for p in victim.children() if "service.worker" in " ".join(p.cmdline())]
-            if kids and time.time() - kids[0].create_time() > 1.0:
-                break
-            assert time.monotonic() < deadline, "the run never started"
-            time.sleep(0.05)
+        kids = running_child(cluster.workers[0].pid, "the run never started")
         store.cancel_campaign(cid)
         _gone, alive = psutil.wait_procs(kids, timeout=2.5)
         record = runner.wait(cid, timeout_s=30)
@@ -243,14 +241,7 @@ def test_the_dask_executors_shutdown_stops_the_runs_in_flight(tmp_path, monkeypa
         "seed": 1,
     }  # the whole reference, 600 s: ~5 s a run
     ex.submit(spec, "c1")
-    victim = psutil.Process(cluster.workers[0].pid)
-    deadline = time.monotonic() + 60
-    while True:
-        kids = [p for p in victim.children() if "service.worker" in " ".join(p.cmdline())]
-        if kids and time.time() - kids[0].create_time() > 1.0:
-            break
-        assert time.monotonic() < deadline, "the run never started"
-        time.sleep(0.05)
+    kids = running_child(cluster.workers[0].pid, "the run never started")
     ex.shutdown()
     _gone, alive = psutil.wait_procs(kids, timeout=2.5)
     assert alive == []
@@ -280,14 +271,7 @@ def test_a_service_killed_with_kill_9_leaves_no_run_going_on_the_dask_workers(
     )  # fmt: skip
     try:
         assert client.stdout is not None and client.stdout.readline().strip() == "submitted"
-        victim = psutil.Process(cluster.workers[0].pid)
-        deadline = time.monotonic() + 60
-        while True:
-            kids = [p for p in victim.children() if "service.worker" in " ".join(p.cmdline())]
-            if kids and time.time() - kids[0].create_time() > 1.0:
-                break
-            assert time.monotonic() < deadline, "the run never started"
-            time.sleep(0.05)
+        kids = running_child(cluster.workers[0].pid, "the run never started")
         client.kill()
         client.wait(10)
         _gone, alive = psutil.wait_procs(kids, timeout=15)
