@@ -200,6 +200,27 @@ def front_lateral_velocity(state: BicycleState, vehicle: VehicleParams) -> Float
     return np.asarray(state.vx_mps * s + (state.vy_mps + d * state.r_radps) * c, dtype=np.float64)
 
 
+def rear_lateral_velocity(
+    state: BicycleState,
+    vehicle: VehicleParams,
+    length_m: ArrayLike,
+    path_yaw_rate_radps: ArrayLike = 0.0,
+) -> FloatArray:
+    """Road-fixed lateral velocity of the rear-end centre [m/s] (the leader reference point).
+
+    The rear end lies ``length_m - cg_to_front_m`` behind the centre of gravity, so its body
+    lateral velocity is vy + (cg_to_front - length) r. A vehicle whose front-end centre follows
+    a scripted path (heading along the path, `path_yaw_rate_radps` its rate of turn, vy = r = 0
+    in its state) turns about its front end: its rear moves sideways at -length * rate in the
+    body frame. Unlike the front, the rear of a weaving vehicle lags its path.
+    """
+    d = vehicle.cg_to_front_m
+    c, s = np.cos(state.psi_rad), np.sin(state.psi_rad)
+    length = as_float(length_m)
+    body = state.vy_mps + (d - length) * state.r_radps - length * as_float(path_yaw_rate_radps)
+    return np.asarray(state.vx_mps * s + body * c, dtype=np.float64)
+
+
 def steer_for_lateral_accel(
     state: BicycleState,
     ay_target_mps2: ArrayLike,

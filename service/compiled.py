@@ -846,7 +846,7 @@ CONTROL_PARAMS = (
 
 COMMAND_FLOATS = (
     "ax", "delta", "dca", "pdca", "laca_right", "laca_left", "ttc", "tau", "tau_c", "vlat",
-    "stimulus_time", "haptic_time", "ax_driver",
+    "stimulus_time", "haptic_time", "ax_driver", "vlat_rear",
 )  # fmt: skip
 """Rows of `control_commands`' float output."""
 COMMAND_FLAGS = ("g_on", "auto", "acting", "running", "started", "ended", "responding")
@@ -965,6 +965,9 @@ def _commands_kernel(
     ax_st: Any,
     ay_st: Any,
     vy_prev: Any,
+    length: Any,
+    r_path: Any,
+    vyr_prev: Any,
     width: Any,
     resp: Any,
     equipped: Any,
@@ -1015,11 +1018,17 @@ def _commands_kernel(
     dcg, dt, mu, lim = p[_C_DCG], p[_C_DT], p[_C_MU], p[_C_LIM]
     vlat = np.empty(k)
     ay_front = np.empty(k)
+    vlat_rear = np.empty(k)
+    ay_rear = np.empty(k)
     vf = np.empty(k)
     for i in range(k):
         c, s = math.cos(psi[i]), math.sin(psi[i])
         vlat[i] = vx[i] * s + (vy[i] + dcg * r[i]) * c
         ay_front[i] = (vlat[i] - vy_prev[i]) / dt
+        # `assist.vehicle.rear_lateral_velocity`: the leader reference point.
+        body = vy[i] + (dcg - length[i]) * r[i] - length[i] * r_path[i]
+        vlat_rear[i] = vx[i] * s + body * c
+        ay_rear[i] = (vlat_rear[i] - vyr_prev[i]) / dt
         vf[i] = vx[i] * c
     # compute_threat's inputs (controlled leaders report their model values).
     xr = np.empty(k)
@@ -1036,9 +1045,9 @@ def _commands_kernel(
         lc = j if j > 0 else 0
         own = j >= 0
         vp = vf[lc] if own else v_long[i]
-        vpy = vlat[lc] if own else v_lat[i]
+        vpy = vlat_rear[lc] if own else v_lat[i]
         ap = ax_st[lc] if own else accel_li[i]
-        apy[i] = ay_front[lc] if own else 0.0
+        apy[i] = ay_rear[lc] if own else 0.0
         h = has[i]
         xr[i] = -gap[i] if h else -1e3
         yr[i] = yf[i] - d_rear[i] if h else 0.0
@@ -1150,6 +1159,7 @@ def _commands_kernel(
         fo[10, i] = stim
         fo[11, i] = felt
         fo[12, i] = ax_d
+        fo[13, i] = vlat_rear[i]
         bo[0, i] = g_on
         bo[1, i] = auto
         bo[2, i] = acting[i]
@@ -1194,6 +1204,7 @@ def _measures_kernel(
     m_response_t: Any,
     guid_prev: Any,
     vy_prev: Any,
+    vyr_prev: Any,
     av_active: Any,
     av_side: Any,
     coop_out: Any,
@@ -1239,6 +1250,7 @@ def _measures_kernel(
         laca_max = v if i == 0 else _max(laca_max, v)
         guid_prev[i] = g_on
         vy_prev[i] = fo[9, i]
+        vyr_prev[i] = fo[13, i]
         av_active[i] = running and acting
         av_side[i] = side[i] if acting else _SIDE_NONE
     return laca_max
@@ -1320,8 +1332,8 @@ def _warm_control() -> None:
         return tuple(by_kind[c].copy() for c in kinds)
 
     par = np.ones(len(CONTROL_PARAMS))
-    commands = control_commands(arrays("ffffffffffbbbsfffffbsffffffffbffffIffbbf"), 0.0, par)
-    control_measures(commands, arrays("bfbffffff"), 0.0, par, arrays("fffffffffffffsfffbfbs"))
+    commands = control_commands(arrays("fffffffffffffbbbsfffffbsffffffffbffffIffbbf"), 0.0, par)
+    control_measures(commands, arrays("bfbffffff"), 0.0, par, arrays("fffffffffffffsfffbffbs"))
 
 
 def warm() -> None:

@@ -176,8 +176,11 @@ class PairPattern(_Frozen):
     decel_mps2: Annotated[float, Field(gt=0.0, le=12.0)]
     """Leader braking level [m/s^2]."""
     lateral_amplitude_m: Annotated[float, Field(ge=0.0, le=3.0)] = 0.0
-    """Amplitude of the leader's sideways motion while braking [m] (study 2)."""
+    """Amplitude of the leader's sideways motion while braking [m] (study 2): its front
+    follows a road-fixed sine path from the brake onset on."""
     lateral_period_s: Annotated[float, Field(ge=0.5, le=20.0)] = 4.0
+    """Period of that motion at the speed the braking starts from [s] (the path's wavelength
+    is that speed times the period: a braking leader weaves ever more slowly)."""
     mu: Annotated[float, Field(gt=0.0, le=1.2)] | None = None
     """Road friction this pattern belongs to (study 2 runs each pattern on its own road);
     None: the run's mu."""
@@ -227,7 +230,10 @@ class HazardModel(_Frozen):
     duration_s: Annotated[float, Field(gt=0.0, le=60.0)] = 3.0
     """How long the hazard vehicle brakes [s] (it may stop earlier)."""
     lateral_amplitude_m: Annotated[float, Field(ge=0.0, le=3.0)] = 0.0
+    """Amplitude of the hazard vehicle's sideways motion while braking [m] (as
+    `PairPattern.lateral_amplitude_m`)."""
     lateral_period_s: Annotated[float, Field(ge=0.5, le=20.0)] = 4.0
+    """Its period at the speed the braking starts from [s]."""
     responders: Annotated[int, Field(ge=1, le=10)] = 3
     """Followers behind the hazard vehicle driven by the human driver model."""
     max_follower_gap_m: Annotated[float, Field(gt=0.0, le=500.0)] = 80.0

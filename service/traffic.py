@@ -64,6 +64,7 @@ from assist.vehicle import (
     VehicleParams,
     front_lateral_velocity,
     front_position,
+    rear_lateral_velocity,
     steer_for_lateral_accel,
     steering_wheel_gain,
 )
@@ -742,7 +743,13 @@ class TrafficRun:
             "pw_c": np.zeros((k, self.window_steps)),
             "pw_das": np.zeros((k, self.window_steps)),
             "guid_prev": np.zeros(k, np.bool_),
-            "vy_prev": z.copy(),
+            "vy_prev": z.copy(),  # front-end lateral velocity at the last step [m/s]
+            "vyr_prev": z.copy(),  # rear-end lateral velocity at the last step [m/s]
+            # A weaving hazard vehicle's path (`_script_hazard_lateral`): its rate of turn
+            # [rad/s], its origin along the road [m] and its wavenumber [rad/m].
+            "r_path": z.copy(),
+            "w_x0": np.full(k, np.nan),
+            "w_k": z.copy(),
             # measures
             "m_min_gap": np.full(k, np.inf),
             "m_min_ttc": np.full(k, np.inf),
@@ -933,10 +940,10 @@ class TrafficRun:
         resp = cc["role"] == ROLE_RESPONDER
         commands = control_commands(
             (
-                *st, cc["vy_prev"], cc["width"], resp, cc["equipped"], cc["av_active"],
-                cc["av_side"], cc["gain"], cc["d_start"], cc["t_reaction_time_s"],
-                cc["t_haptic_reaction_s"], cc["t_brake_level_mps2"], cc["t_evades"],
-                cc["t_evasion_side"], cc["t_evasion_lat_accel_mps2"],
+                *st, cc["vy_prev"], cc["length"], cc["r_path"], cc["vyr_prev"], cc["width"],
+                resp, cc["equipped"], cc["av_active"], cc["av_side"], cc["gain"], cc["d_start"],
+                cc["t_reaction_time_s"], cc["t_haptic_reaction_s"], cc["t_brake_level_mps2"],
+                cc["t_evades"], cc["t_evasion_side"], cc["t_evasion_lat_accel_mps2"],
                 cc["t_arm_stiffness_nm_per_rad"], cc["d_stimulus_time_s"], cc["d_haptic_time_s"],
                 cc["d_ax_mps2"], cc["brake_at"], cc["duration"], cc["decel"], has_leader, gap,
                 geo.d_rear_m, geo.v_long_mps, geo.v_lat_mps, lead_ctl, arr.accel_at(li),
@@ -945,7 +952,7 @@ class TrafficRun:
             t,
             par,
         )  # fmt: skip
-        _, _, dca_v, pdca_v, right, left, ttc_v, tau, tau_c, vlat, stim, felt, ax_d = (
+        _, _, dca_v, pdca_v, right, left, ttc_v, tau, tau_c, vlat, stim, felt, ax_d, _ = (
             commands.floats  # rows COMMAND_FLOATS
         )
         g_on, auto, acting, _, started, ended, _ = commands.flags  # rows COMMAND_FLAGS
@@ -958,7 +965,7 @@ class TrafficRun:
         measured = ("m_min_gap", "m_min_ttc", "m_odca", "m_pdca", "m_laca", "m_util_max",
                     "m_util_sum", "m_work_max", "m_work_sum", "m_n", "m_decel", "m_lat",
                     "m_auto", "m_side", "m_guid", "m_conflict", "m_response_t", "guid_prev",
-                    "vy_prev", "av_active", "av_side")  # fmt: skip
+                    "vy_prev", "vyr_prev", "av_active", "av_side")  # fmt: skip
         coop, laca_max = control_measures(
             commands,
             (has_leader, gap, resp, st.ax_mps2, st.ay_mps2, u, wl, w_c, w_das),
@@ -1025,15 +1032,19 @@ class TrafficRun:
         k = len(c)
         me, st, yf, geo, lead_ctl = self._control_geometry(arr, index)
         vlat = front_lateral_velocity(st, veh)
+        # The leader reference point is its rear-end centre (SPEC): for a controlled leader
+        # its model's rear, which lags the front of a weaving or steering vehicle.
+        vlat_rear = rear_lateral_velocity(st, veh, c["length"], c["r_path"])
         li, has_leader, gap = geo.leader, geo.has_leader, geo.gap_m
         # Leader quantities (controlled leaders report their model values).
         lc = np.maximum(lead_ctl, 0)
         vf_model = st.vx_mps * np.cos(st.psi_rad)
         vp = np.where(lead_ctl >= 0, vf_model[lc], geo.v_long_mps)
-        vpy = np.where(lead_ctl >= 0, vlat[np.maximum(lead_ctl, 0)], geo.v_lat_mps)
-        ap = np.where(lead_ctl >= 0, st.ax_mps2[np.maximum(lead_ctl, 0)], arr.accel_at(li))
+        vpy = np.where(lead_ctl >= 0, vlat_rear[lc], geo.v_lat_mps)
+        ap = np.where(lead_ctl >= 0, st.ax_mps2[lc], arr.accel_at(li))
         ay_front = (vlat - c["vy_prev"]) / dt
-        apy = np.where(lead_ctl >= 0, ay_front[np.maximum(lead_ctl, 0)], 0.0)
+        ay_rear = (vlat_rear - c["vyr_prev"]) / dt
+        apy = np.where(lead_ctl >= 0, ay_rear[lc], 0.0)
         vf = st.vx_mps * np.cos(st.psi_rad)
         idx = compute_threat(
             np.where(has_leader, -gap, -1e3),
@@ -1153,6 +1164,7 @@ class TrafficRun:
         )  # fmt: skip
         c["guid_prev"] = g_on
         c["vy_prev"] = vlat
+        c["vyr_prev"] = vlat_rear
         c["av_active"] = cmd.active & acting
         c["av_side"] = np.where(acting, cmd.side, _SIDE_NONE).astype(np.int8)
         c.set_driver_state(dstate)
@@ -1164,22 +1176,52 @@ class TrafficRun:
     ) -> BicycleState:
         """Hazard vehicles follow their scripted sideways path exactly (kinematically).
 
-        While braking, the front-end centre moves as d_start + A sin(2 pi (t - t_brake) / T);
-        otherwise it holds its lateral position. Heading follows the path's slope.
+        A hazard vehicle with a lateral amplitude A weaves from its brake onset on: its
+        front-end centre follows the road-fixed path d_start + A sin(k (x - x_b)), x its
+        position along the road, x_b where the braking began and k = 2 pi / (v_b T) the
+        wavenumber of the period T at the speed v_b it had then. Its heading is the path's
+        slope, atan(A k cos(.)), so a braking vehicle weaves ever more slowly and stops on its
+        path (a vehicle cannot move sideways at standstill; a weave in time would turn it
+        across the road as it slows). The rate of turn d psi / dt [rad/s] goes to the
+        ``r_path`` column, from which the rear end's lateral velocity follows
+        (`rear_lateral_velocity`); the state keeps vy = r = 0, so that the bicycle model's
+        next step moves the front along the heading. Once stopped, or after the braking's
+        duration, it holds its lateral position and heading. A hazard vehicle without a
+        lateral amplitude holds its lateral position, heading along the road.
         """
+        c = self.ctl
+        c["r_path"] = np.zeros(len(c))
         if not hazard.any():
             return st
-        c, dcg = self.ctl, self.cfg.vehicle.cg_to_front_m
+        dcg = self.cfg.vehicle.cg_to_front_m
+        xf, yf = front_position(st, self.cfg.vehicle)
         since = t_next - c["brake_at"]
         moving = (since > 0.0) & (since < c["duration"]) & (st.vx_mps > STOPPED_MPS)
-        w = 2.0 * math.pi / c["lat_period"]
-        phase = w * np.maximum(since, 0.0)
-        amp = np.where(moving, c["lat_amp"], 0.0)
-        xf, yf = front_position(st, self.cfg.vehicle)
-        d_ref = np.where(moving, c["d_start"] + amp * np.sin(phase), yf)
-        vd = amp * w * np.cos(phase)
-        ay = -amp * w * w * np.sin(phase)
-        psi = np.arctan2(vd, np.maximum(st.vx_mps, 0.1))
+        # Straight hazard vehicles: hold the lateral position, heading along the road.
+        psi = np.zeros(len(c))
+        d_ref = yf
+        ay = np.zeros(len(c))
+        weave = hazard & (c["lat_amp"] != 0.0)
+        if weave.any():
+            # The weave's origin, once: where the front was at the brake onset.
+            start = weave & (since > 0.0) & np.isnan(c["w_x0"])
+            if start.any():
+                v_b = np.maximum(st.vx_mps, STOPPED_MPS)
+                c["w_k"] = np.where(start, 2.0 * math.pi / (v_b * c["lat_period"]), c["w_k"])
+                c["w_x0"] = np.where(start, xf - st.vx_mps * since, c["w_x0"])
+            on = weave & moving & ~np.isnan(c["w_x0"])
+            amp, k = c["lat_amp"], c["w_k"]
+            phase = k * (xf - np.where(on, c["w_x0"], xf))
+            slope = amp * k * np.cos(phase)  # dd / dx
+            psi_path = np.arctan(slope)
+            # d psi / dt = (d slope / dx) (dx / dt) / (1 + slope^2), dx / dt = vx cos psi.
+            rate = -amp * k * k * np.sin(phase) * st.vx_mps * np.cos(psi_path)
+            rate = rate / (1.0 + slope * slope)
+            d_ref = np.where(on, c["d_start"] + amp * np.sin(phase), yf)
+            # Holding (stopped, or past the braking's duration): the heading it has.
+            psi = np.where(on, psi_path, np.where(weave, st.psi_rad, psi))
+            ay = np.where(on, st.vx_mps * rate, ay)  # body lateral acceleration vx r
+            c["r_path"] = np.where(on, rate, 0.0)
         x_cg = xf - dcg * np.cos(psi)
         y_cg = d_ref - dcg * np.sin(psi)
         return BicycleState(

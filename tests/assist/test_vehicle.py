@@ -13,6 +13,7 @@ from assist.vehicle import (
     front_lateral_velocity,
     front_position,
     point_mass_step,
+    rear_lateral_velocity,
     steer_for_lateral_accel,
     steering_wheel_gain,
     wheel_gain,
@@ -92,3 +93,38 @@ def test_low_speed_is_finite():
     for _ in range(100):
         st = bicycle_step(st, -1.0, 0.4, 0.8, 0.01, VEH)
     assert np.all(np.isfinite(np.concatenate(st)))
+
+
+def test_rear_lateral_velocity_is_the_rate_of_the_rear_end_centre():
+    """The leader reference point (SPEC) is the rear-end centre: in a lane change its lateral
+    velocity lags the front's, and it is the derivative of the rear's road-fixed position."""
+    dt, length = 0.001, 4.5
+    st = bicycle_from_front(np.zeros(2), 0.0, np.array([20.0, 6.0]), VEH)
+    d = VEH.cg_to_front_m
+
+    def y_rear(s):
+        return s.y_cg_m + (d - length) * np.sin(s.psi_rad)
+
+    worst, lag = 0.0, 0.0
+    for i in range(1500):
+        delta = 0.03 * np.sin(2.0 * np.pi * i * dt / 1.5)  # a weave of the wheels [rad]
+        new = bicycle_step(st, 0.0, delta, 1.0, dt, VEH)
+        rate = (y_rear(new) - y_rear(st)) / dt
+        v0 = rear_lateral_velocity(st, VEH, length)
+        v1 = rear_lateral_velocity(new, VEH, length)
+        worst = max(worst, float(np.max(np.abs(rate - 0.5 * (v0 + v1)))))
+        lag = max(lag, float(np.max(np.abs(front_lateral_velocity(st, VEH) - v0))))
+        st = new
+    assert worst < 2e-3  # m/s, the trapezoid's error at 1 ms steps
+    assert lag > 0.1  # the front's lateral velocity is not the rear's
+
+
+def test_rear_of_a_vehicle_turning_about_its_front_end():
+    """A vehicle whose front follows a path (vy = r = 0 in its state, heading turning at the
+    path's rate) swings its rear the other way: -length * rate across its body."""
+    st = bicycle_from_front(np.zeros(3), 0.0, np.array([10.0, 10.0, 0.0]), VEH,
+                            psi_rad=np.array([0.0, 0.1, 0.1]))  # fmt: skip
+    rate = np.array([0.2, 0.0, 0.2])
+    v = rear_lateral_velocity(st, VEH, 4.0, rate)
+    np.testing.assert_allclose(v, [-0.8, 10.0 * np.sin(0.1), -0.8 * np.cos(0.1)], rtol=1e-12)
+    np.testing.assert_allclose(front_lateral_velocity(st, VEH), [0.0, 10.0 * np.sin(0.1), 0.0])

@@ -339,6 +339,105 @@ def test_compiled_control_step_equals_its_numpy_definition(
         assert "hazard_start" in kinds
 
 
+def _weaving_pairs(variant, drivers=6, compiled=True):
+    """A pair run of study 2 (the leader brakes while weaving), with every control step's
+    LACA inputs and the hazard vehicles' scripted states recorded."""
+    import service.traffic as traffic
+
+    s = with_overrides(load_scenario("paper-ds2"), drivers=drivers)
+    cfg = RunConfig(scenario=s, penetration_rate=1.0, mu=0.6, variant=variant, seed=1,
+                    pattern=s.pair_study.patterns[0])  # fmt: skip
+    tr = traffic.TrafficRun(cfg, None)
+    tr.compiled_control = compiled
+    steps, leads, hazards = [], {}, []
+    geometry, script = tr._control_geometry, tr._script_hazard_lateral
+
+    def geo(*a):
+        out = geometry(*a)
+        leads["ctl"] = np.where(out[3].has_leader, out[4], -1)
+        return out
+
+    def scripted(st, t_next, hazard):
+        new = script(st, t_next, hazard)
+        c = tr.ctl
+        for i in np.flatnonzero(hazard):
+            row = (new.psi_rad[i], new.vx_mps[i], c["r_path"][i], new.x_cg_m[i], new.y_cg_m[i])
+            hazards.append((c.vid[i], t_next, *row, c["lat_amp"][i], c["w_k"][i]))
+        return new
+
+    def threat(xr, yr, vf, vp, af, ap, vry, *rest):
+        ids = list(tr.ctl.vid)
+        for i, j in enumerate(leads["ctl"].tolist()):
+            steps.append((ids[i], tr.sim.time_s, ids[j] if j >= 0 else None, xr[i], yr[i], vry[i]))
+        return compute_threat(xr, yr, vf, vp, af, ap, vry, *rest)
+
+    compute_threat = traffic.compute_threat
+    tr._control_geometry, tr._script_hazard_lateral = geo, scripted
+    if not compiled:
+        traffic.compute_threat = threat
+    try:
+        res = tr.run()
+    finally:
+        traffic.compute_threat = compute_threat
+    return res, steps, hazards
+
+
+def test_the_weaving_leader_stays_on_a_path_a_car_can_drive():
+    """Study 2's leader weaves along a road-fixed path while it brakes: its heading stays at
+    the path's slope (atan(A k), 0.1 rad here) and it stops on its path. A weave in time
+    turned it across the road as it slowed (its heading reached ~70 degrees)."""
+    _, _, hazards = _weaving_pairs("off", drivers=3)
+    h = pd.DataFrame(hazards, columns=["vid", "t", "psi", "vx", "rate", "x", "y", "amp", "k"])
+    assert h["vid"].nunique() == 3 and (h["k"] > 0).any()
+    bound = np.arctan(np.abs(h["amp"]) * h["k"])
+    assert (h["psi"].abs() <= bound + 1e-12).all()
+    assert h["psi"].abs().max() > 0.5 * bound.max()  # it does weave
+    for _, one in h.groupby("vid"):
+        stopped = one[one["vx"] <= 0.1]
+        assert len(stopped) >= 2  # it stops, and then stays where and as it is
+        assert stopped["x"].nunique() == 1 and stopped["y"].nunique() == 1
+        assert (stopped["rate"] == 0.0).all()
+        # Its rate of turn is that of its heading.
+        moving = one[(one["vx"] > 1.0) & (one["k"] > 0) & (one["t"] > one["t"].min() + 1.0)]
+        dpsi = np.gradient(moving["psi"].to_numpy(), moving["t"].to_numpy())
+        assert np.quantile(np.abs(dpsi - moving["rate"].to_numpy()), 0.9) < 0.02
+
+
+@pytest.mark.parametrize("variant", ["off", "guided"])
+def test_laca_sees_the_leader_rear_move_as_it_does(variant):
+    """LACA's lateral inputs have the leader's rear-end centre as reference point (SPEC): the
+    relative lateral velocity it is given is the rate of the relative lateral position it is
+    given, behind a weaving leader. With the leader's front velocity instead (before), the
+    two differed by up to 2 m/s."""
+    _, steps, _ = _weaving_pairs(variant, compiled=False)
+    d = pd.DataFrame(steps, columns=["ego", "t", "leader", "xr", "yr", "vry"])
+    errors = []
+    for _, one in d[d["ego"].str.startswith("ego")].groupby("ego"):
+        one = one.reset_index(drop=True)
+        for i in range(1, len(one) - 1):
+            a, b, c = one.iloc[i - 1], one.iloc[i], one.iloc[i + 1]
+            if b["leader"] is None or not a["leader"] == b["leader"] == c["leader"]:
+                continue
+            if b["xr"] > -0.5 or b["t"] <= 5.1:  # a gap ahead; past the weave's first step
+                continue
+            errors.append((c["yr"] - a["yr"]) / (c["t"] - a["t"]) - b["vry"])
+    errors = np.abs(np.array(errors))
+    assert len(errors) > 100
+    assert np.quantile(errors, 0.95) < 0.1  # m/s
+
+
+def test_compiled_control_step_equals_its_numpy_definition_behind_a_weaving_leader():
+    """The compiled control step and the numpy definition agree to the bit on study 2's
+    weaving leaders too (the rear-end reference point, the scripted path's rate of turn)."""
+    a = _weaving_pairs("guided", compiled=True)[0]
+    b = _weaving_pairs("guided", compiled=False)[0]
+    assert a.summary["auto_activations"] > 0 and a.summary["guidance_activations"] > 0
+    pd.testing.assert_frame_equal(a.events, b.events, check_exact=True)
+    for name in a.events.columns:
+        if a.events[name].dtype.kind == "f":
+            assert a.events[name].to_numpy().tobytes() == b.events[name].to_numpy().tobytes()
+
+
 def test_a_vehicle_sumo_takes_off_the_network_leaves_its_event_and_the_run(monkeypatch):
     # A placement SUMO cannot map onto a lane (on the reference: past the end of the road)
     # takes the vehicle off its lanes without an error; SUMO then lists it on no lane for
