@@ -1179,15 +1179,15 @@ class TrafficRun:
         A hazard vehicle with a lateral amplitude A weaves from its brake onset on: its
         front-end centre follows the road-fixed path d_start + A sin(k (x - x_b)), x its
         position along the road, x_b where the braking began and k = 2 pi / (v_b T) the
-        wavenumber of the period T at the speed v_b it had then. Its heading is the path's
-        slope, atan(A k cos(.)), so a braking vehicle weaves ever more slowly and stops on its
-        path (a vehicle cannot move sideways at standstill; a weave in time would turn it
-        across the road as it slows). The rate of turn d psi / dt [rad/s] goes to the
+        wavenumber of the period T at its speed v_b at the weave's first step. Its heading is
+        the path's slope, atan(A k cos(.)), so a braking vehicle weaves ever more slowly and
+        stops on its path (a vehicle cannot move sideways at standstill; a weave in time would
+        turn it across the road as it slows). The rate of turn d psi / dt [rad/s] goes to the
         ``r_path`` column, from which the rear end's lateral velocity follows
         (`rear_lateral_velocity`); the state keeps vy = r = 0, so that the bicycle model's
-        next step moves the front along the heading. Once stopped, or after the braking's
-        duration, it holds its lateral position and heading. A hazard vehicle without a
-        lateral amplitude holds its lateral position, heading along the road.
+        next step moves the front along the heading. Once stopped it stays as it is; after
+        the braking's duration it holds its lateral position, heading along the road, as a
+        hazard vehicle without a lateral amplitude does throughout.
         """
         c = self.ctl
         c["r_path"] = np.zeros(len(c))
@@ -1218,8 +1218,9 @@ class TrafficRun:
             rate = -amp * k * k * np.sin(phase) * st.vx_mps * np.cos(psi_path)
             rate = rate / (1.0 + slope * slope)
             d_ref = np.where(on, c["d_start"] + amp * np.sin(phase), yf)
-            # Holding (stopped, or past the braking's duration): the heading it has.
-            psi = np.where(on, psi_path, np.where(weave, st.psi_rad, psi))
+            # Stopped: the heading it has (past the braking's duration: along the road).
+            held = weave & (st.vx_mps <= STOPPED_MPS)
+            psi = np.where(on, psi_path, np.where(held, st.psi_rad, psi))
             ay = np.where(on, st.vx_mps * rate, ay)  # body lateral acceleration vx r
             c["r_path"] = np.where(on, rate, 0.0)
         x_cg = xf - dcg * np.cos(psi)
