@@ -84,6 +84,32 @@ _MIX_ID = "mix"
 _SHARE_TOLERANCE = 1e-6
 
 
+MAX_WEAVE_HEADING_RAD = 0.3
+"""Largest heading [rad] (~17 degrees) a weaving hazard vehicle's path may ask for: its
+front follows a sine of amplitude A and wavelength v T (speed times period), whose slope
+reaches 2 pi A / (v T); beyond this a car at that speed could not follow it."""
+
+
+def _check_weave(amp_m: float, period_s: float, speed_mps: float, what: str) -> None:
+    """Refuse a weave (amplitude, period) whose path at ``speed_mps`` turns the vehicle more
+    than `MAX_WEAVE_HEADING_RAD` off the road's direction."""
+    if amp_m <= 0.0:
+        return
+    if speed_mps <= 0.0:
+        raise ValueError(
+            f"lateral_amplitude_m > 0 needs a speed to weave at: {what} must be > 0 m/s"
+        )
+    heading = math.atan(2.0 * math.pi * amp_m / (speed_mps * period_s))
+    if heading > MAX_WEAVE_HEADING_RAD:
+        limit = math.tan(MAX_WEAVE_HEADING_RAD) * speed_mps * period_s / (2.0 * math.pi)
+        raise ValueError(
+            f"lateral_amplitude_m: a weave of {amp_m:g} m with a {period_s:g} s period at "
+            f"{speed_mps:g} m/s ({what}) turns the vehicle {math.degrees(heading):.0f} degrees "
+            f"off the road; at most {math.degrees(MAX_WEAVE_HEADING_RAD):.0f}: "
+            f"lateral_amplitude_m <= {limit:.3g} m there, or a longer lateral_period_s"
+        )
+
+
 class ScenarioError(ValueError):
     """An invalid or unreadable scenario; the message names the file and the field path."""
 
@@ -177,7 +203,8 @@ class PairPattern(_Frozen):
     """Leader braking level [m/s^2]."""
     lateral_amplitude_m: Annotated[float, Field(ge=0.0, le=3.0)] = 0.0
     """Amplitude of the leader's sideways motion while braking [m] (study 2): its front
-    follows a road-fixed sine path from the brake onset on."""
+    follows a road-fixed sine path from the brake onset on, the amplitude ramped in over the
+    first half wavelength (see `TrafficRun._script_hazard_lateral`)."""
     lateral_period_s: Annotated[float, Field(ge=0.5, le=20.0)] = 4.0
     """Period of that motion at the speed the braking starts from [s] (the path's wavelength
     is that speed times the period: a braking leader weaves ever more slowly)."""
@@ -214,6 +241,17 @@ class PairStudy(_Frozen):
             raise ValueError(f"pattern names must be unique; repeated: {', '.join(duplicates)}")
         return self
 
+    @model_validator(mode="after")
+    def _drivable_weaves(self) -> PairStudy:
+        # Random lateral patterns draw periods down to 0.7 of the pattern's (TrafficRun).
+        shortest = 0.7 if self.random_lateral_patterns > 0 else 1.0
+        for p in self.patterns:
+            what = f"pattern {p.name!r}'s speed_mps"
+            if shortest < 1.0:
+                what += ", random_lateral_patterns' periods down to 0.7x"
+            _check_weave(p.lateral_amplitude_m, shortest * p.lateral_period_s, p.speed_mps, what)
+        return self
+
 
 class HazardModel(_Frozen):
     """Random hard-braking events injected into the traffic."""
@@ -242,6 +280,14 @@ class HazardModel(_Frozen):
     """An event ends at the latest this long after it starts [s]."""
     min_separation_m: Annotated[float, Field(ge=0.0, le=5000.0)] = 300.0
     """No new event starts this close to an active one [m]."""
+
+    @model_validator(mode="after")
+    def _drivable_weave(self) -> HazardModel:
+        # Hazard vehicles are at least onset_speed_min_mps fast when they start braking.
+        what = "onset_speed_min_mps, the slowest hazard vehicle"
+        _check_weave(self.lateral_amplitude_m, self.lateral_period_s, self.onset_speed_min_mps,
+                     what)  # fmt: skip
+        return self
 
 
 class Defaults(_Frozen):

@@ -696,6 +696,10 @@ class TrafficRun:
         veh = cfg.vehicle
         dcg = veh.cg_to_front_m
         z = np.zeros(k)
+        vx0 = arr.speed_mps[idx].copy() if speed_mps is None else np.full(k, speed_mps)
+        # Its lateral velocity as it joins [m/s] (vy = r = 0: front and rear alike), so that
+        # the first control step's lateral accelerations are its own, not a jump from 0.
+        v_lat0 = vx0 * np.sin(psi)
         ev = _Event(
             event_id=len(self.events),
             t_start_s=t_start,
@@ -731,7 +735,7 @@ class TrafficRun:
             "b_x_cg_m": s_front - dcg * np.cos(psi),
             "b_y_cg_m": d_front - dcg * np.sin(psi),
             "b_psi_rad": psi,
-            "b_vx_mps": arr.speed_mps[idx].copy() if speed_mps is None else np.full(k, speed_mps),
+            "b_vx_mps": vx0,
             "b_vy_mps": z.copy(),
             "b_r_radps": z.copy(),
             "b_ax_mps2": z.copy(),
@@ -743,13 +747,14 @@ class TrafficRun:
             "pw_c": np.zeros((k, self.window_steps)),
             "pw_das": np.zeros((k, self.window_steps)),
             "guid_prev": np.zeros(k, np.bool_),
-            "vy_prev": z.copy(),  # front-end lateral velocity at the last step [m/s]
-            "vyr_prev": z.copy(),  # rear-end lateral velocity at the last step [m/s]
+            "vy_prev": v_lat0.copy(),  # front-end lateral velocity at the last step [m/s]
+            "vyr_prev": v_lat0.copy(),  # rear-end lateral velocity at the last step [m/s]
             # A weaving hazard vehicle's path (`_script_hazard_lateral`): its rate of turn
-            # [rad/s], its origin along the road [m] and its wavenumber [rad/m].
+            # [rad/s], its origin along the road [m], its wavenumber [rad/m] and its end.
             "r_path": z.copy(),
             "w_x0": np.full(k, np.nan),
             "w_k": z.copy(),
+            "w_end": np.full(k, np.inf),  # where along the path [m] the weave ends
             # measures
             "m_min_gap": np.full(k, np.inf),
             "m_min_ttc": np.full(k, np.inf),
@@ -1177,17 +1182,21 @@ class TrafficRun:
         """Hazard vehicles follow their scripted sideways path exactly (kinematically).
 
         A hazard vehicle with a lateral amplitude A weaves from its brake onset on: its
-        front-end centre follows the road-fixed path d_start + A sin(k (x - x_b)), x its
-        position along the road, x_b where the braking began and k = 2 pi / (v_b T) the
-        wavenumber of the period T at its speed v_b at the weave's first step. Its heading is
-        the path's slope, atan(A k cos(.)), so a braking vehicle weaves ever more slowly and
-        stops on its path (a vehicle cannot move sideways at standstill; a weave in time would
-        turn it across the road as it slows). The rate of turn d psi / dt [rad/s] goes to the
+        front-end centre follows the road-fixed path d_start + A g(u) sin(k u), u = x - x_b its
+        distance along the road since the onset, k = 2 pi / (v_b T) the wavenumber of the
+        period T at its speed v_b at the onset, and g a ramp from 0 to 1 over the first half
+        wavelength (the vehicle was driving straight: its heading and its rate of turn cannot
+        jump). Its
+        heading is the path's slope, so a braking vehicle weaves ever more slowly and stops on
+        its path (a vehicle cannot move sideways at standstill; a weave in time turned it
+        across the road as it slowed). The rate of turn d psi / dt [rad/s] goes to the
         ``r_path`` column, from which the rear end's lateral velocity follows
         (`rear_lateral_velocity`); the state keeps vy = r = 0, so that the bicycle model's
-        next step moves the front along the heading. Once stopped it stays as it is; after
-        the braking's duration it holds its lateral position, heading along the road, as a
-        hazard vehicle without a lateral amplitude does throughout.
+        next step moves the front along the heading, and its ``ay`` is the front end's lateral
+        acceleration (v^2 times the path's curvature). Past the braking's duration it follows
+        the path to the next point where the path runs along the road, and from there holds
+        its lateral position, heading along the road, as a hazard vehicle without a lateral
+        amplitude does throughout; once stopped it stays as it is.
         """
         c = self.ctl
         c["r_path"] = np.zeros(len(c))
@@ -1196,32 +1205,49 @@ class TrafficRun:
         dcg = self.cfg.vehicle.cg_to_front_m
         xf, yf = front_position(st, self.cfg.vehicle)
         since = t_next - c["brake_at"]
-        moving = (since > 0.0) & (since < c["duration"]) & (st.vx_mps > STOPPED_MPS)
         # Straight hazard vehicles: hold the lateral position, heading along the road.
         psi = np.zeros(len(c))
         d_ref = yf
         ay = np.zeros(len(c))
         weave = hazard & (c["lat_amp"] != 0.0)
         if weave.any():
-            # The weave's origin, once: where the front was at the brake onset.
+            vx = st.vx_mps
+            # The weave's origin, once: where the front was at the brake onset, and its speed
+            # then (the step's acceleration taken back over the time since the onset).
             start = weave & (since > 0.0) & np.isnan(c["w_x0"])
             if start.any():
-                v_b = np.maximum(st.vx_mps, STOPPED_MPS)
+                v_b = np.maximum(vx - st.ax_mps2 * since, STOPPED_MPS)
                 c["w_k"] = np.where(start, 2.0 * math.pi / (v_b * c["lat_period"]), c["w_k"])
-                c["w_x0"] = np.where(start, xf - st.vx_mps * since, c["w_x0"])
-            on = weave & moving & ~np.isnan(c["w_x0"])
-            amp, k = c["lat_amp"], c["w_k"]
-            phase = k * (xf - np.where(on, c["w_x0"], xf))
-            slope = amp * k * np.cos(phase)  # dd / dx
+                c["w_x0"] = np.where(start, xf - 0.5 * (vx + v_b) * since, c["w_x0"])
+            begun = weave & ~np.isnan(c["w_x0"])
+            amp = c["lat_amp"]
+            k = np.where(begun, c["w_k"], 1.0)
+            u = np.where(begun, xf - c["w_x0"], 0.0)
+            # Past the braking's duration: the next point where the slope is 0 ends the weave.
+            over = begun & (since >= c["duration"]) & np.isinf(c["w_end"])
+            if over.any():
+                n = np.floor(k * u / math.pi - 0.5) + 1.5
+                c["w_end"] = np.where(over, n * math.pi / k, c["w_end"])
+            on = begun & (vx > STOPPED_MPS) & (u < c["w_end"])
+            # The ramp g(u / u_r) over half a wavelength, u_r = pi / k, and its derivatives in
+            # u: 10 q^3 - 15 q^4 + 6 q^5, whose first two derivatives vanish at both ends, so
+            # the heading and its rate of turn start from 0 and join the sine's smoothly.
+            u_r = math.pi / k
+            q = np.minimum(u / u_r, 1.0)
+            g = q * q * q * (10.0 + q * (6.0 * q - 15.0))
+            g1 = 30.0 * q * q * (1.0 - q) * (1.0 - q) / u_r
+            g2 = 60.0 * q * (1.0 - q) * (1.0 - 2.0 * q) / (u_r * u_r)
+            sn, cs = np.sin(k * u), np.cos(k * u)
+            slope = amp * (g1 * sn + g * k * cs)  # dd / du
+            curl = amp * (g2 * sn + 2.0 * g1 * k * cs - g * k * k * sn)  # d slope / du
             psi_path = np.arctan(slope)
-            # d psi / dt = (d slope / dx) (dx / dt) / (1 + slope^2), dx / dt = vx cos psi.
-            rate = -amp * k * k * np.sin(phase) * st.vx_mps * np.cos(psi_path)
-            rate = rate / (1.0 + slope * slope)
-            d_ref = np.where(on, c["d_start"] + amp * np.sin(phase), yf)
-            # Stopped: the heading it has (past the braking's duration: along the road).
-            held = weave & (st.vx_mps <= STOPPED_MPS)
+            # d psi / dt = (d slope / du) (du / dt) / (1 + slope^2), du / dt = vx cos psi.
+            rate = curl * vx * np.cos(psi_path) / (1.0 + slope * slope)
+            d_ref = np.where(on, c["d_start"] + amp * g * sn, yf)
+            # Stopped: the heading it has (past the weave's end: along the road).
+            held = weave & (vx <= STOPPED_MPS)
             psi = np.where(on, psi_path, np.where(held, st.psi_rad, psi))
-            ay = np.where(on, st.vx_mps * rate, ay)  # body lateral acceleration vx r
+            ay = np.where(on, vx * rate, ay)
             c["r_path"] = np.where(on, rate, 0.0)
         x_cg = xf - dcg * np.cos(psi)
         y_cg = d_ref - dcg * np.sin(psi)

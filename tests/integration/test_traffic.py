@@ -383,9 +383,11 @@ def _weaving_pairs(variant, drivers=6, compiled=True):
 
 
 def test_the_weaving_leader_stays_on_a_path_a_car_can_drive():
-    """Study 2's leader weaves along a road-fixed path while it brakes: its heading stays at
-    the path's slope (atan(A k), 0.1 rad here) and it stops on its path. A weave in time
-    turned it across the road as it slowed (its heading reached ~70 degrees)."""
+    """Study 2's leader weaves along a road-fixed path while it brakes: its heading stays
+    within the path's slope (atan(A k), 0.1 rad here), turns from the road's direction without
+    a jump (the weave's amplitude ramps in), and it stops on its path. A weave in time turned
+    it across the road as it slowed (its heading reached ~70 degrees), and its heading jumped
+    by 0.1 rad at the onset."""
     _, _, hazards = _weaving_pairs("off", drivers=3)
     h = pd.DataFrame(hazards, columns=["vid", "t", "psi", "vx", "rate", "x", "y", "amp", "k"])
     assert h["vid"].nunique() == 3 and (h["k"] > 0).any()
@@ -397,10 +399,14 @@ def test_the_weaving_leader_stays_on_a_path_a_car_can_drive():
         assert len(stopped) >= 2  # it stops, and then stays where and as it is
         assert stopped["x"].nunique() == 1 and stopped["y"].nunique() == 1
         assert (stopped["rate"] == 0.0).all()
-        # Its rate of turn is that of its heading.
-        moving = one[(one["vx"] > 1.0) & (one["k"] > 0) & (one["t"] > one["t"].min() + 1.0)]
-        dpsi = np.gradient(moving["psi"].to_numpy(), moving["t"].to_numpy())
-        assert np.quantile(np.abs(dpsi - moving["rate"].to_numpy()), 0.9) < 0.02
+        # Every step, from the one before the onset on, turns it at its rate of turn: the
+        # heading's change over a step is the mean of the rates at its ends (a jump is not).
+        psi, t, rate = (one[c].to_numpy() for c in ("psi", "t", "rate"))
+        moving = one["vx"].to_numpy()[1:] > 0.1
+        dpsi = np.diff(psi) / np.diff(t)
+        mean_rate = 0.5 * (rate[1:] + rate[:-1])
+        assert np.max(np.abs(dpsi - mean_rate)[moving]) < 0.02  # rad/s (peak rate ~0.15)
+        assert np.max(np.abs(rate)) < 0.5
 
 
 @pytest.mark.parametrize("variant", ["off", "guided"])
@@ -408,7 +414,8 @@ def test_laca_sees_the_leader_rear_move_as_it_does(variant):
     """LACA's lateral inputs have the leader's rear-end centre as reference point (SPEC): the
     relative lateral velocity it is given is the rate of the relative lateral position it is
     given, behind a weaving leader. With the leader's front velocity instead (before), the
-    two differed by up to 2 m/s."""
+    two differed by up to 2 m/s, and by 1.5 m/s at the weave's onset, where the leader's
+    heading jumped."""
     _, steps, _ = _weaving_pairs(variant, compiled=False)
     d = pd.DataFrame(steps, columns=["ego", "t", "leader", "xr", "yr", "vry"])
     errors = []
@@ -418,12 +425,13 @@ def test_laca_sees_the_leader_rear_move_as_it_does(variant):
             a, b, c = one.iloc[i - 1], one.iloc[i], one.iloc[i + 1]
             if b["leader"] is None or not a["leader"] == b["leader"] == c["leader"]:
                 continue
-            if b["xr"] > -0.5 or b["t"] <= 5.1:  # a gap ahead; past the weave's first step
+            if b["xr"] > -0.5:  # a gap ahead
                 continue
             errors.append((c["yr"] - a["yr"]) / (c["t"] - a["t"]) - b["vry"])
     errors = np.abs(np.array(errors))
     assert len(errors) > 100
-    assert np.quantile(errors, 0.95) < 0.1  # m/s
+    assert np.quantile(errors, 0.95) < 0.05  # m/s
+    assert errors.max() < 0.5  # the weave's onset included
 
 
 def test_compiled_control_step_equals_its_numpy_definition_behind_a_weaving_leader():

@@ -312,6 +312,37 @@ def test_out_of_range_refused(
     _refused(_case(tmp_path, tables=f"[{table}]\n{value}\n"), path, accepted)
 
 
+@pytest.mark.parametrize(
+    ("value", "fragments"),
+    [
+        # 2 pi 3 / (10 * 0.5) = 3.8: the path would turn the vehicle 75 degrees off the road.
+        ("lateral_amplitude_m = 3.0\nlateral_period_s = 0.5\nonset_speed_min_mps = 10.0",
+         ("hazard", "lateral_amplitude_m", "75 degrees", "at most 17", "<= 0.246 m")),
+        ("lateral_amplitude_m = 0.5\nonset_speed_min_mps = 0.0",
+         ("hazard", "lateral_amplitude_m > 0", "onset_speed_min_mps", "> 0 m/s")),
+    ],
+)  # fmt: skip
+def test_a_weave_no_car_can_drive_is_refused(tmp_path: Path, value, fragments) -> None:
+    _refused(_case(tmp_path, tables=f"[hazard]\n{value}\n"), *fragments)
+
+
+def test_a_drivable_weave_is_accepted(tmp_path: Path) -> None:
+    # 2 pi 1 / (15 * 4) = 0.105: 6 degrees.
+    s = load_scenario(_case(tmp_path, tables="[hazard]\nlateral_amplitude_m = 1.0\n"))
+    assert s.hazard.lateral_amplitude_m == 1.0
+
+
+def test_a_pair_study_weave_is_checked_at_its_speed_and_random_periods() -> None:
+    ds2 = load_scenario("paper-ds2").model_dump()
+    fast = ds2["pair_study"]["patterns"][0]
+    fast.update(lateral_amplitude_m=3.0, speed_mps=10.0)  # 2 pi 3 / (10 * 0.7 * 3): 42 deg
+    with pytest.raises(ScenarioError, match=r"pattern 'mu0.6'.*0.7x.*42 degrees"):
+        parse_scenario(ds2)
+    ds2["pair_study"]["random_lateral_patterns"] = 0  # 2 pi 3 / (10 * 3): 32 degrees
+    with pytest.raises(ScenarioError, match=r"pattern 'mu0.6'.*32 degrees"):
+        parse_scenario(ds2)
+
+
 def test_negative_duration_refused(tmp_path: Path) -> None:
     _refused(_case(tmp_path, duration="-5.0"), "duration_s", "(0, 86400]")
 
