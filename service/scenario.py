@@ -88,25 +88,41 @@ MAX_WEAVE_HEADING_RAD = 0.3
 """Largest heading [rad] (~17 degrees) a weaving hazard vehicle's path may ask for: its
 front follows a sine of amplitude A and wavelength v T (speed times period), whose slope
 reaches 2 pi A / (v T); beyond this a car at that speed could not follow it."""
+MAX_WEAVE_LATERAL_ACCEL_MPS2 = 1.2 * 9.8
+"""Largest lateral acceleration [m/s^2] the path may ask for at its onset speed: 1.2 g, the
+grip of the best road fleetsafe models (mu <= 1.2)."""
+_WEAVE_CURVATURE_FACTOR = 1.5854
+"""Peak curvature of the ramped-in path (`TrafficRun._script_hazard_lateral`) over the plain
+sine's A k^2."""
 
 
 def _check_weave(amp_m: float, period_s: float, speed_mps: float, what: str) -> None:
-    """Refuse a weave (amplitude, period) whose path at ``speed_mps`` turns the vehicle more
-    than `MAX_WEAVE_HEADING_RAD` off the road's direction."""
+    """Refuse a weave (amplitude, period at ``speed_mps``) whose path turns the vehicle more
+    than `MAX_WEAVE_HEADING_RAD` off the road's direction, or asks for more lateral
+    acceleration than `MAX_WEAVE_LATERAL_ACCEL_MPS2`. ``what`` says where speed and period
+    come from, for the message."""
     if amp_m <= 0.0:
         return
     if speed_mps <= 0.0:
-        raise ValueError(
-            f"lateral_amplitude_m > 0 needs a speed to weave at: {what} must be > 0 m/s"
-        )
-    heading = math.atan(2.0 * math.pi * amp_m / (speed_mps * period_s))
+        raise ValueError(f"lateral_amplitude_m > 0 needs a speed to weave at: {what} > 0 m/s")
+    omega = 2.0 * math.pi / period_s  # [rad/s] at the onset speed
+    heading = math.atan(amp_m * omega / speed_mps)
+    accel = _WEAVE_CURVATURE_FACTOR * amp_m * omega * omega  # v^2 k^2 A: v cancels [m/s^2]
+    most_heading = math.tan(MAX_WEAVE_HEADING_RAD) * speed_mps / omega
+    most_accel = MAX_WEAVE_LATERAL_ACCEL_MPS2 / (_WEAVE_CURVATURE_FACTOR * omega * omega)
+    most = math.floor(min(most_heading, most_accel) * 1000.0) / 1000.0
+    where = f"a weave of {amp_m:g} m with a {period_s:g} s period at {speed_mps:g} m/s ({what})"
     if heading > MAX_WEAVE_HEADING_RAD:
-        limit = math.tan(MAX_WEAVE_HEADING_RAD) * speed_mps * period_s / (2.0 * math.pi)
         raise ValueError(
-            f"lateral_amplitude_m: a weave of {amp_m:g} m with a {period_s:g} s period at "
-            f"{speed_mps:g} m/s ({what}) turns the vehicle {math.degrees(heading):.0f} degrees "
-            f"off the road; at most {math.degrees(MAX_WEAVE_HEADING_RAD):.0f}: "
-            f"lateral_amplitude_m <= {limit:.3g} m there, or a longer lateral_period_s"
+            f"lateral_amplitude_m: {where} turns the vehicle {math.degrees(heading):.1f} "
+            f"degrees off the road, more than {math.degrees(MAX_WEAVE_HEADING_RAD):.1f}; "
+            f"lateral_amplitude_m must be in [0, {most:g}] there, or lateral_period_s longer"
+        )
+    if accel > MAX_WEAVE_LATERAL_ACCEL_MPS2:
+        raise ValueError(
+            f"lateral_amplitude_m: {where} asks for {accel:.1f} m/s^2 of lateral acceleration, "
+            f"more than {MAX_WEAVE_LATERAL_ACCEL_MPS2:.2f} (1.2 g, the best grip modelled); "
+            f"lateral_amplitude_m must be in [0, {most:g}] there, or lateral_period_s longer"
         )
 
 
@@ -246,9 +262,12 @@ class PairStudy(_Frozen):
         # Random lateral patterns draw periods down to 0.7 of the pattern's (TrafficRun).
         shortest = 0.7 if self.random_lateral_patterns > 0 else 1.0
         for p in self.patterns:
-            what = f"pattern {p.name!r}'s speed_mps"
+            what = f"pattern {p.name}: its speed_mps"
             if shortest < 1.0:
-                what += ", random_lateral_patterns' periods down to 0.7x"
+                what += (
+                    f", its lateral_period_s {p.lateral_period_s:g} s times 0.7, the shortest "
+                    "random_lateral_patterns draw"
+                )
             _check_weave(p.lateral_amplitude_m, shortest * p.lateral_period_s, p.speed_mps, what)
         return self
 
@@ -284,7 +303,7 @@ class HazardModel(_Frozen):
     @model_validator(mode="after")
     def _drivable_weave(self) -> HazardModel:
         # Hazard vehicles are at least onset_speed_min_mps fast when they start braking.
-        what = "onset_speed_min_mps, the slowest hazard vehicle"
+        what = "onset_speed_min_mps: the slowest hazard vehicle"
         _check_weave(self.lateral_amplitude_m, self.lateral_period_s, self.onset_speed_min_mps,
                      what)  # fmt: skip
         return self

@@ -261,6 +261,16 @@ class _Monitored:
         self.ttc: np.ndarray | None = None
 
 
+def _ramp(q: np.ndarray, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The ramp 10 q^3 - 15 q^4 + 6 q^5 from 0 (q <= 0) to 1 (q >= 1) of x = q * scale, and its
+    first two derivatives in x (both 0 at either end)."""
+    q = np.clip(q, 0.0, 1.0)
+    g = q * q * q * (10.0 + q * (6.0 * q - 15.0))
+    g1 = 30.0 * q * q * (1.0 - q) * (1.0 - q) / scale
+    g2 = 60.0 * q * (1.0 - q) * (1.0 - 2.0 * q) / (scale * scale)
+    return g, g1, g2
+
+
 class TrafficRun:
     """One run; call `run()` once. ``telemetry`` (service.telemetry.RunTelemetry or
     NullTelemetry, or None) receives per-step vehicle samples and run events; the run calls its
@@ -754,7 +764,7 @@ class TrafficRun:
             "r_path": z.copy(),
             "w_x0": np.full(k, np.nan),
             "w_k": z.copy(),
-            "w_end": np.full(k, np.inf),  # where along the path [m] the weave ends
+            "w_out": np.full(k, np.inf),  # where along the path [m] it starts to ramp out
             # measures
             "m_min_gap": np.full(k, np.inf),
             "m_min_ttc": np.full(k, np.inf),
@@ -1182,21 +1192,20 @@ class TrafficRun:
         """Hazard vehicles follow their scripted sideways path exactly (kinematically).
 
         A hazard vehicle with a lateral amplitude A weaves from its brake onset on: its
-        front-end centre follows the road-fixed path d_start + A g(u) sin(k u), u = x - x_b its
+        front-end centre follows the road-fixed path d_start + A G(u) sin(k u), u = x - x_b its
         distance along the road since the onset, k = 2 pi / (v_b T) the wavenumber of the
-        period T at its speed v_b at the onset, and g a ramp from 0 to 1 over the first half
-        wavelength (the vehicle was driving straight: its heading and its rate of turn cannot
-        jump). Its
-        heading is the path's slope, so a braking vehicle weaves ever more slowly and stops on
-        its path (a vehicle cannot move sideways at standstill; a weave in time turned it
-        across the road as it slowed). The rate of turn d psi / dt [rad/s] goes to the
-        ``r_path`` column, from which the rear end's lateral velocity follows
-        (`rear_lateral_velocity`); the state keeps vy = r = 0, so that the bicycle model's
-        next step moves the front along the heading, and its ``ay`` is the front end's lateral
-        acceleration (v^2 times the path's curvature). Past the braking's duration it follows
-        the path to the next point where the path runs along the road, and from there holds
-        its lateral position, heading along the road, as a hazard vehicle without a lateral
-        amplitude does throughout; once stopped it stays as it is.
+        period T at its speed v_b at the onset, and G an envelope that ramps the amplitude in
+        over the first half wavelength and, past the braking's duration, out over the next
+        half wavelength (the vehicle drives straight before and after: its heading and its
+        rate of turn cannot jump). Its heading is the path's slope, so a braking vehicle
+        weaves ever more slowly and stops on its path (a vehicle cannot move sideways at
+        standstill; a weave in time turned it across the road as it slowed). The rate of turn
+        d psi / dt [rad/s] goes to the ``r_path`` column, from which the rear end's lateral
+        velocity follows (`rear_lateral_velocity`); the state keeps vy = r = 0, so that the
+        bicycle model's next step moves the front along the heading, and its ``ay`` is the
+        front end's lateral acceleration (v^2 times the path's curvature). After the weave it
+        holds its lateral position, heading along the road, as a hazard vehicle without a
+        lateral amplitude does throughout; once stopped it stays as it is.
         """
         c = self.ctl
         c["r_path"] = np.zeros(len(c))
@@ -1216,34 +1225,39 @@ class TrafficRun:
             # then (the step's acceleration taken back over the time since the onset).
             start = weave & (since > 0.0) & np.isnan(c["w_x0"])
             if start.any():
-                v_b = np.maximum(vx - st.ax_mps2 * since, STOPPED_MPS)
+                # Braking lasted at most the step (an event may open after brake_at).
+                t_b = np.minimum(since, self.dt)
+                v_b = np.maximum(vx - st.ax_mps2 * t_b, STOPPED_MPS)
                 c["w_k"] = np.where(start, 2.0 * math.pi / (v_b * c["lat_period"]), c["w_k"])
-                c["w_x0"] = np.where(start, xf - 0.5 * (vx + v_b) * since, c["w_x0"])
+                back = 0.5 * (vx + v_b) * t_b + v_b * (since - t_b)
+                c["w_x0"] = np.where(start, xf - back, c["w_x0"])
             begun = weave & ~np.isnan(c["w_x0"])
             amp = c["lat_amp"]
             k = np.where(begun, c["w_k"], 1.0)
             u = np.where(begun, xf - c["w_x0"], 0.0)
-            # Past the braking's duration: the next point where the slope is 0 ends the weave.
-            over = begun & (since >= c["duration"]) & np.isinf(c["w_end"])
+            # Past the braking's duration the amplitude ramps out over half a wavelength from
+            # where the vehicle is then (w_out), so the path ends at d_start along the road.
+            over = begun & (since >= c["duration"]) & np.isinf(c["w_out"])
             if over.any():
-                n = np.floor(k * u / math.pi - 0.5) + 1.5
-                c["w_end"] = np.where(over, n * math.pi / k, c["w_end"])
-            on = begun & (vx > STOPPED_MPS) & (u < c["w_end"])
-            # The ramp g(u / u_r) over half a wavelength, u_r = pi / k, and its derivatives in
-            # u: 10 q^3 - 15 q^4 + 6 q^5, whose first two derivatives vanish at both ends, so
-            # the heading and its rate of turn start from 0 and join the sine's smoothly.
+                c["w_out"] = np.where(over, u, c["w_out"])
+            # The amplitude's envelope G = g((u) / u_r) (1 - g((u - w_out) / u_r)), u_r = pi / k
+            # half a wavelength, g = 10 q^3 - 15 q^4 + 6 q^5, whose first two derivatives
+            # vanish at both ends: the heading and its rate of turn start from 0, join the
+            # sine's smoothly and end at 0.
             u_r = math.pi / k
-            q = np.minimum(u / u_r, 1.0)
-            g = q * q * q * (10.0 + q * (6.0 * q - 15.0))
-            g1 = 30.0 * q * q * (1.0 - q) * (1.0 - q) / u_r
-            g2 = 60.0 * q * (1.0 - q) * (1.0 - 2.0 * q) / (u_r * u_r)
+            g_in, g_in1, g_in2 = _ramp(u / u_r, u_r)
+            g_out, g_out1, g_out2 = _ramp((u - c["w_out"]) / u_r, u_r)
+            env = g_in * (1.0 - g_out)
+            env1 = g_in1 * (1.0 - g_out) - g_in * g_out1
+            env2 = g_in2 * (1.0 - g_out) - 2.0 * g_in1 * g_out1 - g_in * g_out2
+            on = begun & (vx > STOPPED_MPS) & (u < c["w_out"] + u_r)
             sn, cs = np.sin(k * u), np.cos(k * u)
-            slope = amp * (g1 * sn + g * k * cs)  # dd / du
-            curl = amp * (g2 * sn + 2.0 * g1 * k * cs - g * k * k * sn)  # d slope / du
+            slope = amp * (env1 * sn + env * k * cs)  # dd / du
+            curl = amp * (env2 * sn + 2.0 * env1 * k * cs - env * k * k * sn)  # d slope / du
             psi_path = np.arctan(slope)
             # d psi / dt = (d slope / du) (du / dt) / (1 + slope^2), du / dt = vx cos psi.
             rate = curl * vx * np.cos(psi_path) / (1.0 + slope * slope)
-            d_ref = np.where(on, c["d_start"] + amp * g * sn, yf)
+            d_ref = np.where(on, c["d_start"] + amp * env * sn, yf)
             # Stopped: the heading it has (past the weave's end: along the road).
             held = weave & (vx <= STOPPED_MPS)
             psi = np.where(on, psi_path, np.where(held, st.psi_rad, psi))

@@ -339,18 +339,24 @@ def test_compiled_control_step_equals_its_numpy_definition(
         assert "hazard_start" in kinds
 
 
-def _weaving_pairs(variant, drivers=6, compiled=True):
+def _weaving_pairs(variant, drivers=6, compiled=True, random_patterns=True, **event):
     """A pair run of study 2 (the leader brakes while weaving), with every control step's
-    LACA inputs and the hazard vehicles' scripted states recorded."""
+    LACA inputs and the hazard vehicles' scripted states recorded; ``event`` overrides
+    arguments of the events it opens (``duration``, ``decel``)."""
     import service.traffic as traffic
 
     s = with_overrides(load_scenario("paper-ds2"), drivers=drivers)
+    if not random_patterns:
+        study = s.pair_study.model_copy(update={"random_lateral_patterns": 0})
+        s = s.model_copy(update={"pair_study": study})
     cfg = RunConfig(scenario=s, penetration_rate=1.0, mu=0.6, variant=variant, seed=1,
                     pattern=s.pair_study.patterns[0])  # fmt: skip
     tr = traffic.TrafficRun(cfg, None)
     tr.compiled_control = compiled
     steps, leads, hazards = [], {}, []
-    geometry, script = tr._control_geometry, tr._script_hazard_lateral
+    geometry, script, open_event = tr._control_geometry, tr._script_hazard_lateral, tr._open_event
+    if event:
+        tr._open_event = lambda *a, **kw: open_event(*a, **{**kw, **event})
 
     def geo(*a):
         out = geometry(*a)
@@ -360,9 +366,13 @@ def _weaving_pairs(variant, drivers=6, compiled=True):
     def scripted(st, t_next, hazard):
         new = script(st, t_next, hazard)
         c = tr.ctl
+        dcg = cfg.vehicle.cg_to_front_m
         for i in np.flatnonzero(hazard):
             row = (new.psi_rad[i], new.vx_mps[i], c["r_path"][i], new.x_cg_m[i], new.y_cg_m[i])
-            hazards.append((c.vid[i], t_next, *row, c["lat_amp"][i], c["w_k"][i]))
+            front = (new.x_cg_m[i] + dcg * np.cos(new.psi_rad[i]),
+                     new.y_cg_m[i] + dcg * np.sin(new.psi_rad[i]))  # fmt: skip
+            path = (c["lat_amp"][i], c["w_k"][i], c["w_x0"][i], c["d_start"][i], c["w_out"][i])
+            hazards.append((c.vid[i], t_next, *row, *path, *front))
         return new
 
     def threat(xr, yr, vf, vp, af, ap, vry, *rest):
@@ -389,7 +399,7 @@ def test_the_weaving_leader_stays_on_a_path_a_car_can_drive():
     it across the road as it slowed (its heading reached ~70 degrees), and its heading jumped
     by 0.1 rad at the onset."""
     _, _, hazards = _weaving_pairs("off", drivers=3)
-    h = pd.DataFrame(hazards, columns=["vid", "t", "psi", "vx", "rate", "x", "y", "amp", "k"])
+    h = pd.DataFrame(hazards, columns=HAZARD_COLUMNS)
     assert h["vid"].nunique() == 3 and (h["k"] > 0).any()
     bound = np.arctan(np.abs(h["amp"]) * h["k"])
     assert (h["psi"].abs() <= bound + 1e-12).all()
@@ -401,12 +411,59 @@ def test_the_weaving_leader_stays_on_a_path_a_car_can_drive():
         assert (stopped["rate"] == 0.0).all()
         # Every step, from the one before the onset on, turns it at its rate of turn: the
         # heading's change over a step is the mean of the rates at its ends (a jump is not).
-        psi, t, rate = (one[c].to_numpy() for c in ("psi", "t", "rate"))
-        moving = one["vx"].to_numpy()[1:] > 0.1
-        dpsi = np.diff(psi) / np.diff(t)
-        mean_rate = 0.5 * (rate[1:] + rate[:-1])
-        assert np.max(np.abs(dpsi - mean_rate)[moving]) < 0.02  # rad/s (peak rate ~0.15)
-        assert np.max(np.abs(rate)) < 0.5
+        assert _turns_at_its_rate(one) < 0.02  # rad/s (peak rate ~0.15)
+        assert one["rate"].abs().max() < 0.5
+
+
+HAZARD_COLUMNS = ["vid", "t", "psi", "vx", "rate", "x", "y", "amp", "k", "x0", "d_start",
+                  "w_out", "x_front", "y_front"]  # fmt: skip
+
+
+def _smootherstep(q):
+    q = np.clip(q, 0.0, 1.0)
+    return q**3 * (10.0 - 15.0 * q + 6.0 * q**2)
+
+
+def _turns_at_its_rate(one):
+    """The largest gap [rad/s] between a vehicle's heading change over a step (while moving)
+    and the mean of its rates of turn at the step's ends."""
+    psi, t, rate = (one[c].to_numpy() for c in ("psi", "t", "rate"))
+    moving = one["vx"].to_numpy()[1:] > 0.1
+    gap = np.abs(np.diff(psi) / np.diff(t) - 0.5 * (rate[1:] + rate[:-1]))
+    return float(np.max(gap[moving]))
+
+
+def test_the_weave_has_the_pattern_s_wavelength_and_its_front_is_on_the_path():
+    """The path's wavelength is the pattern's period at its speed (3 s at 60 km/h: 50 m), and
+    the front-end centre is on d_start + A g(u / u_r) sin(k u) at every step, u_r = pi / k
+    (braking gently, so that it weaves past the ramp before it stops)."""
+    _, _, hazards = _weaving_pairs("off", drivers=2, random_patterns=False, decel=2.0)
+    h = pd.DataFrame(hazards, columns=HAZARD_COLUMNS)
+    h = h[~h["x0"].isna()]
+    assert len(h) > 20
+    np.testing.assert_allclose(h["k"], 2 * np.pi / (16.6667 * 3.0), rtol=1e-9)
+    u = h["x_front"] - h["x0"]
+    k = h["k"]
+    path = h["d_start"] + h["amp"] * _smootherstep(u * k / np.pi) * np.sin(k * u)
+    moving = h["vx"] > 0.1
+    np.testing.assert_allclose(h["y_front"][moving], path[moving], rtol=0, atol=1e-9)
+    assert (u[moving] > np.pi / k[moving]).any()  # past the ramp
+
+
+def test_a_weave_that_ends_while_moving_ramps_out_to_its_lane_and_straightens():
+    """Past the braking's duration (here 0.5 s, braking gently) the weave's amplitude ramps out
+    over half a wavelength: no jump in the heading or its rate of turn, and the vehicle ends
+    on d_start heading along the road (it used to snap its heading back at once)."""
+    _, _, hazards = _weaving_pairs("off", drivers=2, duration=0.5, decel=2.0)
+    h = pd.DataFrame(hazards, columns=HAZARD_COLUMNS)
+    for _, one in h.groupby("vid"):
+        assert np.isfinite(one["w_out"]).any()  # the ramp-out started
+        assert _turns_at_its_rate(one) < 0.02  # rad/s
+        after = one[(one["x_front"] - one["x0"] > one["w_out"] + np.pi / one["k"])]
+        after = after[after["vx"] > 0.1]
+        assert len(after) > 5  # it drives on past the weave
+        assert (after["psi"] == 0.0).all() and (after["rate"] == 0.0).all()
+        np.testing.assert_allclose(after["y_front"], after["d_start"], atol=1e-3)
 
 
 @pytest.mark.parametrize("variant", ["off", "guided"])

@@ -317,7 +317,12 @@ def test_out_of_range_refused(
     [
         # 2 pi 3 / (10 * 0.5) = 3.8: the path would turn the vehicle 75 degrees off the road.
         ("lateral_amplitude_m = 3.0\nlateral_period_s = 0.5\nonset_speed_min_mps = 10.0",
-         ("hazard", "lateral_amplitude_m", "75 degrees", "at most 17", "<= 0.246 m")),
+         ("hazard", "lateral_amplitude_m", "75.1 degrees", "more than 17.2",
+          "lateral_amplitude_m must be in [0, 0.046]")),
+        # 0.1 rad of heading, but 1.585 * 0.3 * (2 pi / 0.5)^2 = 75 m/s^2 sideways.
+        ("lateral_amplitude_m = 0.3\nlateral_period_s = 0.5\nonset_speed_min_mps = 20.0",
+         ("hazard", "lateral_amplitude_m", "75.1 m/s^2", "more than 11.76",
+          "lateral_amplitude_m must be in [0, 0.046]")),
         ("lateral_amplitude_m = 0.5\nonset_speed_min_mps = 0.0",
          ("hazard", "lateral_amplitude_m > 0", "onset_speed_min_mps", "> 0 m/s")),
     ],
@@ -336,10 +341,10 @@ def test_a_pair_study_weave_is_checked_at_its_speed_and_random_periods() -> None
     ds2 = load_scenario("paper-ds2").model_dump()
     fast = ds2["pair_study"]["patterns"][0]
     fast.update(lateral_amplitude_m=3.0, speed_mps=10.0)  # 2 pi 3 / (10 * 0.7 * 3): 42 deg
-    with pytest.raises(ScenarioError, match=r"pattern 'mu0.6'.*0.7x.*42 degrees"):
+    with pytest.raises(ScenarioError, match=r"2.1 s period.*pattern mu0.6.*0.7.*41.9 degrees"):
         parse_scenario(ds2)
     ds2["pair_study"]["random_lateral_patterns"] = 0  # 2 pi 3 / (10 * 3): 32 degrees
-    with pytest.raises(ScenarioError, match=r"pattern 'mu0.6'.*32 degrees"):
+    with pytest.raises(ScenarioError, match=r"3 s period.*pattern mu0.6.*32.1 degrees"):
         parse_scenario(ds2)
 
 
