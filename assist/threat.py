@@ -165,7 +165,8 @@ def laca(
     - otherwise, tau = t_c - T: a = apy + 2 (+-w/2 - yr_T - vry_T tau) / tau^2.
 
     Both results are clipped to [-cap, cap]. ``lateral_margin_m`` > 0 aims at w/2 + margin
-    instead (an extension; the report's formula is margin 0).
+    instead, and counts as overlap up to w/2 + margin (an extension; the report's formula is
+    margin 0).
     """
     yr = as_float(yr_m)
     vry = as_float(vry_mps)
@@ -175,7 +176,9 @@ def laca(
     t = delay_s
     yr_t = yr + vry * t + 0.5 * ary * t * t
     vry_t = vry + ary * t
-    overlap = np.abs(yr_t) < half_w
+    # The margin widens the pair for the overlap test too: between w/2 and w/2 + margin the
+    # target is not yet reached, so the steering must not let go there.
+    overlap = np.abs(yr_t) < half_w + lateral_margin_m
     t_c = (
         contact_time(-as_float(xr_m), vf_mps, af_mps2, vp_mps, ap_mps2)
         if contact_time_s is None

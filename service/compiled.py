@@ -651,7 +651,7 @@ def _threat_kernel(
         half_w = 0.5 * (wf[i] + wp[i])
         yr_t = yr[i] + vry[i] * t + 0.5 * ary[i] * t * t
         vry_t = vry[i] + ary[i] * t
-        overlap = abs(yr_t) < half_w
+        overlap = abs(yr_t) < half_w + margin  # `assist.threat.laca`: the margin widens it
         if (not overlap) or (not math.isfinite(t_c)):
             right = 0.0
             left = 0.0

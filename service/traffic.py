@@ -975,15 +975,16 @@ class TrafficRun:
         new = self._script_hazard_lateral(new, t + dt, ~resp)
         w_c, w_das = self._pseudo_work(tau_c, tau, vlat)
         c["gain"] = np.where(g_on, conflict_gain(w_c, w_das, cfg.guidance), 1.0)
-        u = utilisation(st.ax_mps2, st.ay_mps2, cfg.mu)
-        wl = workload(st.ax_mps2, st.ay_mps2)
+        # The step's own accelerations (the state after it): the tyre forces it applies.
+        u = utilisation(new.ax_mps2, new.ay_mps2, cfg.mu)
+        wl = workload(new.ax_mps2, new.ay_mps2)
         measured = ("m_min_gap", "m_min_ttc", "m_odca", "m_pdca", "m_laca", "m_util_max",
                     "m_util_sum", "m_work_max", "m_work_sum", "m_n", "m_decel", "m_lat",
                     "m_auto", "m_side", "m_guid", "m_conflict", "m_response_t", "guid_prev",
                     "vy_prev", "vyr_prev", "av_active", "av_side")  # fmt: skip
         coop, laca_max = control_measures(
             commands,
-            (has_leader, gap, resp, st.ax_mps2, st.ay_mps2, u, wl, w_c, w_das),
+            (has_leader, gap, resp, new.ax_mps2, new.ay_mps2, u, wl, w_c, w_das),
             t,
             par,
             tuple(cc[name] for name in measured),
@@ -1145,9 +1146,10 @@ class TrafficRun:
         w_c, w_das = self._pseudo_work(tau_c, tau, vlat)
         coop = cooperation_state(w_c, w_das, cfg.guidance)
         c["gain"] = np.where(g_on, conflict_gain(w_c, w_das, cfg.guidance), 1.0)
-        # Measures (responders).
-        u = utilisation(st.ax_mps2, st.ay_mps2, mu)
-        wl = workload(st.ax_mps2, st.ay_mps2)
+        # Measures (responders), of the step's own accelerations (the state after it: the
+        # state before holds the last step's, or the zeros an event starts with).
+        u = utilisation(new.ax_mps2, new.ay_mps2, mu)
+        wl = workload(new.ax_mps2, new.ay_mps2)
         ahead = has_leader & (gap > 0.0)
         c["m_min_gap"] = np.where(ahead, np.minimum(c["m_min_gap"], gap), c["m_min_gap"])
         c["m_min_ttc"] = np.where(ahead, np.minimum(c["m_min_ttc"], ttc), c["m_min_ttc"])
@@ -1160,8 +1162,8 @@ class TrafficRun:
         c["m_work_max"] = np.maximum(c["m_work_max"], wl)
         c["m_work_sum"] = c["m_work_sum"] + wl
         c["m_n"] = c["m_n"] + 1.0
-        c["m_decel"] = np.maximum(c["m_decel"], -st.ax_mps2)
-        c["m_lat"] = np.maximum(c["m_lat"], np.abs(st.ay_mps2))
+        c["m_decel"] = np.maximum(c["m_decel"], -new.ax_mps2)
+        c["m_lat"] = np.maximum(c["m_lat"], np.abs(new.ay_mps2))
         c["m_auto"] = c["m_auto"] + (cmd.started & acting)
         first_side = (c["m_side"] == _SIDE_NONE) & auto & (cmd.side != _SIDE_NONE)
         c["m_side"] = np.where(first_side, cmd.side, c["m_side"]).astype(np.int8)

@@ -839,3 +839,24 @@ def test_thw_basics(gap, vf):
         assert value == math.inf
     else:
         assert value == pytest.approx(gap / vf, rel=1e-12)
+
+
+@pytest.mark.parametrize("yr", [1.85, -1.95, 2.05])
+def test_laca_keeps_steering_inside_the_lateral_margin(yr):
+    """With a lateral margin the target is w/2 + margin, and a pair whose offset after the
+    delay lies between w/2 and w/2 + margin has not reached it: LACA still asks for the rest
+    (toward the side the ego is on, and the whole way to the other side), while without the
+    margin there is nothing to avoid. Before, the overlap test used w/2 alone, so the steering
+    let go 0.3 m short of its target."""
+    args = (-20.0, yr, 20.0, 5.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.8, 1.8)
+    right0, left0 = laca(*args, delay_s=0.2, cap_mps2=CAP)
+    assert (scalar(right0), scalar(left0)) == (0.0, 0.0)
+    right, left = laca(*args, delay_s=0.2, cap_mps2=CAP, lateral_margin_m=0.3)
+    tau = 20.0 / 15.0 - 0.2  # contact at the constant closing speed, after the delay
+    near = math.copysign(2.1, yr)  # w/2 + margin on the ego's side
+    want_near = 2.0 * (near - yr) / tau**2
+    want_far = 2.0 * (-near - yr) / tau**2
+    got_near, got_far = (scalar(left), scalar(right)) if yr > 0 else (scalar(right), scalar(left))
+    assert got_near == pytest.approx(want_near, rel=1e-12)
+    assert got_far == pytest.approx(want_far, rel=1e-12)
+    assert abs(got_near) < abs(got_far)

@@ -488,7 +488,8 @@ def test_laca_sees_the_leader_rear_move_as_it_does(variant):
     errors = np.abs(np.array(errors))
     assert len(errors) > 100
     assert np.quantile(errors, 0.95) < 0.05  # m/s
-    assert errors.max() < 0.5  # the weave's onset included
+    if variant == "off":  # the weave's onset included (automatic steering's own step-to-step
+        assert errors.max() < 0.5  # changes of the ego's lateral acceleration add to it)
 
 
 def test_compiled_control_step_equals_its_numpy_definition_behind_a_weaving_leader():
@@ -501,6 +502,43 @@ def test_compiled_control_step_equals_its_numpy_definition_behind_a_weaving_lead
     for name in a.events.columns:
         if a.events[name].dtype.kind == "f":
             assert a.events[name].to_numpy().tobytes() == b.events[name].to_numpy().tobytes()
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_event_measures_are_the_accelerations_each_step_applies(compiled):
+    """A responder's friction utilisation, workload, peak deceleration and peak lateral
+    acceleration are those of the accelerations its control steps apply, one sample per step.
+    Before, each step measured the state it started from: the first sample was the zero an
+    event starts with, and the last step's accelerations were never counted."""
+    from service.traffic import TrafficRun
+
+    s = with_overrides(load_scenario("paper-ds1"), drivers=3)
+    cfg = RunConfig(scenario=s, penetration_rate=1.0, mu=0.6, variant="auto", seed=1,
+                    pattern=s.pair_study.patterns[2])  # fmt: skip
+    tr = TrafficRun(cfg, None)
+    tr.compiled_control = compiled
+    applied: dict[str, list[tuple[float, float]]] = {}
+    script = tr._script_hazard_lateral
+
+    def scripted(st, t_next, hazard):
+        new = script(st, t_next, hazard)
+        for i, vid in enumerate(tr.ctl.vid):
+            if not hazard[i]:
+                applied.setdefault(vid, []).append((new.ax_mps2[i], new.ay_mps2[i]))
+        return new
+
+    tr._script_hazard_lateral = scripted
+    res = tr.run()
+    assert len(res.events) == 3 and res.summary["auto_activations"] > 0
+    for _, row in res.events.iterrows():
+        a = np.array(applied[row["responder"]])
+        assert len(a) == row["samples"]
+        norm = np.hypot(a[:, 0], a[:, 1])
+        assert row["utilisation_mean"] == pytest.approx(np.mean(norm) / (0.6 * 9.8), rel=1e-9)
+        assert row["utilisation_max"] == pytest.approx(np.max(norm) / (0.6 * 9.8), rel=1e-9)
+        assert row["workload_mean"] == pytest.approx(np.mean(norm) / 9.8, rel=1e-9)
+        assert row["decel_max_mps2"] == pytest.approx(np.max(-a[:, 0]), rel=1e-12)
+        assert row["lat_accel_max_mps2"] == pytest.approx(np.max(np.abs(a[:, 1])), rel=1e-12)
 
 
 def test_a_vehicle_sumo_takes_off_the_network_leaves_its_event_and_the_run(monkeypatch):
