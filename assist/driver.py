@@ -212,11 +212,15 @@ def driver_step(
     lateral_velocity_mps: ArrayLike,
     mu: ArrayLike,
     population: DriverPopulation = DriverPopulation(),
+    lane_lo_m: ArrayLike = -np.inf,
+    lane_hi_m: ArrayLike = np.inf,
 ) -> tuple[DriverState, DriverCommand]:
     """One step of the driver model for a batch.
 
     ``ax_nominal_mps2`` is what the driver would do without a hazard (car following / speed
-    hold); ``lateral_offset_m`` is the offset from the lane centre the driver started in.
+    hold); ``lateral_offset_m`` is the offset from the lane centre the driver started in;
+    ``lane_lo_m`` / ``lane_hi_m`` are the offsets of the centres of the road's outermost lanes
+    (right, left) from it: the driver keeps to, and evades into, a lane that exists.
     """
     p = population
     visual = (as_float(leader_accel_mps2) < -p.brake_light_threshold_mps2) | (
@@ -238,6 +242,7 @@ def driver_step(
     # ahead), so a car pushed sideways (an avoidance manoeuvre) settles in the new lane.
     lane_keep = np.rint((y + 1.0 * vy) / p.lane_width_m) * p.lane_width_m
     y_target = np.where(responding & traits.evades, traits.evasion_side * p.lane_width_m, lane_keep)
+    y_target = np.clip(y_target, as_float(lane_lo_m), as_float(lane_hi_m))
     # PD law on the lateral offset: natural frequency 1 rad/s, damping ratio ~0.9.
     ay = np.clip(
         1.0 * (y_target - y) - 1.8 * vy,

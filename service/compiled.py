@@ -985,6 +985,8 @@ def _commands_kernel(
     stim_prev: Any,
     felt_prev: Any,
     ax_prev: Any,
+    lane_lo: Any,
+    lane_hi: Any,
     brake_at: Any,
     duration: Any,
     decel: Any,
@@ -1119,6 +1121,7 @@ def _commands_kernel(
         lw = p[_C_LANE_W]
         lane_keep = np.rint((yo + 1.0 * vyl) / lw) * lw
         y_target = evasion_side[i] * lw if (responding and evades[i]) else lane_keep
+        y_target = _clip(y_target, lane_lo[i], lane_hi[i])  # a lane that exists
         ay_i = _clip(1.0 * (y_target - yo) - 1.8 * vyl, -lat_max[i], lat_max[i])
         di = ay_i / g_sw
         share = tau / (p[_C_KS] + k_arm[i])
@@ -1332,7 +1335,7 @@ def _warm_control() -> None:
         return tuple(by_kind[c].copy() for c in kinds)
 
     par = np.ones(len(CONTROL_PARAMS))
-    commands = control_commands(arrays("fffffffffffffbbbsfffffbsffffffffbffffIffbbf"), 0.0, par)
+    commands = control_commands(arrays("fffffffffffffbbbsfffffbsffffffffffbffffIffbbf"), 0.0, par)
     control_measures(commands, arrays("bfbffffff"), 0.0, par, arrays("fffffffffffffsfffbffbs"))
 
 

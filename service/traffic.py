@@ -710,6 +710,13 @@ class TrafficRun:
         # Its lateral velocity as it joins [m/s] (vy = r = 0: front and rear alike), so that
         # the first control step's lateral accelerations are its own, not a jump from 0.
         v_lat0 = vx0 * np.sin(psi)
+        lane_lo, lane_hi = np.full(k, -np.inf), np.full(k, np.inf)
+        lw = self.pop.lane_width_m
+        for j, i in enumerate(members):
+            edge, lane = self.sim.edge_and_lane(arr.ids[i], arr.lane_of(i))
+            if edge and not edge.startswith(":"):
+                lane_lo[j] = -lane * lw
+                lane_hi[j] = (self.sim.lane_count(edge) - 1 - lane) * lw
         ev = _Event(
             event_id=len(self.events),
             t_start_s=t_start,
@@ -742,6 +749,10 @@ class TrafficRun:
             "lat_amp": np.full(k, lat_amp * lat_phase_sign),
             "lat_period": np.full(k, lat_period),
             "lane_w": np.array([self.sim.lane_width(arr.lane_of(i)) for i in members]),
+            # The road's outermost lane centres from the lane each starts in [m] (the driver
+            # model's lane width; unbounded on a junction's internal lane).
+            "lane_lo": lane_lo,
+            "lane_hi": lane_hi,
             "b_x_cg_m": s_front - dcg * np.cos(psi),
             "b_y_cg_m": d_front - dcg * np.sin(psi),
             "b_psi_rad": psi,
@@ -960,7 +971,8 @@ class TrafficRun:
                 cc["t_reaction_time_s"], cc["t_haptic_reaction_s"], cc["t_brake_level_mps2"],
                 cc["t_evades"], cc["t_evasion_side"], cc["t_evasion_lat_accel_mps2"],
                 cc["t_arm_stiffness_nm_per_rad"], cc["d_stimulus_time_s"], cc["d_haptic_time_s"],
-                cc["d_ax_mps2"], cc["brake_at"], cc["duration"], cc["decel"], has_leader, gap,
+                cc["d_ax_mps2"], cc["lane_lo"], cc["lane_hi"], cc["brake_at"], cc["duration"],
+                cc["decel"], has_leader, gap,
                 geo.d_rear_m, geo.v_long_mps, geo.v_lat_mps, lead_ctl, arr.accel_at(li),
                 arr.width_m[li], free_left, free_right, yf,
             ),
@@ -1121,6 +1133,8 @@ class TrafficRun:
             lateral_velocity_mps=vlat,
             mu=mu,
             population=self.pop,
+            lane_lo_m=c["lane_lo"],
+            lane_hi_m=c["lane_hi"],
         )
         g_sw = steering_wheel_gain(np.maximum(st.vx_mps, 1.0), veh)
         di = dcmd.ay_intent_mps2 / g_sw

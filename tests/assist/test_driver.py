@@ -34,12 +34,13 @@ def test_population_statistics_match_the_parameters():
     np.testing.assert_allclose(t.haptic_reaction_s, t.reaction_time_s * POP.haptic_reaction_factor)
 
 
-def simulate(traits, *, torque=0.0, mu=0.8, seconds=4.0, dt=0.01, leader_brakes_at=0.5):
+def simulate(traits, *, torque=0.0, mu=0.8, seconds=4.0, dt=0.01, leader_brakes_at=0.5, y0=0.0,
+             vy0=0.0, **lanes):  # fmt: skip
     n = len(traits.reaction_time_s)
     state = driver_state_init(n)
     log = []
-    y = np.zeros(n)
-    vy = np.zeros(n)
+    y = np.full(n, y0)
+    vy = np.full(n, vy0)
     for k in range(round(seconds / dt)):
         t = k * dt
         ap = -6.0 if t >= leader_brakes_at else 0.0
@@ -55,6 +56,7 @@ def simulate(traits, *, torque=0.0, mu=0.8, seconds=4.0, dt=0.01, leader_brakes_
             lateral_offset_m=y,
             lateral_velocity_mps=vy,
             mu=mu,
+            **lanes,
         )
         vy = vy + cmd.ay_intent_mps2 * dt
         y = y + vy * dt
@@ -111,3 +113,25 @@ def test_evading_drivers_move_about_one_lane_and_others_stay():
 def test_bad_population_is_refused():
     with pytest.raises(ValueError, match="evasion_probability"):
         DriverPopulation(evasion_probability=1.5)
+
+
+def test_drivers_keep_to_and_evade_into_lanes_that_exist():
+    """A driver in the road's leftmost lane (no lane centre left of it: lane_hi_m = 0) evades
+    to the right or stays, and one carried 2.5 m to the left of it (heading left, as after an
+    avoidance) steers back into it; without the bounds the evaders to the left and the
+    lane keeping (its target the centre 1 s ahead: a lane further left) left the road."""
+    traits = sample_drivers(100, rng=np.random.default_rng(8))
+    left = traits.evasion_side > 0
+    assert (traits.evades & left).any() and (traits.evades & ~left).any()
+    y = simulate(traits, seconds=12.0, lane_lo_m=-7.0, lane_hi_m=0.0)[-1][3]
+    assert np.all(y <= 0.5)  # nobody left of the leftmost lane
+    np.testing.assert_allclose(y[traits.evades & ~left], -POP.lane_width_m, atol=0.5)
+    free = simulate(traits, seconds=12.0)[-1][3]
+    assert np.all(free[traits.evades & left] > 3.0)  # without bounds: off this road
+    quiet = sample_drivers(
+        20, DriverPopulation(evasion_probability=0.0), rng=np.random.default_rng(9)
+    )
+    back = simulate(quiet, seconds=12.0, leader_brakes_at=99.0, y0=2.5, vy0=1.0, lane_hi_m=0.0)
+    assert np.all(np.abs(back[-1][3]) < 0.3)  # back in its lane
+    away = simulate(quiet, seconds=12.0, leader_brakes_at=99.0, y0=2.5, vy0=1.0)
+    assert np.all(away[-1][3] > 3.0)  # without bounds: settles in a lane that is not there
