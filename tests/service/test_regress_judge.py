@@ -359,10 +359,14 @@ def test_the_committed_baseline_compares_exactly_with_its_own_counts() -> None:
     assert {m.verdict for c in out.comparisons for m in c.metrics} == {"unchanged"}
     base = json.loads(BASELINE.read_text())
     rows = base["cases"]["motorway-penetration"]["rows"]
+    (raw,) = [r for r in rows if r["variant"] == "auto" and not r["penetration_rate"]]
     (p0,) = [
         r for r in restate_intervals(rows) if r["variant"] == "auto" and not r["penetration_rate"]
     ]
-    assert p0["collisions"] == 154 and p0["hazards"] == 148
+    # Restating keeps the counts and the rate, and brackets the rate by its interval.
+    assert (p0["collisions"], p0["hazards"]) == (raw["collisions"], raw["hazards"])
+    assert p0["collisions"] > 100 and p0["hazards"] > 100  # a well-populated group
+    assert p0["collision_rate"] == pytest.approx(p0["collisions"] / p0["hazards"], rel=1e-3)
     assert p0["collision_rate_ci_low"] < p0["collision_rate"] < p0["collision_rate_ci_high"]
 
 
