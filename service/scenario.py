@@ -88,7 +88,11 @@ MAX_WEAVE_HEADING_RAD = 0.3
 """Largest heading [rad] (~17 degrees) a weaving hazard vehicle's path may ask for: its
 front follows a sine of amplitude A and wavelength v T (speed times period), whose slope
 reaches 2 pi A / (v T); beyond this a car at that speed could not follow it."""
-MAX_WEAVE_LATERAL_ACCEL_MPS2 = 1.2 * 9.8
+RANDOM_LATERAL_AMPLITUDE_FACTORS = (0.5, 1.0)
+RANDOM_LATERAL_PERIOD_FACTORS = (0.7, 1.3)
+"""A pair study's random lateral patterns scale the pattern's amplitude and period by factors
+drawn uniformly from these ranges (`TrafficRun._insert_pairs`)."""
+MAX_WEAVE_LATERAL_ACCEL_MPS2 = 1.2 * G_MPS2
 """Largest lateral acceleration [m/s^2] the path may ask for at its onset speed: 1.2 g, the
 grip of the best road fleetsafe models (mu <= 1.2)."""
 _WEAVE_CURVATURE_FACTOR = 1.5854
@@ -259,14 +263,14 @@ class PairStudy(_Frozen):
 
     @model_validator(mode="after")
     def _drivable_weaves(self) -> PairStudy:
-        # Random lateral patterns draw periods down to 0.7 of the pattern's (TrafficRun).
-        shortest = 0.7 if self.random_lateral_patterns > 0 else 1.0
+        # Random lateral patterns draw periods down to a factor of the pattern's.
+        shortest = RANDOM_LATERAL_PERIOD_FACTORS[0] if self.random_lateral_patterns > 0 else 1.0
         for p in self.patterns:
             what = f"pattern {p.name}: its speed_mps"
             if shortest < 1.0:
                 what += (
-                    f", its lateral_period_s {p.lateral_period_s:g} s times 0.7, the shortest "
-                    "random_lateral_patterns draw"
+                    f", its lateral_period_s {p.lateral_period_s:g} s times {shortest:g}, the "
+                    "shortest random_lateral_patterns draw"
                 )
             _check_weave(p.lateral_amplitude_m, shortest * p.lateral_period_s, p.speed_mps, what)
         return self

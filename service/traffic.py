@@ -83,7 +83,14 @@ from service.compiled import (  # assist's functions, compiled: the same values 
     path_and_sides,
 )
 from service.event_geometry import PathAndSides, leader_geometry
-from service.scenario import PAIR_STUDY_EDGE, PairPattern, Scenario, write_route_file
+from service.scenario import (
+    PAIR_STUDY_EDGE,
+    RANDOM_LATERAL_AMPLITUDE_FACTORS,
+    RANDOM_LATERAL_PERIOD_FACTORS,
+    PairPattern,
+    Scenario,
+    write_route_file,
+)
 from service.sumo_adapter import LeaderPairs, SumoSim, VehicleArrays
 from service.telemetry import BOOL_FIELDS, BOOL_ROW, FLOAT_FIELDS, FLOAT_ROW, StepColumns
 
@@ -771,7 +778,7 @@ class TrafficRun:
             "vy_prev": v_lat0.copy(),  # front-end lateral velocity at the last step [m/s]
             "vyr_prev": v_lat0.copy(),  # rear-end lateral velocity at the last step [m/s]
             # A weaving hazard vehicle's path (`_script_hazard_lateral`): its rate of turn
-            # [rad/s], its origin along the road [m], its wavenumber [rad/m] and its end.
+            # [rad/s], its origin along the road [m] and its wavenumber [rad/m].
             "r_path": z.copy(),
             "w_x0": np.full(k, np.nan),
             "w_k": z.copy(),
@@ -842,8 +849,9 @@ class TrafficRun:
             if n_lat > 0:
                 which = int(self.rng_pattern.integers(n_lat))
                 rng = np.random.default_rng([self.cfg.seed, which])
-                amp = pat.lateral_amplitude_m * float(rng.uniform(0.5, 1.0))
-                period = pat.lateral_period_s * float(rng.uniform(0.7, 1.3))
+                f_amp = float(rng.uniform(*RANDOM_LATERAL_AMPLITUDE_FACTORS))
+                amp = pat.lateral_amplitude_m * f_amp
+                period = pat.lateral_period_s * float(rng.uniform(*RANDOM_LATERAL_PERIOD_FACTORS))
                 sign = float(rng.choice([-1.0, 1.0]))
                 name = f"{pat.name}/steer{which + 1}"
             self._open_event(
@@ -1073,7 +1081,7 @@ class TrafficRun:
         ay_front = (vlat - c["vy_prev"]) / dt
         ay_rear = (vlat_rear - c["vyr_prev"]) / dt
         apy = np.where(lead_ctl >= 0, ay_rear[lc], 0.0)
-        vf = st.vx_mps * np.cos(st.psi_rad)
+        vf = vf_model
         idx = compute_threat(
             np.where(has_leader, -gap, -1e3),
             np.where(has_leader, yf - geo.d_rear_m, 0.0),
