@@ -806,13 +806,14 @@ def test_a_slow_subscriber_does_not_slow_the_run():
             tel.close()
 
     try:
-        alone = min(timed() for _ in range(2))
+        # The fastest of three each: on 2 cores a single run's wall time scatters by ~0.4 s.
+        alone = min(timed() for _ in range(3))
         slow = subprocess.Popen(
             [sys.executable, "-c", SLOW_SUBSCRIBER % port], cwd=ROOT, env=clean_env(),
             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
         )  # fmt: skip
         assert slow.stdout is not None and slow.stdout.readline().strip() == "ready"
-        with_slow = min(timed() for _ in range(2))
+        with_slow = min(timed() for _ in range(3))
     finally:
         if slow is not None:
             slow.kill()
