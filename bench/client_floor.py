@@ -39,6 +39,7 @@ MODES = ("step", "read")
 def _client(mode: str, quick: bool, routes: Path) -> dict[str, float]:
     """One client run in this process: wall time [s] from SUMO's start to its close, and the
     vehicle-steps it read (0 for ``step``)."""
+    from service.native_read import ALL_ACCEL
     from service.sumo_adapter import SumoSim
     from sumo_nets import network_path
 
@@ -54,7 +55,7 @@ def _client(mode: str, quick: bool, routes: Path) -> dict[str, float]:
         end_s=s.duration_s,
     )
     try:
-        sim.read_accel = True
+        sim.read_accel = ALL_ACCEL
         if mode == "read":
             for _ in range(n_steps):
                 sim.step()

@@ -10,6 +10,7 @@
 #include <libsumo/Vehicle.h>
 
 #include <algorithm>
+#include <limits>
 #include <string>
 #include <unordered_map>
 #include <vector>
@@ -31,12 +32,20 @@ void split(const char* joined, long n_bytes, std::vector<std::string>& out) {
     }
 }
 
+// Acceleration [m/s^2] of row i, 0 where SUMO has none (it reports -2^30).
+double read_accel(long i) {
+    const double a = libsumo::Vehicle::getAcceleration(g_ids[i]);
+    return a < -1e6 ? 0.0 : a;
+}
+
+const double kUnread = std::numeric_limits<double>::quiet_NaN();  // an acceleration not read
+
 }  // namespace
 
 extern "C" {
 
 // Interface version (the Python side checks it after loading a cached build).
-int fsr_version() { return 4; }
+int fsr_version() { return 5; }
 
 // The step's vehicle ids, NUL-separated; returns how many were read.
 long fsr_set_ids(const char* joined, long n_bytes) {
@@ -114,8 +123,11 @@ int fsr_lanes(long long fill, const double* pos, long long* code, long long* ord
 // One step's state of every vehicle, n = the number of ids, into `f` (float64) and `ix` (int64):
 //   f[0, n)   speed [m/s], negative speeds as 0 (numpy's maximum(v, 0): -0 as 0, NaN kept);
 //   f[n, 2n)  lane position [m];
-//   f[2n, 3n) with `want_accel`: acceleration [m/s^2] (0 where SUMO has none: it reports
-//             -2^30, as `service.sumo_adapter.sumo_accel` replaces it);
+//   f[2n, 3n) with `want_accel` 1: acceleration [m/s^2] (0 where SUMO has none: it reports
+//             -2^30, as `service.sumo_adapter.sumo_accel` replaces it); with `want_accel` 2
+//             the same for the members of the pairs below only (followers and leaders, each
+//             read once), NaN for every other row and for all of them where no pairs were
+//             gathered (the order not claimed, or no `flag`): SUMO never reports NaN;
 //   with `want_lanes`: ix[0, 3n) the lane codes, order and leaders as `fsr_lanes` gives them
 //   (and its return value);
 //   with `flag` too (and the accelerations, and the order claimed): the same-lane pairs of the
@@ -132,12 +144,13 @@ int fsr_read(long long fill, double* f, long long* ix, int want_accel, int want_
     double* speed = f;
     double* pos = f + n;
     double* accel = want_accel ? f + 2 * n : nullptr;
+    const bool all_accel = want_accel == 1;
     try {
         for (long i = 0; i < n; ++i) {
             const double v = libsumo::Vehicle::getSpeed(g_ids[i]);
             speed[i] = (v > 0.0 || v != v) ? v : 0.0;
             pos[i] = libsumo::Vehicle::getLanePosition(g_ids[i]);
-            if (accel != nullptr) {
+            if (all_accel) {
                 const double a = libsumo::Vehicle::getAcceleration(g_ids[i]);
                 accel[i] = a < -1e6 ? 0.0 : a;
             }
@@ -145,6 +158,7 @@ int fsr_read(long long fill, double* f, long long* ix, int want_accel, int want_
     } catch (...) {
         return -1;
     }
+    if (accel != nullptr && !all_accel) std::fill(accel, accel + n, kUnread);
     if (!want_lanes) return 0;
     long long* leader = ix + 2 * n;
     const int got = fsr_lanes(fill, pos, ix, ix + n, leader);
@@ -152,18 +166,26 @@ int fsr_read(long long fill, double* f, long long* ix, int want_accel, int want_
     ix[5 * n] = -1;
     if (got != 1 || accel == nullptr) return got;
     long k = 0;
-    for (long i = 0; i < n; ++i) {
-        const long long s = slot[i];
-        const long long j = leader[i];
-        if (j < 0 || s < 0 || s >= n_flags || flag[s] == 0) continue;
-        ix[3 * n + k] = i;
-        ix[4 * n + k] = j;
-        f[3 * n + k] = pos[j] - length[j] - pos[i];
-        f[4 * n + k] = speed[i];
-        f[5 * n + k] = speed[j];
-        f[6 * n + k] = accel[i];
-        f[7 * n + k] = accel[j];
-        ++k;
+    try {
+        for (long i = 0; i < n; ++i) {
+            const long long s = slot[i];
+            const long long j = leader[i];
+            if (j < 0 || s < 0 || s >= n_flags || flag[s] == 0) continue;
+            if (!all_accel) {
+                if (accel[i] != accel[i]) accel[i] = read_accel(i);
+                if (accel[j] != accel[j]) accel[j] = read_accel(j);
+            }
+            ix[3 * n + k] = i;
+            ix[4 * n + k] = j;
+            f[3 * n + k] = pos[j] - length[j] - pos[i];
+            f[4 * n + k] = speed[i];
+            f[5 * n + k] = speed[j];
+            f[6 * n + k] = accel[i];
+            f[7 * n + k] = accel[j];
+            ++k;
+        }
+    } catch (...) {
+        return -1;
     }
     ix[5 * n] = k;
     return got;

@@ -39,7 +39,7 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 SOURCE = Path(__file__).with_name("native_read.cpp")
-VERSION = 4
+VERSION = 5
 """Interface version of `native_read.cpp` (`fsr_version`)."""
 _FLAGS = ["-O2", "-std=c++17", "-shared", "-fPIC"]
 _COMPILE_TIMEOUT_S = 300.0
@@ -185,6 +185,10 @@ def _joined(names: list[str]) -> bytes:
     return ("\0".join(names) + "\0").encode() if names else b""
 
 
+NO_ACCEL, ALL_ACCEL, PAIRS_ACCEL = 0, 1, 2
+"""`NativeReader.read`'s ``accel``: no accelerations, every row's, the monitored pairs' only."""
+
+
 class StepRead(NamedTuple):
     """What `NativeReader.read` read (see there)."""
 
@@ -192,6 +196,7 @@ class StepRead(NamedTuple):
     """Speed [m/s], negative speeds as 0 (what ``np.maximum(v, 0.0)`` makes of them)."""
     pos: np.ndarray
     accel: np.ndarray | None
+    """Acceleration [m/s^2]; with ``accel=PAIRS_ACCEL`` NaN in the rows not read."""
     code: np.ndarray | None
     """Lane codes; rows on no listed lane hold the fill (final only where ``sorted`` is set)."""
     sorted: tuple[np.ndarray, np.ndarray] | None
@@ -242,11 +247,13 @@ class NativeReader:
         self._lib.fsr_set_lanes(data, len(data))
 
     def read(
-        self, *, accel: bool, lanes: int | None, flags: np.ndarray | None = None
+        self, *, accel: int, lanes: int | None, flags: np.ndarray | None = None
     ) -> StepRead | None:
-        """Speed [m/s] (negative as 0), lane position [m] and, with ``accel``, acceleration
-        [m/s^2] (0 where SUMO has none, as `service.sumo_adapter.sumo_accel` gives it) of
-        every row; with ``lanes`` (the code of "on no lane") also the lane codes and, where
+        """Speed [m/s] (negative as 0), lane position [m] and, with ``accel`` `ALL_ACCEL`,
+        acceleration [m/s^2] (0 where SUMO has none, as `service.sumo_adapter.sumo_accel`
+        gives it) of every row, with `PAIRS_ACCEL` that of the pairs' members below only (NaN
+        in the other rows, and in all of them where no pairs were read: SUMO reports no NaN);
+        with ``lanes`` (the code of "on no lane") also the lane codes and, where
         SUMO's lane lists give them, the (lane, position) order and same-lane leaders (see
         `fsr_read`). With ``flags`` (bool by slot; slots past its end: not flagged) too, and
         `set_rows` given, where the accelerations and the order were read: the pairs of the
@@ -272,7 +279,7 @@ class NativeReader:
             0 if lanes is None else lanes,
             f.ctypes.data,
             None if ix is None else ix.ctypes.data,
-            int(accel),
+            int(accel) if pairs else int(accel == ALL_ACCEL),
             int(lanes is not None),
             flag_at or None,
             0 if flags is None else flags.size,
@@ -293,7 +300,7 @@ class NativeReader:
                     f[7 * n : 7 * n + k],
                 )  # fmt: skip
         sorted_ = (order, leader) if got == 1 and order is not None and leader is not None else None
-        acc = f[2 * n : 3 * n] if accel else None
+        acc = f[2 * n : 3 * n] if accel == ALL_ACCEL or (accel and pairs) else None
         return StepRead(f[:n], f[n : 2 * n], acc, code, sorted_, found)
 
     def lanes(

@@ -26,7 +26,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from service import native_read
-from service.native_read import NativeReader
+from service.native_read import NO_ACCEL, NativeReader
 
 
 class SumoError(RuntimeError):
@@ -162,8 +162,11 @@ class VehicleArrays:
         self._reader = reader
         n = len(ids)
         self._accel = np.zeros(n) if accel_mps2 is None else accel_mps2
-        self._accel_all = accel_mps2 is not None
-        self._accel_known = None if self._accel_all else np.zeros(n, dtype=np.bool_)
+        self._accel_known: np.ndarray | None = np.zeros(n, dtype=np.bool_)
+        """Which rows' accelerations are read (None: all of them)."""
+        if accel_mps2 is not None:
+            read = accel_mps2 == accel_mps2  # the C++ reader's NaN: a row it did not read
+            self._accel_known = None if read.all() else read
         self._xy = xy_m
         self._angle = angle_deg
         self._heading: tuple[np.ndarray, np.ndarray] | None = None
@@ -204,6 +207,11 @@ class VehicleArrays:
             self._accel[missing] = self._reader_now().accel(missing)
             known[missing] = True
         return self._accel[rows]
+
+    def accel_read(self) -> np.ndarray:
+        """Whether each row's acceleration is read already (with the step, or by `accel_at`)."""
+        known = self._accel_known
+        return np.ones(self.n, dtype=np.bool_) if known is None else known.copy()
 
     @property
     def accel_mps2(self) -> np.ndarray:
@@ -420,9 +428,12 @@ class SumoSim:
         """`_alive`, its slots and their (length, width) [m] as of `_step_ids_version` (what
         `read` hands out)."""
         self.step_length_s = step_length_s
-        self.read_accel = False
-        """Read every vehicle's acceleration with the step (in C++, where available) instead of
-        on first use by row: cheaper when most steps need most of them (monitoring)."""
+        self.read_accel = NO_ACCEL
+        """Which accelerations the C++ reader reads with the step, where available: none (on
+        first use by row), every vehicle's (`native_read.ALL_ACCEL`: cheaper when most vehicles are
+        monitored) or the monitored pairs' members only (`native_read.PAIRS_ACCEL`, with
+        ``pair_flags``;
+        the rest on first use). The same values either way."""
         self._lane_counts: dict[str, int] = {}
         self._sumo_pairs: set[tuple[str, str]] = set()
         self.departed: list[str] = []
@@ -534,8 +545,8 @@ class SumoSim:
         """State of all vehicles as arrays (ids sorted); see `VehicleArrays` for what is lazy.
 
         ``pair_flags`` (bool by `slot`): also the same-lane pairs of the flagged vehicles
-        (`VehicleArrays.leader_pairs`), where the C++ reader read the lanes' order and every
-        acceleration (`read_accel`) this step."""
+        (`VehicleArrays.leader_pairs`), where the C++ reader read the lanes' order and the
+        accelerations (`read_accel`: all, or the pairs') this step."""
         if self._subscribed:
             arr = self._read_subscribed()
         else:

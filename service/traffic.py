@@ -83,6 +83,7 @@ from service.compiled import (  # assist's functions, compiled: the same values 
     path_and_sides,
 )
 from service.event_geometry import PathAndSides, leader_geometry
+from service.native_read import ALL_ACCEL, NO_ACCEL, PAIRS_ACCEL
 from service.scenario import (
     PAIR_STUDY_EDGE,
     RANDOM_LATERAL_AMPLITUDE_FACTORS,
@@ -102,10 +103,12 @@ _CONFLICT = int(CooperationState.CONFLICT)
 member through a slow path)."""
 STOPPED_MPS = 0.1
 """Speed below which a vehicle counts as stopped [m/s]."""
-READ_ALL_ACCEL_FROM = 0.05
+READ_ALL_ACCEL_FROM = 0.5
 """From this penetration rate on, every vehicle's acceleration is read with the step (one C++
-loop with speed and position, ~60 ns a vehicle) rather than by row for the monitored vehicles
-and their leaders (~25 us of Python a step plus ~60 ns a row); the values are the same."""
+loop with speed and position, ~60-130 ns a vehicle in a run); below it, with any equipped
+vehicle, only those of the monitored pairs' members (the equipped vehicles with a leader and
+their leaders: ~20 % of the vehicles at 10 % penetration, ~45 % at 25 %), in the same C++ call,
+and the others' on first use by row. The values are the same."""
 MONITOR_BATCH_ROWS = 2048
 """Monitoring (ODCA and TTC of every equipped vehicle) is computed over several steps at once,
 up to this many (ego, leader) rows: numpy's per-call cost dominates at a few hundred rows, and
@@ -387,7 +390,10 @@ class TrafficRun:
         )
         try:
             self.sim = sim
-            sim.read_accel = self.cfg.penetration_rate >= READ_ALL_ACCEL_FROM
+            p = self.cfg.penetration_rate
+            sim.read_accel = (
+                ALL_ACCEL if p >= READ_ALL_ACCEL_FROM else PAIRS_ACCEL if p > 0.0 else NO_ACCEL
+            )
             if s.pair_study is not None:
                 self._insert_pairs(first_pair, n_pairs)
             n_steps = round(s.duration_s / self.dt)

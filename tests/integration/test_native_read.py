@@ -16,7 +16,7 @@ import pandas as pd
 import pytest
 
 from service import native_read
-from service.native_read import NativeReader
+from service.native_read import ALL_ACCEL, NO_ACCEL, PAIRS_ACCEL, NativeReader
 from service.scenario import load_scenario, parse_scenario
 from service.sumo_adapter import SumoSim
 from service.traffic import RunConfig, run, write_route_file
@@ -76,16 +76,29 @@ def test_native_reads_equal_the_python_getters_bit_for_bit(tmp_path: Path) -> No
         ordered = 0
         paired = 0
         flags = np.random.default_rng(5).random(4096) < 0.4  # "equipped", by slot
+        pairs_only = 0
         for step in range(700):
             sim.step()
-            sim.read_accel = step % 2 == 1  # every vehicle's acceleration with the step
+            # None, every vehicle's or the pairs' accelerations with the step, in turn.
+            sim.read_accel = mode = (NO_ACCEL, ALL_ACCEL, PAIRS_ACCEL)[step % 3]
             arr = sim.read(flags[: 10 + step // 20])  # slots past its end: not flagged
             ids = arr.ids
             if not ids:
                 continue
-            if sim.read_accel:
-                np.testing.assert_array_equal(arr.accel_at(np.arange(arr.n)), g.accel(ids))
+            read_with_step = arr.accel_read()
+            pairs = arr.leader_pairs
+            if mode == ALL_ACCEL:
+                assert read_with_step.all()
                 read_all += 1
+            elif mode == PAIRS_ACCEL and pairs is not None:
+                # Only the pairs' members were read (each of them), the rest on first use.
+                members = np.zeros(arr.n, dtype=np.bool_)
+                members[pairs.follower] = members[pairs.leader] = True
+                np.testing.assert_array_equal(read_with_step, members)
+                pairs_only += int(0 < members.sum() < arr.n)
+            else:
+                assert not read_with_step.any()
+            np.testing.assert_array_equal(arr.accel_at(np.arange(arr.n)), g.accel(ids))
             # Every step: speed, lane position, lane codes.
             np.testing.assert_array_equal(arr.speed_mps, np.maximum(g.floats(g.speed, ids), 0.0))
             np.testing.assert_array_equal(arr.lane_pos_m, g.floats(g.lane_position, ids))
@@ -100,8 +113,7 @@ def test_native_reads_equal_the_python_getters_bit_for_bit(tmp_path: Path) -> No
                 np.testing.assert_array_equal(leader, want_leader)
                 ordered += 1
                 # The flagged rows' pairs with their leaders, as the monitoring takes them.
-                pairs = arr.leader_pairs
-                if sim.read_accel:
+                if mode != NO_ACCEL:
                     on = np.zeros(arr.n, dtype=np.bool_)
                     known = arr.slot < 10 + step // 20
                     on[known] = flags[arr.slot[known]]
@@ -135,8 +147,8 @@ def test_native_reads_equal_the_python_getters_bit_for_bit(tmp_path: Path) -> No
                 np.testing.assert_array_equal(arr.angle_deg, ang_all)
                 np.testing.assert_array_equal(arr.accel_mps2, g.accel(ids))
                 checked += 1
-        assert checked >= 50 and read_all >= 300 and arr.n > 50  # a real, busy motorway
-        assert ordered >= 600 and paired >= 100
+        assert checked >= 50 and read_all >= 200 and arr.n > 50  # a real, busy motorway
+        assert ordered >= 600 and paired >= 100 and pairs_only >= 150
     finally:
         sim.close()
 
