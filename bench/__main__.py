@@ -221,7 +221,9 @@ def print_table(results: dict[str, Any]) -> None:
         )  # fmt: skip
         t.add_row(
             f"campaign {c['runs']} runs, 2 workers", f"{c['workers_2_s']['median']:.2f}", "",
-            f"speed-up {c['speedup_2_over_1']:.2f}, efficiency {c['parallel_efficiency']:.2f}",
+            f"speed-up {c['speedup_2_over_1']:.2f} (rounds "
+            + ", ".join(f"{x:.2f}" for x in c["speedup_samples"])
+            + f"), efficiency {c['parallel_efficiency']:.2f}",
         )  # fmt: skip
     if "threat" in fig:
         th = fig["threat"]

@@ -8,6 +8,7 @@ from __future__ import annotations
 import os
 import sys
 from pathlib import Path
+from statistics import median
 from typing import Any
 
 from bench.common import figure, free_port, timed_run
@@ -39,7 +40,9 @@ def measure_campaign(ref: Reference, tmp: Path, runs: int, repeat: int) -> dict[
     times: dict[int, list[float]] = {1: [], 2: []}
     timeout = 120.0 + runs * (30.0 + 10.0 * ref.duration_s)
     for rep in range(repeat):
-        for workers in (1, 2):
+        # A round is the two campaigns back to back, in alternating order: this machine's
+        # speed drifts within minutes, and a drift then slows either side alike.
+        for workers in (1, 2) if rep % 2 == 0 else (2, 1):
             data = tmp / f"campaign-{workers}-{rep}"
             env = dict(
                 os.environ,
@@ -54,12 +57,16 @@ def measure_campaign(ref: Reference, tmp: Path, runs: int, repeat: int) -> dict[
     one, two = figure(times[1]), figure(times[2])
     thr1 = runs / one["median"]
     thr2 = runs / two["median"]
+    rounds = [a / b for a, b in zip(times[1], times[2], strict=True)]
+    paired = median(rounds)
     return {
         "runs": runs,
         "workers_1_s": one,
         "workers_2_s": two,
         "throughput_1_runs_per_min": 60.0 * thr1,
         "throughput_2_runs_per_min": 60.0 * thr2,
-        "speedup_2_over_1": thr2 / thr1,
-        "parallel_efficiency": thr2 / (2.0 * thr1),
+        "speedup_2_over_1": paired,
+        "speedup_samples": [round(x, 3) for x in rounds],
+        "speedup_of_medians": thr2 / thr1,
+        "parallel_efficiency": paired / 2.0,
     }

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import statistics
 import subprocess
 import sys
 from pathlib import Path
@@ -66,8 +67,14 @@ def test_quick_bench_writes_every_figure_with_ratios_to_plain_sumo(tmp_path: Pat
     assert runs[(1.0, "default")]["published_samples"] < every["published_samples"]
     c = fig["campaign"]
     assert c["runs"] == 2 and c["workers_1_s"]["median"] > 0 and c["workers_2_s"]["median"] > 0
+    # The speed-up is the median of each round's 1-worker over 2-worker time.
+    rounds = [
+        a / b for a, b in zip(c["workers_1_s"]["samples"], c["workers_2_s"]["samples"], strict=True)
+    ]
+    assert c["speedup_samples"] == pytest.approx(rounds, abs=2e-3)
+    assert c["speedup_2_over_1"] == pytest.approx(statistics.median(rounds), rel=1e-3)
     assert math.isclose(
-        c["speedup_2_over_1"], c["workers_1_s"]["median"] / c["workers_2_s"]["median"]
+        c["speedup_of_medians"], c["workers_1_s"]["median"] / c["workers_2_s"]["median"]
     )
     th = fig["threat"]
     assert th["rows"] == 10_000 and math.isclose(th["rows_per_s"], 10_000 / th["total_s"]["median"])
