@@ -667,6 +667,19 @@ class DaskExecutor:
         except Exception as exc:  # best effort: the run's time limit still holds
             log.warning("cancel: could not reach the Dask workers: %s", exc)
 
+    def worker_versions(self) -> dict[str, dict[str, Any]]:
+        """What produces this cluster's results: `service.versions.code_versions` as each
+        worker process reports it (its packages, the commit of its source tree, its
+        FLEETSAFE_ASSIST_* settings), by worker address; empty when none answers."""
+        from service.versions import code_versions
+
+        try:
+            got: dict[str, dict[str, Any]] = self._client.run(code_versions)
+        except Exception as exc:  # a cluster gone: nothing to report
+            log.warning("could not ask the Dask workers for their versions: %s", exc)
+            return {}
+        return got
+
     def shutdown(self) -> None:
         """Stop the runs still in flight where they run (a started task's child would go on
         after the client closes), then close the client."""

@@ -161,7 +161,7 @@ class Case(BaseModel):
     quick: bool = False
     """Part of the ``--quick`` selection."""
     tolerances: dict[str, Tolerance] = Field(default_factory=dict)
-    """Per-metric tolerances overriding the suite's."""
+    """Per-metric tolerances over the suite's, field by field (`Suite.tolerances_for`)."""
 
     @field_validator("tolerances")
     @classmethod
@@ -213,7 +213,17 @@ class Suite(BaseModel):
         return [c for c in self.cases if c.quick] if quick else list(self.cases)
 
     def tolerances_for(self, case: Case) -> dict[str, Tolerance]:
-        return {**self.tolerances, **case.tolerances}
+        """The suite's tolerances with the case's over them, field by field: a case that sets
+        only ``min_difference`` of a metric keeps the suite's ``alpha`` (and the rest) for it."""
+        out = dict(self.tolerances)
+        for metric, tol in case.tolerances.items():
+            base = out.get(metric)
+            out[metric] = (
+                tol
+                if base is None
+                else base.model_copy(update={k: getattr(tol, k) for k in tol.model_fields_set})
+            )
+        return out
 
 
 @dataclass(frozen=True)
@@ -261,15 +271,34 @@ def load_suite(path: Path, *, max_runs: int = 100_000) -> LoadedSuite:
 
 
 # ============================================================================ provenance
-def provenance(*, executor: str, service: dict[str, Any] | None = None) -> dict[str, Any]:
+PRODUCER_KEYS = ("fleetsafe", "sumo", "libsumo", "commit", "dirty", "python", "assist")
+"""The fields of `service.versions.code_versions` a provenance record holds."""
+
+
+def provenance(
+    *,
+    executor: str,
+    service: dict[str, Any] | None = None,
+    workers: dict[str, dict[str, Any]] | None = None,
+) -> dict[str, Any]:
     """What produces results here: fleetsafe and SUMO versions, commit, assist settings.
 
     With ``service`` (its ``GET /health`` answer) the runs execute in the service, so its
-    versions are what counts (``"unknown (service)"`` where it does not report one).
+    versions are what counts (``"unknown (service)"`` where it does not report one). With
+    ``workers`` (a Dask cluster's `code_versions` by worker address) the runs execute on those
+    workers, so theirs count: a field on which the workers disagree is ``"mixed"``, and
+    ``workers`` records how many answered.
     """
     from service.versions import code_versions
 
-    if service is None:
+    if workers:
+        reports = list(workers.values())
+        versions = {}
+        for k in PRODUCER_KEYS:
+            values = [r.get(k, "unknown") for r in reports]
+            versions[k] = values[0] if all(v == values[0] for v in values) else "mixed"
+        versions["workers"] = len(reports)
+    elif service is None:
         versions = code_versions()
     else:
         reported = service.get("versions") or {}
@@ -322,8 +351,12 @@ def run_local(
     dask: str | None = None,
     data_dir: Path | None = None,
     progress: ProgressFn | None = None,
+    producers: dict[str, dict[str, Any]] | None = None,
 ) -> list[CaseResult]:
-    """Run the cases through the store and dispatcher in this process (local pool or Dask)."""
+    """Run the cases through the store and dispatcher in this process (local pool or Dask).
+
+    ``producers``: filled with the Dask workers' `code_versions` by address once the runs are
+    done (with ``dask``; see `provenance`)."""
     from service.campaign import CampaignSpec, DaskExecutor, LocalExecutor
     from service.runner import CampaignRunner, submit_campaign
     from service.stats import campaign_statistics, results_json
@@ -386,6 +419,8 @@ def run_local(
             failed = [f"{r['key']}: {r.get('error') or 'failed'}" for r in failed_runs]
             rows = _strict_rows(results_json(record, table)["rows"])
             results.append(CaseResult(c.name, loaded.specs[c.name], rows, failed))
+        if producers is not None and isinstance(executor, DaskExecutor):
+            producers.update(executor.worker_versions())
         return results
     finally:
         runner.stop()
@@ -1571,11 +1606,26 @@ def _execute(
             key = args.key or os.environ.get("FLEETSAFE_API_KEY")
             results, health = run_remote(loaded, cases, url=args.url, key=key, progress=show)
             return results, provenance(executor=f"service {args.url}", service=health)
+        producers: dict[str, dict[str, Any]] = {}
         results = run_local(
-            loaded, cases, workers=args.workers, dask=args.dask, data_dir=args.data, progress=show
-        )
-        executor = f"dask {args.dask}" if args.dask else "local"
-        return results, provenance(executor=executor)
+            loaded, cases, workers=args.workers, dask=args.dask, data_dir=args.data,
+            progress=show, producers=producers,
+        )  # fmt: skip
+        if not args.dask:
+            return results, provenance(executor="local")
+        prov = provenance(executor=f"dask {args.dask}", workers=producers)
+        if not producers:
+            print("note: the Dask workers did not report their versions; the results record "
+                  "this process's", file=sys.stderr)  # fmt: skip
+        else:
+            from service.versions import code_versions
+
+            here = code_versions()
+            other = [k for k in PRODUCER_KEYS if prov[k] != here.get(k)]
+            if other:
+                print(f"note: the Dask workers run other {', '.join(other)} than this process; "
+                      "the results record the workers'", file=sys.stderr)  # fmt: skip
+        return results, prov
 
 
 def _print_outcome(outcome: Outcome) -> None:

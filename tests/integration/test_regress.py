@@ -290,3 +290,25 @@ def test_on_a_dask_cluster_the_suite_gives_the_baseline_exactly(
                 "--dask", cluster.address, "--report", str(report))  # fmt: skip
     assert r.returncode == 0, r.stdout + r.stderr
     assert comparison(report)["cases"]["ds1-auto"]["exact"] == []
+    produced = json.loads((report / "results.json").read_text())["produced_by"]
+    assert produced["executor"] == f"dask {cluster.address}" and produced["workers"] == 1
+
+
+def test_on_a_dask_cluster_the_results_record_what_the_workers_run(
+    made: dict[str, Path], tmp_path: Path, dask_cluster, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The worker runs the assist with another activation level than this process would.
+    monkeypatch.setenv("FLEETSAFE_ASSIST_ACTIVATION_FACTOR", "0.9")
+    cluster = dask_cluster(["--nthreads", "2"], n_workers=1)
+    monkeypatch.delenv("FLEETSAFE_ASSIST_ACTIVATION_FACTOR")
+    base = tmp_path / "baseline.json"
+    base.write_bytes(made["baseline"].read_bytes())
+    r = regress(str(SUITE), "--quick", "--case", "ds1-auto", "--baseline", str(base),
+                "--update-baseline", "--dask", cluster.address)  # fmt: skip
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "the Dask workers run other assist than this process" in r.stderr
+    produced = json.loads(base.read_text())["cases"]["ds1-auto"]["produced_by"]
+    assert produced["assist"]["activation_factor"] == 0.9  # the worker's, not this process's
+    assert produced["executor"] == f"dask {cluster.address}" and produced["workers"] == 1
+    local = json.loads(made["baseline"].read_text())["cases"]["ds1-auto"]["produced_by"]
+    assert local["assist"]["activation_factor"] == 0.95

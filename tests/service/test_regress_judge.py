@@ -190,6 +190,23 @@ def test_the_nightly_suite_is_valid_and_has_a_quick_selection() -> None:
     assert all(isinstance(c.seeds, list) and c.seeds for c in loaded.suite.cases)
 
 
+def test_a_case_tolerance_overrides_the_suite_field_by_field(tmp_path: Path) -> None:
+    p = tmp_path / "suite.toml"
+    p.write_text(
+        "name = 'x'\n[tolerances]\n"
+        "collision_rate = { alpha = 0.01, min_difference = 0.05, min_ratio = 3.0 }\n"
+        "[[case]]\nname='a'\nscenario='paper-ds1'\npenetration_rates=[1.0]\nmu=[0.8]\n"
+        "variants=['auto']\nseeds=[1]\n[case.tolerances]\n"
+        "collision_rate = { min_difference = 0.2 }\nodca_max = { tolerance = 0.5 }\n"
+    )
+    suite = load_suite(p).suite
+    tol = suite.tolerances_for(suite.cases[0])
+    # The case's field replaces the suite's; the fields it leaves out stay the suite's.
+    assert tol["collision_rate"] == Tolerance(alpha=0.01, min_difference=0.2, min_ratio=3.0)
+    assert tol["odca_max"] == Tolerance(tolerance=0.5)  # not in the suite: the case's alone
+    assert suite.tolerances["collision_rate"].min_difference == 0.05  # the suite's untouched
+
+
 @pytest.mark.parametrize(
     ("text", "needle"),
     [
