@@ -26,7 +26,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from service import native_read
-from service.native_read import NO_ACCEL, NativeReader
+from service.native_read import NO_ACCEL, PAIRS_ACCEL, NativeReader
 
 
 class SumoError(RuntimeError):
@@ -135,6 +135,7 @@ class VehicleArrays:
         width_m: np.ndarray,
         reader: _StepReader | None = None,
         accel_mps2: np.ndarray | None = None,
+        accel_partial: bool = False,
         xy_m: np.ndarray | None = None,
         angle_deg: np.ndarray | None = None,
         leader_pairs: LeaderPairs | None = None,
@@ -162,11 +163,12 @@ class VehicleArrays:
         self._reader = reader
         n = len(ids)
         self._accel = np.zeros(n) if accel_mps2 is None else accel_mps2
-        self._accel_known: np.ndarray | None = np.zeros(n, dtype=np.bool_)
+        self._accel_known: np.ndarray | None = None
         """Which rows' accelerations are read (None: all of them)."""
-        if accel_mps2 is not None:
-            read = accel_mps2 == accel_mps2  # the C++ reader's NaN: a row it did not read
-            self._accel_known = None if read.all() else read
+        if accel_mps2 is None:
+            self._accel_known = np.zeros(n, dtype=np.bool_)
+        elif accel_partial:  # NaN where the C++ reader did not read one
+            self._accel_known = accel_mps2 == accel_mps2
         self._xy = xy_m
         self._angle = angle_deg
         self._heading: tuple[np.ndarray, np.ndarray] | None = None
@@ -597,6 +599,7 @@ class SumoSim:
                 width_m=self._step_dims[1],
                 reader=_StepReader(g, ids, nat, self._ids_version),
                 accel_mps2=accel,
+                accel_partial=accel is not None and self.read_accel == PAIRS_ACCEL,
                 leader_pairs=pairs,
             )
         self._last = arr
