@@ -545,6 +545,8 @@ class LocalExecutor:
         self._pool = ThreadPoolExecutor(self._workers, thread_name_prefix="fleetsafe-run")
         self._procs: dict[str, RunHandle] = {}
         self._lock = threading.Lock()
+        self._closed = False
+        """Set by `shutdown`: a run whose child starts after it is killed at once."""
 
     @property
     def workers(self) -> int:
@@ -555,7 +557,11 @@ class LocalExecutor:
 
         def keep(handle: RunHandle) -> None:
             with self._lock:
-                self._procs[key] = handle
+                closed = self._closed
+                if not closed:
+                    self._procs[key] = handle
+            if closed:  # shut down while this run's child was starting: it goes too
+                handle.kill()
 
         def job() -> dict[str, Any]:
             try:
@@ -573,7 +579,9 @@ class LocalExecutor:
             handle.kill()  # only while that run is the one its child runs
 
     def shutdown(self) -> None:
+        """Kill the runs' children (those starting now as well) and drop the queued runs."""
         with self._lock:
+            self._closed = True
             handles = list(self._procs.values())
         for handle in handles:
             handle.kill()

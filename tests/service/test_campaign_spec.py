@@ -61,3 +61,39 @@ def test_a_campaign_file_that_is_not_text_or_has_true_seeds_is_refused(tmp_path:
         load_campaign_file(lax)
     lax.write_text(lax.read_text().replace("seeds = true", "seeds = 3\nduration_s = 65"))
     assert load_campaign_file(lax).seed_list() == [1, 2, 3]  # integers are numbers too
+
+
+def test_a_run_whose_child_starts_while_the_local_executor_shuts_down_is_killed(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The child of a run that starts between `shutdown`'s look at the running children and
+    the pool's end would go on: it is killed as it registers."""
+    import threading
+
+    import service.campaign as campaign
+
+    started, go_on = threading.Event(), threading.Event()
+
+    class Handle:
+        killed = False
+
+        def kill(self) -> None:
+            self.killed = True
+
+    handle = Handle()
+
+    def slow_start(spec, *, campaign, on_start):
+        started.set()
+        go_on.wait(10)
+        on_start(handle)  # the child is up only now, after shutdown began
+        return {}
+
+    monkeypatch.setattr(campaign, "run_in_child", slow_start)
+    monkeypatch.setattr(campaign, "close_idle", lambda: None)
+    ex = campaign.LocalExecutor(1)
+    fut = ex.submit({"run": 1})
+    assert started.wait(10)
+    ex.shutdown()
+    go_on.set()
+    fut.result(10)
+    assert handle.killed
