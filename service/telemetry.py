@@ -78,7 +78,7 @@ import math
 import threading
 import time
 import weakref
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -766,12 +766,16 @@ class RunTelemetry:
         n_vehicles: int | None = None,
         selected: bool = False,
         hold: bool = False,
+        present: Sequence[str] | None = None,
     ) -> None:
         """Apply the policy and publish this step's batch and per-vehicle samples; update the
         latest-sample map. ``v`` holds one entry per vehicle (see the module docstring); with
         ``selected=True`` it holds the rows `select` chose, all published, and ``n_vehicles``
         is the step's number of vehicles (the batch's ``n_vehicles``). ``hold``: the puts may
-        wait for those of the next published steps (see the module docstring; `flush`)."""
+        wait for those of the next published steps (see the module docstring; `flush`).
+        ``present``: the ids of every vehicle of the step (default those of ``v``): past
+        `_MAX_VEHICLE_PUBLISHERS` declared publishers, those of the vehicles gone are
+        undeclared (not those of vehicles that are there, but not published this step)."""
         if self._closed:
             return
         self._last_t_s = float(t_s)
@@ -809,7 +813,7 @@ class RunTelemetry:
         held.extend(zip(vids, samples, strict=True))
         pubs = self._vehicle_pubs
         if len(pubs) > _MAX_VEHICLE_PUBLISHERS and len(pubs) > 2 * n:
-            self._prune_publishers(set(v["vehicle"]))
+            self._prune_publishers(set(v["vehicle"] if present is None else present))
         self._held_steps += 1
         self._held_samples += len(samples)
         if (
@@ -982,6 +986,7 @@ class NullTelemetry:
         n_vehicles: int | None = None,
         selected: bool = False,
         hold: bool = False,
+        present: Sequence[str] | None = None,
     ) -> None:
         """Nothing."""
 

@@ -609,7 +609,7 @@ class TrafficRun:
                 "mode": mode,
             },
         )
-        tel.step(t, self.step_count, v, n_vehicles=n, selected=True, hold=True)
+        tel.step(t, self.step_count, v, n_vehicles=n, selected=True, hold=True, present=arr.ids)
 
     def _event(self, kind: str, payload: dict[str, Any]) -> None:
         if self.tel is not None:

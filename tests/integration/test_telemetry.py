@@ -469,6 +469,28 @@ def test_held_steps_go_out_together_in_order_before_an_event(
     assert tel.published_steps == 5 + tm._HOLD_STEPS
 
 
+def test_past_the_publisher_cap_only_the_vehicles_gone_are_undeclared(
+    hub: tm.Hub, port: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A long run declares more per-vehicle publishers than `_MAX_VEHICLE_PUBLISHERS`: those
+    of vehicles that left are undeclared, not those of vehicles still there but not published
+    at that step (they would be declared again at their next sample)."""
+    monkeypatch.setattr(tm, "_MAX_VEHICLE_PUBLISHERS", 4)
+    tel = tm.RunTelemetry(campaign=None, run="cap", settings=settings(port, everything=True))
+    try:
+        assert tel.wait_connected(10.0)
+        first = fleet(10)
+        tel.step(0.0, 0, first)  # every vehicle published: 10 publishers
+        assert len(tel._vehicle_pubs) == 10
+        # Eight of them left; one new vehicle, published alone (a policy's selection).
+        stay, new = first["vehicle"][:2], "flow.new"
+        one = {**fleet(1), "vehicle": [new]}
+        tel.step(0.1, 1, one, n_vehicles=3, selected=True, present=[*stay, new])
+        assert set(tel._vehicle_pubs) == {*stay, new}
+    finally:
+        tel.close()
+
+
 def test_policy_select_is_vectorised_and_follows_the_rules(monkeypatch: pytest.MonkeyPatch) -> None:
     eq = np.array([True, True, True, False, True, True, False])
     odca = np.array([1.5, 0.5, np.nan, 9.0, -2.0, 1.0, 0.0])
@@ -805,21 +827,30 @@ def test_a_slow_subscriber_does_not_slow_the_run():
         finally:
             tel.close()
 
+    def stop(proc: subprocess.Popen[str] | None) -> None:
+        if proc is not None:
+            proc.kill()
+            proc.wait(10)
+
+    alone: list[float] = []
+    with_slow: list[float] = []
     try:
-        # The fastest of three each: on 2 cores a single run's wall time scatters by ~0.4 s.
-        alone = min(timed() for _ in range(3))
-        slow = subprocess.Popen(
-            [sys.executable, "-c", SLOW_SUBSCRIBER % port], cwd=ROOT, env=clean_env(),
-            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-        )  # fmt: skip
-        assert slow.stdout is not None and slow.stdout.readline().strip() == "ready"
-        with_slow = min(timed() for _ in range(3))
+        # The fastest of three each, in alternating pairs: on 2 cores a single run's wall
+        # time scatters by ~0.4 s, and the machine's speed drifts within a minute.
+        for _ in range(3):
+            alone.append(timed())
+            slow = subprocess.Popen(
+                [sys.executable, "-c", SLOW_SUBSCRIBER % port], cwd=ROOT, env=clean_env(),
+                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+            )  # fmt: skip
+            assert slow.stdout is not None and slow.stdout.readline().strip() == "ready"
+            with_slow.append(timed())
+            stop(slow)
+            slow = None
     finally:
-        if slow is not None:
-            slow.kill()
-            slow.wait(10)
+        stop(slow)
         hub.close()
-    assert with_slow < 1.15 * alone + 0.3, (alone, with_slow)
+    assert min(with_slow) < 1.15 * min(alone) + 0.3, (alone, with_slow)
 
 
 def test_a_frozen_subscriber_stalls_no_run_and_starves_no_other_subscriber(
