@@ -109,7 +109,12 @@ def run_bench(quick: bool, repeat: int, only: list[str] | None = None) -> dict[s
             from bench.campaign import measure_campaign
 
             _log("campaign with 1 and 2 workers")
-            fig["campaign"] = measure_campaign(ref, tmp, 2 if quick else 8, repeat)
+            fig["campaign"] = c = measure_campaign(ref, tmp, 2 if quick else 8, repeat)
+            floor = fig.get("plain_sumo_paired_s") or fig.get("plain_sumo_s")
+            if floor:  # the campaign's wall time per run against one plain sumo run
+                for w in (1, 2):
+                    per_run = c[f"workers_{w}_s"]["median"] / c["runs"]
+                    c[f"per_run_over_plain_sumo_{w}"] = per_run / floor["median"]
         if "threat" in sections:
             from bench.threat import measure_threat
 
@@ -215,12 +220,14 @@ def print_table(results: dict[str, Any]) -> None:
         )
     if "campaign" in fig:
         c = fig["campaign"]
+        per = [c.get(f"per_run_over_plain_sumo_{w}") for w in (1, 2)]
+        x1, x2 = (f"{x:.2f} a run" if x is not None else "" for x in per)
         t.add_row(
-            f"campaign {c['runs']} runs, 1 worker", f"{c['workers_1_s']['median']:.2f}", "",
+            f"campaign {c['runs']} runs, 1 worker", f"{c['workers_1_s']['median']:.2f}", x1,
             f"{c['throughput_1_runs_per_min']:.1f} runs/min",
         )  # fmt: skip
         t.add_row(
-            f"campaign {c['runs']} runs, 2 workers", f"{c['workers_2_s']['median']:.2f}", "",
+            f"campaign {c['runs']} runs, 2 workers", f"{c['workers_2_s']['median']:.2f}", x2,
             f"speed-up {c['speedup_2_over_1']:.2f} (rounds "
             + ", ".join(f"{x:.2f}" for x in c["speedup_samples"])
             + f"), efficiency {c['parallel_efficiency']:.2f}",

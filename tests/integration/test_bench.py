@@ -76,6 +76,10 @@ def test_quick_bench_writes_every_figure_with_ratios_to_plain_sumo(tmp_path: Pat
     assert math.isclose(
         c["speedup_of_medians"], c["workers_1_s"]["median"] / c["workers_2_s"]["median"]
     )
+    # Each campaign's wall time per run against one plain sumo run (the runs' floors).
+    for w in (1, 2):
+        per_run = c[f"workers_{w}_s"]["median"] / c["runs"]
+        assert math.isclose(c[f"per_run_over_plain_sumo_{w}"], per_run / floor["median"])
     th = fig["threat"]
     assert th["rows"] == 10_000 and math.isclose(th["rows_per_s"], 10_000 / th["total_s"]["median"])
     mem = th["in_memory"]  # this machine has /dev/shm
