@@ -303,6 +303,11 @@ class HazardModel(_Frozen):
     """An event ends at the latest this long after it starts [s]."""
     min_separation_m: Annotated[float, Field(ge=0.0, le=5000.0)] = 300.0
     """No new event starts this close to an active one [m]."""
+    min_room_ahead_m: Annotated[float, Field(ge=0.0, le=5000.0)] = 300.0
+    """A vehicle becomes a hazard vehicle only with at least this much of its route ahead of
+    its front [m]: closer to where it leaves the network, its event would run off the road's
+    end (its vehicles "left") before it plays out, and count as a hazard without its
+    outcome. 0: anywhere."""
 
     @model_validator(mode="after")
     def _drivable_weave(self) -> HazardModel:

@@ -432,10 +432,10 @@ class SumoSim:
         self.step_length_s = step_length_s
         self.read_accel = NO_ACCEL
         """Which accelerations the C++ reader reads with the step, where available: none (on
-        first use by row), every vehicle's (`native_read.ALL_ACCEL`: cheaper when most vehicles are
-        monitored) or the monitored pairs' members only (`native_read.PAIRS_ACCEL`, with
-        ``pair_flags``;
-        the rest on first use). The same values either way."""
+        first use by row), every vehicle's (`native_read.ALL_ACCEL`: cheaper when most
+        vehicles are monitored) or the monitored pairs' members only
+        (`native_read.PAIRS_ACCEL`, with ``pair_flags``; the rest on first use). The same
+        values either way."""
         self._lane_counts: dict[str, int] = {}
         self._sumo_pairs: set[tuple[str, str]] = set()
         self.departed: list[str] = []
@@ -454,6 +454,10 @@ class SumoSim:
         self._lane_code: dict[str, int] = {n: i for i, n in enumerate(self._lane_names)}
         self._lane_names_arr = np.array(self._lane_names, dtype=object)
         self._lane_internal = np.array([n.startswith(":") for n in self._lane_names])
+        self._lane_length_m: dict[str, float] = {}
+        """Length [m] of each lane asked for (`route_rest_m`)."""
+        self._route_end: dict[str, tuple[str, float]] = {}
+        """Each vehicle asked for: the last edge of its route and that edge's length [m]."""
         if self._native is not None:
             self._native.set_lanes(names)
         self._last: VehicleArrays | None = None
@@ -518,6 +522,7 @@ class SumoSim:
             self._width_m[slot] = ls.vehicle.getWidth(vid)
 
     def _forget(self, vid: str) -> None:
+        self._route_end.pop(vid, None)
         i = bisect.bisect_left(self._alive, vid)
         if i < len(self._alive) and self._alive[i] == vid:
             del self._alive[i]
@@ -710,6 +715,33 @@ class SumoSim:
             departPos=f"{pos_m:.3f}",
             departSpeed=f"{speed_mps:.4f}",
         )
+
+    def route_rest_m(self, arr: VehicleArrays, rows: np.ndarray, enough_m: float) -> np.ndarray:
+        """Distance [m] from the front of each vehicle in ``rows`` to the end of its route
+        (where it leaves the network), exact below ``enough_m``; at or above it, a lower bound
+        that is (the rest of its lane). Asks SUMO only for the vehicles whose lane ends closer
+        than ``enough_m`` (their driving distance to the route's end); 0 for one on no lane
+        or whose route's end SUMO cannot reach."""
+        ls = self._ls
+        lanes = arr.lane_ids_at(rows)
+        lengths = self._lane_length_m
+        for lane in set(lanes).difference(lengths):
+            lengths[lane] = float(ls.lane.getLength(lane)) if lane else 0.0
+        lane_len = np.fromiter(map(lengths.__getitem__, lanes), np.float64, count=len(lanes))
+        rest = lane_len - arr.lane_pos_m[rows]
+        ends = self._route_end
+        for k in np.flatnonzero(rest < enough_m).tolist():
+            if not lanes[k]:
+                rest[k] = 0.0
+                continue
+            vid = arr.ids[int(rows[k])]
+            end = ends.get(vid)
+            if end is None:
+                last = str(ls.vehicle.getRoute(vid)[-1])
+                end = ends[vid] = (last, float(ls.lane.getLength(f"{last}_0")))
+            d = float(ls.vehicle.getDrivingDistance(vid, end[0], end[1]))
+            rest[k] = d if d > -1e6 else 0.0  # SUMO's -2^30: not on its route ahead
+        return rest
 
     def take_control(self, vid: str) -> None:
         """Lift SUMO's safety checks and lane changes: fleetsafe drives this vehicle."""

@@ -654,6 +654,10 @@ class TrafficRun:
             hy = self.ctl["o_y"]
             d = np.hypot(arr.x_m[:, None] - hx[None, :], arr.y_m[:, None] - hy[None, :])
             eligible &= d.min(axis=1) > hz.min_separation_m
+        if hz.min_room_ahead_m > 0.0:  # an event needs the road ahead to play out on
+            rows = np.flatnonzero(eligible)
+            rest = self.sim.route_rest_m(arr, rows, hz.min_room_ahead_m)
+            eligible[rows[rest < hz.min_room_ahead_m]] = False
         cand = np.flatnonzero(eligible)
         if cand.size == 0:
             return

@@ -266,7 +266,7 @@ class _Recorder:
     def select(self, step_index, equipped, odca, ttc, intervening):
         return np.arange(len(equipped))
 
-    def step(self, t_s, step_index, v, *, n_vehicles=None, selected=False, hold=False):
+    def step(self, t_s, step_index, v, *, n_vehicles=None, selected=False, hold=False, **_):
         self.steps.append({k: np.array(x, copy=True) for k, x in v.items()})
 
     def event(self, kind, payload):
@@ -593,6 +593,37 @@ def test_each_scheduled_hazard_starts_once_at_its_step(monkeypatch):
     monkeypatch.setattr(traffic.TrafficRun, "_start_event", counted)
     run(RunConfig(scenario=s, penetration_rate=0.0, mu=0.8, variant="off", seed=1))
     assert calls == [0.1, *times[1:]]  # once each, in order, at the step of its time
+
+
+@pytest.mark.parametrize("room_m", [400.0, 0.0])
+def test_no_hazard_starts_closer_to_the_road_end_than_its_room(monkeypatch, room_m):
+    # Once the road is full (~170 s), with many events: each hazard vehicle's remaining route
+    # when its event opens. Without the rule some start within 400 m of the end, where their
+    # events run off the road before they play out.
+    s = short_motorway(rate_per_veh_h=10.0, min_room_ahead_m=room_m)
+    s = parse_scenario({**s.model_dump(), "duration_s": 240.0, "warmup_s": 170.0}, source="test")
+    import libsumo
+
+    import service.traffic as traffic
+
+    rest: list[float] = []
+    original = traffic.TrafficRun._open_event
+
+    def opened(self, arr, h, chain, **kw):
+        if kw.get("pattern") == "random":
+            vid = arr.ids[h]
+            last = libsumo.vehicle.getRoute(vid)[-1]
+            end = libsumo.lane.getLength(f"{last}_0")
+            rest.append(libsumo.vehicle.getDrivingDistance(vid, last, end))
+        return original(self, arr, h, chain, **kw)
+
+    monkeypatch.setattr(traffic.TrafficRun, "_open_event", opened)
+    run(RunConfig(scenario=s, penetration_rate=0.0, mu=0.8, variant="off", seed=3))
+    assert len(rest) >= 5
+    if room_m > 0:
+        assert min(rest) >= room_m
+    else:
+        assert min(rest) < 400.0  # the rule is what keeps them away from the end
 
 
 def test_a_vehicle_removed_after_a_collision_is_never_a_hazard_in_that_step(monkeypatch):
