@@ -564,6 +564,8 @@ class LocalExecutor:
                 handle.kill()
 
         def job() -> dict[str, Any]:
+            if self._closed:  # picked up after shutdown: start no child
+                raise RuntimeError("the local executor was shut down")
             try:
                 return run_in_child(spec, campaign=campaign, on_start=keep)
             finally:

@@ -196,7 +196,8 @@ class StepRead(NamedTuple):
     """Speed [m/s], negative speeds as 0 (what ``np.maximum(v, 0.0)`` makes of them)."""
     pos: np.ndarray
     accel: np.ndarray | None
-    """Acceleration [m/s^2]; with ``accel=PAIRS_ACCEL`` NaN in the rows not read."""
+    """Acceleration [m/s^2]; with ``accel=PAIRS_ACCEL`` NaN in the rows not read (None: none
+    read, as when the pairs were not asked for)."""
     code: np.ndarray | None
     """Lane codes; rows on no listed lane hold the fill (final only where ``sorted`` is set)."""
     sorted: tuple[np.ndarray, np.ndarray] | None
@@ -252,7 +253,8 @@ class NativeReader:
         """Speed [m/s] (negative as 0), lane position [m] and, with ``accel`` `ALL_ACCEL`,
         acceleration [m/s^2] (0 where SUMO has none, as `service.sumo_adapter.sumo_accel`
         gives it) of every row, with `PAIRS_ACCEL` that of the pairs' members below only (NaN
-        in the other rows, and in all of them where no pairs were read: SUMO reports no NaN);
+        in the other rows, and in all of them where the order was not claimed: SUMO reports no
+        NaN; none at all, ``accel`` None, without ``flags``, `set_rows` or ``lanes``);
         with ``lanes`` (the code of "on no lane") also the lane codes and, where
         SUMO's lane lists give them, the (lane, position) order and same-lane leaders (see
         `fsr_read`). With ``flags`` (bool by slot; slots past its end: not flagged) too, and

@@ -285,9 +285,10 @@ def provenance(
 
     With ``service`` (its ``GET /health`` answer) the runs execute in the service, so its
     versions are what counts (``"unknown (service)"`` where it does not report one). With
-    ``workers`` (a Dask cluster's `code_versions` by worker address) the runs execute on those
-    workers, so theirs count: a field on which the workers disagree is ``"mixed"``, and
-    ``workers`` records how many answered.
+    ``workers`` (a Dask cluster's `code_versions` by worker address, asked once the runs are
+    done: the workers there then) the runs execute on those workers, so theirs count: a field
+    on which the workers disagree is ``"mixed"`` (never `same_producer`), and ``workers``
+    records how many answered. ``platform`` is this process's.
     """
     from service.versions import code_versions
 
@@ -318,8 +319,8 @@ def provenance(
 def same_producer(a: dict[str, Any], b: dict[str, Any]) -> bool:
     """Whether two provenance records describe the same clean code, SUMO and assist settings."""
     keys = ("fleetsafe", "sumo", "libsumo", "commit", "assist")
-    if any(str(a.get(k, "unknown")).startswith("unknown") for k in keys):
-        return False
+    if any(str(a.get(k, "unknown")).startswith(("unknown", "mixed")) for k in keys):
+        return False  # not known, or Dask workers that disagree: not one producer
     return all(a.get(k) == b.get(k) for k in keys) and a.get("dirty") is False is b.get("dirty")
 
 

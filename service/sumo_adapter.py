@@ -456,8 +456,6 @@ class SumoSim:
         self._lane_internal = np.array([n.startswith(":") for n in self._lane_names])
         self._lane_length_m: dict[str, float] = {}
         """Length [m] of each lane asked for (`route_rest_m`)."""
-        self._route_end: dict[str, tuple[str, float]] = {}
-        """Each vehicle asked for: the last edge of its route and that edge's length [m]."""
         if self._native is not None:
             self._native.set_lanes(names)
         self._last: VehicleArrays | None = None
@@ -522,7 +520,6 @@ class SumoSim:
             self._width_m[slot] = ls.vehicle.getWidth(vid)
 
     def _forget(self, vid: str) -> None:
-        self._route_end.pop(vid, None)
         i = bisect.bisect_left(self._alive, vid)
         if i < len(self._alive) and self._alive[i] == vid:
             del self._alive[i]
@@ -729,17 +726,18 @@ class SumoSim:
             lengths[lane] = float(ls.lane.getLength(lane)) if lane else 0.0
         lane_len = np.fromiter(map(lengths.__getitem__, lanes), np.float64, count=len(lanes))
         rest = lane_len - arr.lane_pos_m[rows]
-        ends = self._route_end
         for k in np.flatnonzero(rest < enough_m).tolist():
             if not lanes[k]:
                 rest[k] = 0.0
                 continue
             vid = arr.ids[int(rows[k])]
-            end = ends.get(vid)
+            # The route as it is now (a placement by moveToXY may have replaced it); its last
+            # edge's lanes are taken to be as long as its first (as netconvert builds them).
+            last = str(ls.vehicle.getRoute(vid)[-1])
+            end = lengths.get(f"{last}_0")
             if end is None:
-                last = str(ls.vehicle.getRoute(vid)[-1])
-                end = ends[vid] = (last, float(ls.lane.getLength(f"{last}_0")))
-            d = float(ls.vehicle.getDrivingDistance(vid, end[0], end[1]))
+                end = lengths[f"{last}_0"] = float(ls.lane.getLength(f"{last}_0"))
+            d = float(ls.vehicle.getDrivingDistance(vid, last, end))
             rest[k] = d if d > -1e6 else 0.0  # SUMO's -2^30: not on its route ahead
         return rest
 

@@ -107,8 +107,10 @@ READ_ALL_ACCEL_FROM = 0.5
 """From this penetration rate on, every vehicle's acceleration is read with the step (one C++
 loop with speed and position, ~60-130 ns a vehicle in a run); below it, with any equipped
 vehicle, only those of the monitored pairs' members (the equipped vehicles with a leader and
-their leaders: ~20 % of the vehicles at 10 % penetration, ~45 % at 25 %), in the same C++ call,
-and the others' on first use by row. The values are the same."""
+their leaders: ~20 % of the vehicles at 10 % penetration, ~45 % at 25 %), in the same C++ call
+where it reads the lanes' order (with fewer vehicles than twice the lanes it does not, and
+every acceleration is read on first use), and the others' on first use by row. The values
+are the same."""
 MONITOR_BATCH_ROWS = 2048
 """Monitoring (ODCA and TTC of every equipped vehicle) is computed over several steps at once,
 up to this many (ego, leader) rows: numpy's per-call cost dominates at a few hundred rows, and

@@ -626,6 +626,60 @@ def test_no_hazard_starts_closer_to_the_road_end_than_its_room(monkeypatch, room
         assert min(rest) < 400.0  # the rule is what keeps them away from the end
 
 
+def test_the_route_rest_is_the_distance_to_where_each_route_leaves_the_network(tmp_path):
+    # The on-ramp network's routes run over three edges (main line and ramp into the
+    # acceleration lane, then the exit): each vehicle's rest is the rest of its lane plus, for
+    # each later edge of its route, the junction's internal lane into it and the edge's length.
+    # Exact below the bound asked for (SUMO's driving distance), and at or above it where the
+    # lane alone is longer.
+    import libsumo
+
+    def link_length(edge: str, to: str) -> float:
+        for lane in range(libsumo.edge.getLaneNumber(edge)):
+            for link in libsumo.lane.getLinks(f"{edge}_{lane}"):
+                if link[0].rsplit("_", 1)[0] == to:
+                    return float(link[7])
+        raise AssertionError(f"no link from {edge} to {to}")
+
+    from service.traffic import write_route_file
+    from sumo_nets import network_path
+
+    s = load_scenario("onramp-merge")
+    routes = write_route_file(s, tmp_path / "routes.rou.xml", mu=0.8)
+    sim = SumoSim(net_file=network_path(s.network), route_file=routes, step_length_s=0.1,
+                  seed=1, end_s=200.0)  # fmt: skip
+    checked = multi_edge = 0
+    try:
+        for step in range(1500):
+            sim.step()
+            if step % 100 != 99:
+                continue
+            arr = sim.read()
+            rows = np.flatnonzero(~arr.internal & ~arr.on_no_lane_at(slice(None)))
+            want = []
+            for i in rows.tolist():
+                vid = arr.ids[i]
+                route = list(libsumo.vehicle.getRoute(vid))
+                k = libsumo.vehicle.getRouteIndex(vid)
+                lane = arr.lane_of(i)
+                later = sum(
+                    link_length(a, b) + libsumo.lane.getLength(f"{b}_0")
+                    for a, b in zip(route[k:], route[k + 1 :], strict=False)
+                )
+                want.append(libsumo.lane.getLength(lane) - arr.lane_pos_m[i] + later)
+                multi_edge += int(k + 1 < len(route))
+            want = np.array(want)
+            exact = sim.route_rest_m(arr, rows, np.inf)
+            np.testing.assert_allclose(exact, want, atol=1e-6)
+            bounded = sim.route_rest_m(arr, rows, 300.0)
+            np.testing.assert_allclose(bounded[want < 300.0], want[want < 300.0], atol=1e-6)
+            assert (bounded[want >= 300.0] >= 300.0).all() and (bounded <= want + 1e-6).all()
+            checked += rows.size
+    finally:
+        sim.close()
+    assert checked > 300 and multi_edge > 100
+
+
 def test_a_vehicle_removed_after_a_collision_is_never_a_hazard_in_that_step(monkeypatch):
     # The colliders leave the road in the step of their collision but stay rows of its arrays.
     # A chooser that picks such a row whenever one is offered finds none.

@@ -31,8 +31,10 @@ from service.regress import (
     load_suite,
     markdown_report,
     plot_case,
+    provenance,
     read_baseline,
     restate_intervals,
+    same_producer,
 )
 from service.stats import campaign_statistics, results_json
 
@@ -188,6 +190,19 @@ def test_the_nightly_suite_is_valid_and_has_a_quick_selection() -> None:
         "paper-ds2",
     }
     assert all(isinstance(c.seeds, list) and c.seeds for c in loaded.suite.cases)
+
+
+def test_dask_workers_that_disagree_are_mixed_and_never_one_producer() -> None:
+    base = {"fleetsafe": "0.1.0", "sumo": "1.28.0", "libsumo": "1.28.0", "commit": "a" * 40,
+            "dirty": False, "python": "3.11.7", "assist": {"activation_factor": 0.95}}  # fmt: skip
+    other = {**base, "commit": "b" * 40}
+    same = provenance(executor="dask x", workers={"w1": base, "w2": dict(base)})
+    assert same["commit"] == "a" * 40 and same["workers"] == 2
+    assert same_producer(same, dict(same))  # one clean producer: differences are real
+    mixed = provenance(executor="dask x", workers={"w1": base, "w2": other})
+    assert mixed["commit"] == "mixed" and mixed["assist"] == base["assist"]
+    # Runs landing on either worker may differ: not a determinism failure to compare.
+    assert not same_producer(mixed, dict(mixed))
 
 
 def test_a_case_tolerance_overrides_the_suite_field_by_field(tmp_path: Path) -> None:
