@@ -149,6 +149,22 @@ def test_results_do_not_hinge_on_the_step_length():
     assert abs(total_a - total_b) <= 8
 
 
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="known: the driver sees a leader's brake lights one control step late (its braking "
+    "shows in the state after the step), so coarser steps react later; with 96 drivers P4 "
+    "crashes 62 times at 0.1 s and 44 at 0.05 s. Dating the stimulus to the step it came on "
+    "removes most of it but moves study 1, so the driver calibration must be refitted first",
+)
+def test_with_many_drivers_no_pattern_of_study1_hinges_on_the_step_length():
+    coarse = study1(seed=5, drivers=96, variants=("off",))
+    fine = study1(seed=5, drivers=96, variants=("off",), step_length_s=0.05)
+    for a, b in zip(coarse, fine, strict=True):
+        table = [[a["collisions"], 96 - a["collisions"]], [b["collisions"], 96 - b["collisions"]]]
+        assert stats.fisher_exact(table).pvalue > 0.05, (a["pattern"], a, b)
+
+
 def test_guidance_makes_the_automatic_system_act_less_often():
     s = with_overrides(load_scenario("paper-ds2"), drivers=12)
     pattern = s.pair_study.patterns[0]
