@@ -742,8 +742,11 @@ def test_a_real_sumo_run_streams_validated_threat_samples_and_events():
         result = run(cfg, tel)
         tel.close()
         got: list[tuple[str, str]] = []
-        wait_for(lambda: drain(sub, got) >= 0 and any(k.endswith("run_end") for k, _ in got),
-                 20.0, "run_end")  # fmt: skip
+        # run_end is sent at a higher priority than the samples (DATA_HIGH against DATA_LOW)
+        # and may overtake the last of them: wait for both.
+        wait_for(lambda: drain(sub, got) >= 0 and any(k.endswith("run_end") for k, _ in got)
+                 and sum(k.endswith("/threat") for k, _ in got) >= tel.published_samples,
+                 20.0, "run_end and every published sample")  # fmt: skip
         sub.undeclare()
         client.close()
     finally:
