@@ -150,10 +150,7 @@ int fsr_read(long long fill, double* f, long long* ix, int want_accel, int want_
             const double v = libsumo::Vehicle::getSpeed(g_ids[i]);
             speed[i] = (v > 0.0 || v != v) ? v : 0.0;
             pos[i] = libsumo::Vehicle::getLanePosition(g_ids[i]);
-            if (all_accel) {
-                const double a = libsumo::Vehicle::getAcceleration(g_ids[i]);
-                accel[i] = a < -1e6 ? 0.0 : a;
-            }
+            if (all_accel) accel[i] = read_accel(i);
         }
     } catch (...) {
         return -1;

@@ -303,10 +303,7 @@ def provenance(
         versions = code_versions()
     else:
         reported = service.get("versions") or {}
-        versions = {
-            k: reported.get(k, "unknown (service)")
-            for k in ("fleetsafe", "sumo", "libsumo", "commit", "python", "assist")
-        }
+        versions = {k: reported.get(k, "unknown (service)") for k in PRODUCER_KEYS if k != "dirty"}
         versions["dirty"] = reported.get("dirty")
     return {
         **versions,

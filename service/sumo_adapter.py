@@ -721,10 +721,7 @@ class SumoSim:
         or whose route's end SUMO cannot reach."""
         ls = self._ls
         lanes = arr.lane_ids_at(rows)
-        lengths = self._lane_length_m
-        for lane in set(lanes).difference(lengths):
-            lengths[lane] = float(ls.lane.getLength(lane)) if lane else 0.0
-        lane_len = np.fromiter(map(lengths.__getitem__, lanes), np.float64, count=len(lanes))
+        lane_len = np.fromiter(map(self._lane_length, lanes), np.float64, count=len(lanes))
         rest = lane_len - arr.lane_pos_m[rows]
         for k in np.flatnonzero(rest < enough_m).tolist():
             if not lanes[k]:
@@ -734,12 +731,16 @@ class SumoSim:
             # The route as it is now (a placement by moveToXY may have replaced it); its last
             # edge's lanes are taken to be as long as its first (as netconvert builds them).
             last = str(ls.vehicle.getRoute(vid)[-1])
-            end = lengths.get(f"{last}_0")
-            if end is None:
-                end = lengths[f"{last}_0"] = float(ls.lane.getLength(f"{last}_0"))
-            d = float(ls.vehicle.getDrivingDistance(vid, last, end))
+            d = float(ls.vehicle.getDrivingDistance(vid, last, self._lane_length(f"{last}_0")))
             rest[k] = d if d > -1e6 else 0.0  # SUMO's -2^30: not on its route ahead
         return rest
+
+    def _lane_length(self, lane: str) -> float:
+        """Length [m] of a lane (0 for "on no lane"), asked of SUMO once."""
+        got = self._lane_length_m.get(lane)
+        if got is None:
+            got = self._lane_length_m[lane] = float(self._ls.lane.getLength(lane)) if lane else 0.0
+        return got
 
     def take_control(self, vid: str) -> None:
         """Lift SUMO's safety checks and lane changes: fleetsafe drives this vehicle."""

@@ -138,12 +138,20 @@ def test_automatic_avoidance_prevents_most_study1_collisions(study1_rows):
     assert all(r["utilisation_max_mean"] <= 1.0 + 1e-9 for r in study1_rows)
 
 
-def test_results_do_not_hinge_on_the_step_length():
-    coarse = study1(seed=5, drivers=24, variants=("off",))
-    fine = study1(seed=5, drivers=24, variants=("off",), step_length_s=0.05)
+def _study1_at_two_step_lengths(drivers: int) -> tuple[list[dict], list[dict]]:
+    """Study 1 without the system at 0.1 s and 0.05 s steps; each pattern's collisions are
+    asserted to agree within sampling error (Fisher's exact test, p > 0.05)."""
+    coarse = study1(seed=5, drivers=drivers, variants=("off",))
+    fine = study1(seed=5, drivers=drivers, variants=("off",), step_length_s=0.05)
     for a, b in zip(coarse, fine, strict=True):
-        table = [[a["collisions"], 24 - a["collisions"]], [b["collisions"], 24 - b["collisions"]]]
+        table = [[a["collisions"], drivers - a["collisions"]],
+                 [b["collisions"], drivers - b["collisions"]]]  # fmt: skip
         assert stats.fisher_exact(table).pvalue > 0.05, (a["pattern"], a, b)
+    return coarse, fine
+
+
+def test_results_do_not_hinge_on_the_step_length():
+    coarse, fine = _study1_at_two_step_lengths(24)
     total_a = sum(r["collisions"] for r in coarse)
     total_b = sum(r["collisions"] for r in fine)
     assert abs(total_a - total_b) <= 8
@@ -158,11 +166,7 @@ def test_results_do_not_hinge_on_the_step_length():
     "removes most of it but moves study 1, so the driver calibration must be refitted first",
 )
 def test_with_many_drivers_no_pattern_of_study1_hinges_on_the_step_length():
-    coarse = study1(seed=5, drivers=96, variants=("off",))
-    fine = study1(seed=5, drivers=96, variants=("off",), step_length_s=0.05)
-    for a, b in zip(coarse, fine, strict=True):
-        table = [[a["collisions"], 96 - a["collisions"]], [b["collisions"], 96 - b["collisions"]]]
-        assert stats.fisher_exact(table).pvalue > 0.05, (a["pattern"], a, b)
+    _study1_at_two_step_lengths(96)
 
 
 def test_guidance_makes_the_automatic_system_act_less_often():
