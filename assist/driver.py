@@ -3,8 +3,9 @@
 A parameterised, seeded population; each driver is a set of traits drawn once
 (`sample_drivers`), and `driver_step` advances a batch of drivers by one control step.
 
-Perception. A driver perceives a hazard at the first step at which the leader brakes harder
-than ``brake_light_threshold_mps2`` (brake lights plus visible deceleration) or the time to
+Perception. A driver perceives a hazard when the leader brakes harder than
+``brake_light_threshold_mps2`` (brake lights plus visible deceleration; dated to the start of
+the step the leader's braking is seen over, when its brake lights came on) or the time to
 collision falls below ``ttc_perceive_s`` (looming). A guidance torque above
 ``torque_perceive_nm`` is a haptic cue, perceived on its own.
 
@@ -53,15 +54,15 @@ from assist.constants import G_MPS2
 class DriverPopulation:
     """Distribution of human driver traits (defaults: the calibrated population)."""
 
-    reaction_time_median_s: float = 1.63
+    reaction_time_median_s: float = 1.66
     """Median visual brake reaction time to a surprise braking leader [s]."""
-    reaction_time_log_sd: float = 0.175
+    reaction_time_log_sd: float = 0.161
     """Standard deviation of log reaction time [-]."""
     reaction_time_min_s: float = 0.4
     """Shortest reaction time drawn [s]."""
     haptic_reaction_factor: float = 0.7
     """Reaction to a haptic cue relative to the visual reaction [-]."""
-    practice_factor_per_trial: float = 0.925
+    practice_factor_per_trial: float = 0.931
     """Reaction time multiplier per earlier trial of the same driver in a study [-]
     (expectancy: a driver who has met a braking leader before responds faster)."""
     brake_level_mean_mps2: float = 7.5
@@ -217,17 +218,21 @@ def driver_step(
 ) -> tuple[DriverState, DriverCommand]:
     """One step of the driver model for a batch.
 
-    ``ax_nominal_mps2`` is what the driver would do without a hazard (car following / speed
+    ``leader_accel_mps2`` is the leader's acceleration over the step that just ended (from
+    t - dt to t: what the state after a step holds), so a brake light it shows dates from
+    t - dt. ``ax_nominal_mps2`` is what the driver would do without a hazard (car following / speed
     hold); ``lateral_offset_m`` is the offset from the lane centre the driver started in;
     ``lane_lo_m`` / ``lane_hi_m`` are the offsets of the centres of the road's outermost lanes
     (right, left) from it: the driver keeps to, and evades into, a lane that exists.
     """
     p = population
-    visual = (as_float(leader_accel_mps2) < -p.brake_light_threshold_mps2) | (
-        as_float(ttc_s) < p.ttc_perceive_s
-    )
+    # The leader's acceleration is that of the step just ended, so its brake lights came on
+    # at that step's start (t - dt); looming is seen now. Dating the stimulus to the step it
+    # came on keeps the reaction from depending on the step length.
+    seen = np.where(as_float(leader_accel_mps2) < -p.brake_light_threshold_mps2, t_s - dt_s, np.inf)
+    seen = np.where(as_float(ttc_s) < p.ttc_perceive_s, np.minimum(seen, t_s), seen)
     haptic = np.abs(as_float(guidance_torque_nm)) > p.torque_perceive_nm
-    stim = np.where(np.isinf(state.stimulus_time_s) & visual, t_s, state.stimulus_time_s)
+    stim = np.where(np.isinf(state.stimulus_time_s), seen, state.stimulus_time_s)
     felt = np.where(np.isinf(state.haptic_time_s) & haptic, t_s, state.haptic_time_s)
     respond_at = np.minimum(stim + traits.reaction_time_s, felt + traits.haptic_reaction_s)
     responding = t_s >= respond_at

@@ -242,6 +242,97 @@ def _cmd_paper_sim(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_paper_fit_drivers(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    from service.scenario import ScenarioError
+    from service.studies.calibration import (
+        REPORT_STUDY1_COLLISIONS,
+        REPORT_STUDY1_DRIVERS,
+        fit_reaction_times,
+        outcome_grid,
+    )
+    from service.studies.simulator import study1
+
+    progress = Progress(
+        "{task.description}", BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+        console=Console(stderr=True), disable=args.json,
+    )  # fmt: skip
+    try:
+        with progress:
+            task = progress.add_task("study 1, one reaction time a run", total=None)
+            grid = outcome_grid(
+                drivers=args.drivers,
+                seed=args.seed,
+                step_length_s=args.step,
+                on_run=lambda done, total: progress.update(task, completed=done, total=total),
+            )
+        fit = fit_reaction_times(grid)
+        check: dict[str, int] = {}
+        if args.check:
+            if not args.json:
+                print(f"checking: study 1 with the fit, {args.check} drivers ...", file=sys.stderr)
+            rows = study1(
+                drivers=args.check,
+                seed=args.seed + 1,  # other drivers than the fit's
+                step_length_s=args.step,
+                variants=("off",),
+                population={
+                    "reaction_time_median_s": fit.median_s,
+                    "reaction_time_log_sd": fit.log_sd,
+                    "practice_factor_per_trial": fit.practice_factor,
+                },
+            )
+            check = {r["pattern"]: int(r["collisions"]) for r in rows}
+    except (ScenarioError, ValueError) as exc:
+        print(f"fleetsafe paper fit-drivers: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    n = REPORT_STUDY1_DRIVERS
+    patterns: list[dict[str, object]] = [
+        {
+            "pattern": name,
+            "report": REPORT_STUDY1_COLLISIONS[name],
+            "fit": n * fit.predicted[name],
+            **({"check": n * check[name] / args.check} if check else {}),
+        }
+        for name in fit.predicted
+    ]
+    out = {
+        "step_length_s": grid.step_length_s,
+        "drivers": grid.drivers,
+        "seed": grid.seed,
+        "reaction_time_median_s": fit.median_s,
+        "reaction_time_log_sd": fit.log_sd,
+        "practice_factor_per_trial": fit.practice_factor,
+        "deviance": fit.deviance,
+        "p_value": fit.p_value,
+        "patterns": patterns,
+    }
+    if args.json:
+        print(json.dumps(out, indent=2))
+        return EXIT_OK
+    _print_table(
+        f"Reaction-time fit to study 1 ({grid.drivers} drivers, step {grid.step_length_s:g} s)",
+        [
+            {
+                "median [s]": fit.median_s,
+                "log-sd": fit.log_sd,
+                "practice factor": fit.practice_factor,
+                "deviance": fit.deviance,
+                "p (chi2, 1 dof)": fit.p_value,
+            }
+        ],
+        transpose=True,
+    )
+    _print_table(
+        f"Collisions of {n} without the system"
+        + (f" (check: {args.check} other drivers, scaled to {n})" if check else ""),
+        patterns,
+    )
+    return EXIT_OK
+
+
 def _print_table(title: str, rows: list[dict[str, object]], *, transpose: bool = False) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -616,6 +707,47 @@ def build_parser() -> argparse.ArgumentParser:
         )
         sim.add_argument("--json", action="store_true", help="print the rows as JSON")
         sim.set_defaults(func=_cmd_paper_sim, study=name)
+
+    fit = paper_sub.add_parser(
+        "fit-drivers",
+        help="fit the driver model's reaction times to study 1's collisions (SUMO)",
+        description=(
+            "Fit the human driver model's reaction time (log-normal median and log-sd, and the "
+            "practice factor per earlier trial) to the report's study 1 counts without the "
+            "system (10, 1, 19, 13 of 24). Study 1 runs in SUMO once per reaction-time cell of "
+            "the step grid with every driver given that reaction time (the other traits as the "
+            "population's), and the fit maximises the binomial likelihood of the counts. Then "
+            "study 1 runs with the fitted population and other drivers as a check. The fitted "
+            "values are what assist.driver.DriverPopulation ships (rounded)."
+        ),
+    )
+    fit.add_argument(
+        "--drivers",
+        type=_int_in("--drivers", 1, 1000),
+        default=240,
+        help="drivers a pattern in each run of the fit, in [1, 1000] (default %(default)s)",
+    )
+    fit.add_argument(
+        "--check",
+        type=_int_in("--check", 0, 1000),
+        default=240,
+        help="drivers a pattern in the check with the fitted population; 0: no check "
+        "(default %(default)s)",
+    )
+    fit.add_argument(
+        "--seed",
+        type=_int_in("--seed", 0, 2**31 - 1),
+        default=1,
+        help="seed of the fit's drivers; the check uses SEED + 1 (default %(default)s)",
+    )
+    fit.add_argument(
+        "--step",
+        type=_float_in("--step", 0.01, 1.0),
+        default=None,
+        help="SUMO step length [s] (default: the scenario's, 0.1)",
+    )
+    fit.add_argument("--json", action="store_true", help="print the fit as JSON")
+    fit.set_defaults(func=_cmd_paper_fit_drivers)
 
     scen = sub.add_parser("scenarios", help="list the built-in scenarios")
     scen.add_argument("--json", action="store_true", help="print as JSON")

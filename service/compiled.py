@@ -1107,9 +1107,12 @@ def _commands_kernel(
         # Human driver.
         lead_a = ap_m[i] if has[i] else 0.0
         ttc_d = ttc_i if has[i] else np.inf
-        visual = (lead_a < -p[_C_BLT]) or (ttc_d < p[_C_TTCP])
+        # The leader's brake lights came on at the start of the step its acceleration is of
+        # (t - dt); looming is seen now (assist.driver.driver_step).
+        seen = t - dt if lead_a < -p[_C_BLT] else np.inf
+        seen = _min(seen, t) if ttc_d < p[_C_TTCP] else seen
         haptic = abs(tau) > p[_C_TORQP]
-        stim = t if (math.isinf(stim_prev[i]) and visual) else stim_prev[i]
+        stim = seen if math.isinf(stim_prev[i]) else stim_prev[i]
         felt = t if (math.isinf(felt_prev[i]) and haptic) else felt_prev[i]
         respond_at = _min(stim + rt[i], felt + hrt[i])
         responding = t >= respond_at

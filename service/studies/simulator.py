@@ -8,11 +8,11 @@ every condition, so conditions are compared on paired samples, as in the report.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from service.assist_config import run_config_overrides
-from service.scenario import Scenario, load_scenario, with_overrides
+from service.scenario import Scenario, load_scenario, parse_scenario, with_overrides
 from service.traffic import RunConfig, RunResult, run
 
 ROW_KEYS = (
@@ -53,9 +53,18 @@ def condition_row(result: RunResult) -> dict[str, Any]:
     }
 
 
-def _scenario(name: str, drivers: int | None, step_length_s: float | None) -> Scenario:
-    s = load_scenario(name)
-    return with_overrides(s, drivers=drivers, step_length_s=step_length_s)
+def _scenario(
+    name: str,
+    drivers: int | None,
+    step_length_s: float | None,
+    population: Mapping[str, float] | None = None,
+) -> Scenario:
+    s = with_overrides(load_scenario(name), drivers=drivers, step_length_s=step_length_s)
+    if population:
+        data = s.model_dump()
+        data["drivers"] = {**data["drivers"], **population}
+        s = parse_scenario(data, source=f"scenario {name!r} (driver population overrides)")
+    return s
 
 
 def study1(
@@ -65,9 +74,14 @@ def study1(
     step_length_s: float | None = None,
     variants: tuple[str, ...] = ("off", "auto"),
     on_run: Callable[[str], None] | None = None,
+    population: Mapping[str, float] | None = None,
 ) -> list[dict[str, Any]]:
-    """Rows per pattern and variant (keys: pattern + ROW_KEYS)."""
-    s = _scenario("paper-ds1", drivers, step_length_s)
+    """Rows per pattern and variant (keys: pattern + ROW_KEYS).
+
+    ``population`` overrides fields of the scenario's driver population
+    (`assist.driver.DriverPopulation`), e.g. a fitted reaction time.
+    """
+    s = _scenario("paper-ds1", drivers, step_length_s, population)
     assert s.pair_study is not None
     rows = []
     for variant in variants:

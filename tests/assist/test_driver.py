@@ -43,7 +43,8 @@ def simulate(traits, *, torque=0.0, mu=0.8, seconds=4.0, dt=0.01, leader_brakes_
     vy = np.full(n, vy0)
     for k in range(round(seconds / dt)):
         t = k * dt
-        ap = -6.0 if t >= leader_brakes_at else 0.0
+        # The state at t holds the leader's acceleration over the step just ended.
+        ap = -6.0 if t - dt >= leader_brakes_at - 1e-9 else 0.0
         state, cmd = driver_step(
             state,
             traits,
@@ -78,6 +79,26 @@ def test_no_braking_before_the_reaction_time_then_braking_up_to_the_level():
     np.testing.assert_allclose(final[responded], -target[responded])
 
 
+def first_response_s(log, n):
+    times = np.full(n, np.inf)
+    for t, _, responding, _ in reversed(log):
+        times[responding] = t
+    return times
+
+
+@pytest.mark.parametrize("dt", [0.01, 0.05, 0.1])
+def test_the_response_comes_a_reaction_time_after_the_brake_lights_at_any_step_length(dt):
+    """The leader's braking shows in the state one step after it began; the driver's reaction
+    is timed from its start, so the response comes at the first step at or after onset + RT,
+    whatever the step length (not a step later at coarser steps)."""
+    traits = sample_drivers(200, rng=np.random.default_rng(9))
+    onset = 0.5
+    first = first_response_s(simulate(traits, dt=dt, leader_brakes_at=onset), 200)
+    due = onset + traits.reaction_time_s
+    assert np.all(first >= due - 1e-9)
+    assert np.all(first < due + dt - 1e-9)
+
+
 def test_braking_never_exceeds_the_road_friction():
     traits = sample_drivers(200, rng=np.random.default_rng(3))
     log = simulate(traits, mu=0.3)
@@ -87,14 +108,8 @@ def test_braking_never_exceeds_the_road_friction():
 def test_a_haptic_cue_makes_drivers_respond_earlier():
     traits = sample_drivers(200, rng=np.random.default_rng(4))
 
-    def first_response(log):
-        times = np.full(len(traits.reaction_time_s), np.inf)
-        for t, _, responding, _ in reversed(log):
-            times[responding] = t
-        return times
-
-    plain = first_response(simulate(traits))
-    cued = first_response(simulate(traits, torque=3.0))
+    plain = first_response_s(simulate(traits), 200)
+    cued = first_response_s(simulate(traits, torque=3.0), 200)
     assert np.all(cued <= plain)
     assert np.mean(cued < plain) > 0.9
 

@@ -116,15 +116,12 @@ def study1_rows():
 
 def test_calibrated_drivers_reproduce_the_reports_human_collisions(study1_rows):
     off = {r["pattern"]: r["collisions"] for r in study1_rows if r["variant"] == "off"}
-    # Each pattern's count is inside the 99 % binomial range of the report's proportion, and the
-    # four together pass a goodness-of-fit test.
+    # Each pattern's count is inside the 99 % binomial range of the report's proportion (the
+    # fit itself, and study 1 with many drivers against it: tests/integration/test_driver_fit).
+    assert set(off) == set(REPORT_STUDY1_COLLISIONS)
     for pattern, count in off.items():
         lo, hi = stats.binom.interval(0.99, 24, max(REPORT_STUDY1_COLLISIONS[pattern], 0.5) / 24)
         assert lo <= count <= hi, (pattern, count)
-    observed = [off[p] for p in REPORT_STUDY1_COLLISIONS] + [
-        24 - off[p] for p in REPORT_STUDY1_COLLISIONS
-    ]
-    assert sum(observed) == 96
 
 
 def test_automatic_avoidance_prevents_most_study1_collisions(study1_rows):
@@ -158,14 +155,9 @@ def test_results_do_not_hinge_on_the_step_length():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="known: the driver sees a leader's brake lights one control step late (its braking "
-    "shows in the state after the step), so coarser steps react later; with 96 drivers P4 "
-    "crashes 62 times at 0.1 s and 44 at 0.05 s. Dating the stimulus to the step it came on "
-    "removes most of it but moves study 1, so the driver calibration must be refitted first",
-)
 def test_with_many_drivers_no_pattern_of_study1_hinges_on_the_step_length():
+    """With 96 drivers a pattern; before the brake lights were dated to the step they came on,
+    coarser steps reacted a step later (P4: 62 collisions at 0.1 s against 44 at 0.05 s)."""
     _study1_at_two_step_lengths(96)
 
 

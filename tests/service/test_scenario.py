@@ -131,8 +131,8 @@ def test_paper_study_numbers() -> None:
     assert [p.name for p in ds2.pair_study.patterns] == ["mu0.6", "mu0.8"]
     assert all(p.lateral_amplitude_m == 0.8 for p in ds2.pair_study.patterns)
     # The side task slows reactions: median reaction time above the default population's.
-    assert ds2.driver_population().reaction_time_median_s == 1.93
-    assert DriverPopulation().reaction_time_median_s < 1.93
+    assert ds2.driver_population().reaction_time_median_s == 1.96
+    assert DriverPopulation().reaction_time_median_s < 1.96
 
 
 def test_motorway_hazards_mix_and_rate() -> None:

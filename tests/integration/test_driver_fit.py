@@ -1,0 +1,55 @@
+"""The driver model's reaction-time fit to study 1, run in SUMO through the CLI."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+from scipy import stats
+
+from assist.driver import DriverPopulation
+
+pytestmark = [pytest.mark.sumo, pytest.mark.slow]
+
+
+def fit_drivers(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "service.cli", "paper", "fit-drivers", *args],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+
+
+def test_the_shipped_reaction_times_are_what_the_fit_gives_and_predict_study1():
+    """The population's defaults were fitted with 240 drivers; 48 other ones (seed 2) give
+    the same fit within the spread of a 48-driver sample of the other traits, and study 1 run
+    with the fit, on other drivers again, lands inside the 99 % binomial range of the fit."""
+    proc = fit_drivers("--drivers", "48", "--seed", "2", "--check", "96", "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    pop = DriverPopulation()
+    assert out["step_length_s"] == 0.1 and out["drivers"] == 48
+    assert out["reaction_time_median_s"] == pytest.approx(pop.reaction_time_median_s, abs=0.03)
+    assert out["reaction_time_log_sd"] == pytest.approx(pop.reaction_time_log_sd, abs=0.03)
+    assert out["practice_factor_per_trial"] == pytest.approx(
+        pop.practice_factor_per_trial, abs=0.02
+    )
+    assert out["p_value"] > 0.05  # three parameters describe the four counts
+    for row in out["patterns"]:
+        lo, hi = stats.binom.interval(0.99, 96, max(row["fit"], 0.2) / 24)
+        assert lo <= row["check"] * 96 / 24 <= hi, row
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--drivers", "0"], "--drivers must be in [1, 1000]"),
+        (["--check", "-1"], "--check must be in [0, 1000]"),
+        (["--step", "2"], "--step must be in [0.01, 1]"),
+    ],
+)
+def test_bad_fit_parameters_are_refused(args, message):
+    proc = fit_drivers(*args)
+    assert proc.returncode == 2
+    assert message in proc.stderr
