@@ -56,13 +56,13 @@ class DriverPopulation:
 
     reaction_time_median_s: float = 1.66
     """Median visual brake reaction time to a surprise braking leader [s]."""
-    reaction_time_log_sd: float = 0.161
+    reaction_time_log_sd: float = 0.164
     """Standard deviation of log reaction time [-]."""
     reaction_time_min_s: float = 0.4
     """Shortest reaction time drawn [s]."""
     haptic_reaction_factor: float = 0.7
     """Reaction to a haptic cue relative to the visual reaction [-]."""
-    practice_factor_per_trial: float = 0.931
+    practice_factor_per_trial: float = 0.937
     """Reaction time multiplier per earlier trial of the same driver in a study [-]
     (expectancy: a driver who has met a braking leader before responds faster)."""
     brake_level_mean_mps2: float = 7.5

@@ -10,12 +10,16 @@ Bicycle model (linear single track, axle cornering stiffnesses C_f, C_r [N/rad])
     m (v_y' + v_x r) = F_yf + F_yr,        I_z r' = l_f F_yf - l_r F_yr,
     F_yf = C_f (delta - (v_y + l_f r) / v_x),  F_yr = -C_r (v_y - l_r r) / v_x,
 
-with each axle's lateral force clipped to what its friction circle leaves beside the
-longitudinal force (axle loads from the static weight split). Its steady-state gain from front
-wheel angle to lateral acceleration is V^2 / ((1 + A V^2) L) with the stability factor
-A = m (l_r C_r - l_f C_f) / (L^2 C_f C_r); dividing by the steering ratio n_sw gives G_ay(0)
-from steering-wheel angle, used by the haptic guidance. Below ``KINEMATIC_BELOW_MPS`` the
-dynamic equations are singular and the kinematic single-track model is used instead.
+with each axle's force demand (its share of the commanded longitudinal force and its linear
+lateral force) scaled onto its friction circle mu F_z along its own direction when it exceeds
+it (axle loads from the static weight split): a wheel braking at the limit under ABS still
+corners, at the cost of some of its braking. The reported accelerations are the step's means
+(a_x from the speed change, a_y over the sub-steps), so they stay inside the circle. Its
+steady-state gain from front wheel angle to lateral acceleration is V^2 / ((1 + A V^2) L)
+with the stability factor A = m (l_r C_r - l_f C_f) / (L^2 C_f C_r); dividing by the
+steering ratio n_sw gives G_ay(0) from steering-wheel angle, used by the haptic guidance. Below
+``KINEMATIC_BELOW_MPS`` the dynamic equations are singular and the kinematic single-track model
+is used instead.
 """
 
 from __future__ import annotations
@@ -268,16 +272,24 @@ def bicycle_step(
         state.r_radps,
     )
     vx0 = vx
-    ay = state.ay_mps2
+    ay_sum = np.zeros_like(vx)
+    cap_f, cap_r = mu_a * fz_f, mu_a * fz_r
     for _ in range(n_sub):
         ax = np.where((vx <= 0.0) & (ax_cmd <= 0.0), 0.0, ax_cmd)
         fx_f, fx_r = m * ax * lr / wb, m * ax * lf / wb
-        fy_max_f = np.sqrt(np.maximum((mu_a * fz_f) * (mu_a * fz_f) - fx_f * fx_f, 0.0))
-        fy_max_r = np.sqrt(np.maximum((mu_a * fz_r) * (mu_a * fz_r) - fx_r * fx_r, 0.0))
         dynamic = vx >= KINEMATIC_BELOW_MPS
         v_safe = np.maximum(vx, KINEMATIC_BELOW_MPS)
-        fyf = np.clip(cf * (delta - (vy + lf * r) / v_safe), -fy_max_f, fy_max_f)
-        fyr = np.clip(-cr * (vy - lr * r) / v_safe, -fy_max_r, fy_max_r)
+        fyf = cf * (delta - (vy + lf * r) / v_safe)
+        fyr = -cr * (vy - lr * r) / v_safe
+        # Each axle's force demand, scaled onto its friction circle along its own direction
+        # (a wheel braking under ABS still corners): braking and cornering share the grip.
+        n_f = np.sqrt(fx_f * fx_f + fyf * fyf)
+        n_r = np.sqrt(fx_r * fx_r + fyr * fyr)
+        s_f = np.where(n_f > cap_f, cap_f / np.where(n_f > cap_f, n_f, 1.0), 1.0)
+        s_r = np.where(n_r > cap_r, cap_r / np.where(n_r > cap_r, n_r, 1.0), 1.0)
+        fyf, fyr = fyf * s_f, fyr * s_r
+        # Unsaturated, the car gets its command exactly.
+        ax_dyn = np.where((s_f < 1.0) | (s_r < 1.0), (fx_f * s_f + fx_r * s_r) / m, ax)
         ay_dyn = (fyf + fyr) / m
         vy_dot = ay_dyn - v_safe * r
         r_dot = (lf * fyf - lr * fyr) / iz
@@ -288,14 +300,15 @@ def bicycle_step(
         r_kin = np.clip(r_kin, -ay_room / np.maximum(vx, 1e-3), ay_room / np.maximum(vx, 1e-3))
         vy_new = np.where(dynamic, vy + h * vy_dot, r_kin * lr)
         r_new = np.where(dynamic, r + h * r_dot, r_kin)
-        ay = np.where(dynamic, ay_dyn, vx * r_kin)
-        vx_new = np.maximum(vx + h * ax, 0.0)
+        ay_sum = ay_sum + np.where(dynamic, ay_dyn, vx * r_kin)
+        vx_new = np.maximum(vx + h * np.where(dynamic, ax_dyn, ax), 0.0)
         c, s = np.cos(psi), np.sin(psi)
         x = x + h * (vx * c - vy * s)
         y = y + h * (vx * s + vy * c)
         psi = psi + h * r
         vx, vy, r = vx_new, vy_new, r_new
     ax_eff = (vx - vx0) / dt_s
+    ay = ay_sum / n_sub  # the step's mean, as ax_eff is: the pair stays inside the circle
     return BicycleState(
         np.asarray(x, dtype=np.float64),
         np.asarray(y, dtype=np.float64),

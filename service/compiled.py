@@ -151,17 +151,22 @@ def _bicycle_substeps(buf: Any, par: Any, n_sub: int, k: Any) -> None:  # pragma
     for i in range(buf.shape[1]):
         x, y, psi = buf[0, i], buf[1, i], buf[2, i]
         vx, vy, r = buf[3, i], buf[4, i], buf[5, i]
-        ay = 0.0
+        ay_sum = 0.0
         cmd, d, tan_d, mu_i, lim = par[0, i], par[1, i], par[2, i], par[3, i], par[4, i]
+        cap_f, cap_r = mu_i * fz_f, mu_i * fz_r
         for _ in range(n_sub):
             ax = 0.0 if (vx <= 0.0 and cmd <= 0.0) else cmd
             fx_f = m * ax * lr / wb
             fx_r = m * ax * lf / wb
-            fy_max_f = math.sqrt(_max((mu_i * fz_f) * (mu_i * fz_f) - fx_f * fx_f, 0.0))
-            fy_max_r = math.sqrt(_max((mu_i * fz_r) * (mu_i * fz_r) - fx_r * fx_r, 0.0))
             v_safe = _max(vx, v_kin)
-            fyf = _clip(cf * (d - (vy + lf * r) / v_safe), -fy_max_f, fy_max_f)
-            fyr = _clip(-cr * (vy - lr * r) / v_safe, -fy_max_r, fy_max_r)
+            fyf = cf * (d - (vy + lf * r) / v_safe)
+            fyr = -cr * (vy - lr * r) / v_safe
+            n_f = math.sqrt(fx_f * fx_f + fyf * fyf)
+            n_r = math.sqrt(fx_r * fx_r + fyr * fyr)
+            s_f = cap_f / n_f if n_f > cap_f else 1.0
+            s_r = cap_r / n_r if n_r > cap_r else 1.0
+            fyf, fyr = fyf * s_f, fyr * s_r
+            ax_dyn = (fx_f * s_f + fx_r * s_r) / m if (s_f < 1.0 or s_r < 1.0) else ax
             ay_dyn = (fyf + fyr) / m
             vy_dot = ay_dyn - v_safe * r
             r_dot = (lf * fyf - lr * fyr) / iz
@@ -169,17 +174,19 @@ def _bicycle_substeps(buf: Any, par: Any, n_sub: int, k: Any) -> None:  # pragma
             vx_floor = _max(vx, 1e-3)
             r_kin = _clip(vx * tan_d / wb, -ay_room / vx_floor, ay_room / vx_floor)
             if vx >= v_kin:  # dynamic single track
-                vy_new, r_new, ay = vy + h * vy_dot, r + h * r_dot, ay_dyn
+                vy_new, r_new = vy + h * vy_dot, r + h * r_dot
+                ay_sum, ax_used = ay_sum + ay_dyn, ax_dyn
             else:  # kinematic single track
-                vy_new, r_new, ay = r_kin * lr, r_kin, vx * r_kin
-            vx_new = _max(vx + h * ax, 0.0)
+                vy_new, r_new = r_kin * lr, r_kin
+                ay_sum, ax_used = ay_sum + vx * r_kin, ax
+            vx_new = _max(vx + h * ax_used, 0.0)
             c, s = math.cos(psi), math.sin(psi)
             x = x + h * (vx * c - vy * s)
             y = y + h * (vx * s + vy * c)
             psi = psi + h * r
             vx, vy, r = vx_new, vy_new, r_new
         buf[0, i], buf[1, i], buf[2, i] = x, y, psi
-        buf[3, i], buf[4, i], buf[5, i], buf[6, i] = vx, vy, r, ay
+        buf[3, i], buf[4, i], buf[5, i], buf[6, i] = vx, vy, r, ay_sum / n_sub
 
 
 def contact_time(

@@ -128,3 +128,38 @@ def test_rear_of_a_vehicle_turning_about_its_front_end():
     v = rear_lateral_velocity(st, VEH, 4.0, rate)
     np.testing.assert_allclose(v, [-0.8, 10.0 * np.sin(0.1), -0.8 * np.cos(0.1)], rtol=1e-12)
     np.testing.assert_allclose(front_lateral_velocity(st, VEH), [0.0, 10.0 * np.sin(0.1), 0.0])
+
+
+def test_a_yawing_car_braking_at_the_limit_straightens_and_stops_on_its_course():
+    """A car handed over mid-yaw (0.1 rad/s) that brakes at mu g with the wheel straight: its
+    tyres still corner (each axle's demand is scaled onto its friction circle, as a wheel under
+    ABS), so the yaw dies out and the car stops about v^2 / (2 mu g) ahead, close to its line;
+    with the lateral force left only what the braking did not use, it kept yawing and slid
+    sideways off its lane."""
+    mu, v0 = 0.8, 25.0
+    st = bicycle_from_front(np.zeros(1), 0.0, np.array([v0]), VEH)._replace(r_radps=np.array([0.1]))
+    x0, y0 = front_position(st, VEH)
+    for k in range(60):
+        st = bicycle_step(st, -mu * G_MPS2, 0.0, mu, 0.1, VEH)
+        if k == 9:  # 1 s on
+            assert abs(st.r_radps[0]) < 0.02
+    assert st.vx_mps[0] == 0.0
+    x, y = front_position(st, VEH)
+    assert abs(y[0] - y0[0]) < 1.0
+    assert abs(st.psi_rad[0]) < 0.1
+    stop = v0**2 / (2 * mu * G_MPS2)
+    assert stop <= x[0] - x0[0] <= 1.1 * stop
+
+
+def test_braking_and_cornering_share_the_grip():
+    """At the limit, a steering demand takes some braking away (and gets lateral force),
+    and the step's mean accelerations stay inside the circle."""
+    mu = 0.6
+    st = bicycle_from_front(np.zeros(2), 0.0, np.array([20.0, 20.0]), VEH)
+    for _ in range(10):
+        st = bicycle_step(st, -mu * G_MPS2, np.array([0.0, 0.05]), mu, 0.1, VEH)
+        np.testing.assert_array_less(np.hypot(st.ax_mps2, st.ay_mps2), mu * G_MPS2 * (1 + 1e-9))
+    straight, steered = 0, 1
+    np.testing.assert_allclose(st.ax_mps2[straight], -mu * G_MPS2, rtol=1e-9)
+    assert st.ax_mps2[steered] > st.ax_mps2[straight]  # brakes less
+    assert abs(st.ay_mps2[steered]) > 1.0  # and turns
