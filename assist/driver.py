@@ -174,7 +174,8 @@ class DriverState(NamedTuple):
     """Per-driver memory between steps, each field of shape (n,)."""
 
     stimulus_time_s: FloatArray
-    """Time the visual stimulus was first perceived [s] (inf: not yet)."""
+    """Time the visual stimulus came on [s] (inf: not yet): a brake light seen at t dates from
+    t - dt (the step the leader's braking is seen over), looming from t."""
     haptic_time_s: FloatArray
     """Time the haptic cue was first felt [s] (inf: not yet)."""
     ax_mps2: FloatArray

@@ -163,7 +163,8 @@ class BicycleState(NamedTuple):
     ax_mps2: FloatArray
     """Longitudinal acceleration over the last step [m/s^2]."""
     ay_mps2: FloatArray
-    """Lateral (body) acceleration v_y' + v_x r at the end of the last step [m/s^2]."""
+    """Lateral (body) acceleration v_y' + v_x r, the mean over the last step [m/s^2] (fed
+    back as the current value by `steer_for_lateral_accel`: a lag of about half a step)."""
 
 
 def bicycle_from_front(

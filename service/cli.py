@@ -250,6 +250,7 @@ def _cmd_paper_fit_drivers(args: argparse.Namespace) -> int:
     from service.studies.calibration import (
         REPORT_STUDY1_COLLISIONS,
         REPORT_STUDY1_DRIVERS,
+        CalibrationError,
         fit_reaction_times,
         outcome_grid,
     )
@@ -285,6 +286,9 @@ def _cmd_paper_fit_drivers(args: argparse.Namespace) -> int:
                 },
             )
             check = {r["pattern"]: int(r["collisions"]) for r in rows}
+    except CalibrationError as exc:
+        print(f"fleetsafe paper fit-drivers: the model cannot be fitted: {exc}", file=sys.stderr)
+        return EXIT_FAILED
     except (ScenarioError, ValueError) as exc:
         print(f"fleetsafe paper fit-drivers: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -306,7 +310,6 @@ def _cmd_paper_fit_drivers(args: argparse.Namespace) -> int:
         "reaction_time_log_sd": fit.log_sd,
         "practice_factor_per_trial": fit.practice_factor,
         "deviance": fit.deviance,
-        "p_value": fit.p_value,
         "patterns": patterns,
     }
     if args.json:
@@ -319,8 +322,7 @@ def _cmd_paper_fit_drivers(args: argparse.Namespace) -> int:
                 "median [s]": fit.median_s,
                 "log-sd": fit.log_sd,
                 "practice factor": fit.practice_factor,
-                "deviance": fit.deviance,
-                "p (chi2, 1 dof)": fit.p_value,
+                "deviance (descriptive)": fit.deviance,
             }
         ],
         transpose=True,
@@ -718,7 +720,8 @@ def build_parser() -> argparse.ArgumentParser:
             "the step grid with every driver given that reaction time (the other traits as the "
             "population's), and the fit maximises the binomial likelihood of the counts. Then "
             "study 1 runs with the fitted population and other drivers as a check. The fitted "
-            "values are what assist.driver.DriverPopulation ships (rounded)."
+            "values are what assist.driver.DriverPopulation ships (rounded). Exits 2 on bad "
+            "arguments, 1 when the model cannot be fitted (the grid does not cover its range)."
         ),
     )
     fit.add_argument(
@@ -736,9 +739,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     fit.add_argument(
         "--seed",
-        type=_int_in("--seed", 0, 2**31 - 1),
+        type=_int_in("--seed", 0, 2**31 - 2),
         default=1,
-        help="seed of the fit's drivers; the check uses SEED + 1 (default %(default)s)",
+        help="seed of the fit's drivers, in [0, 2^31 - 2]; the check uses SEED + 1 (default "
+        "%(default)s)",
     )
     fit.add_argument(
         "--step",

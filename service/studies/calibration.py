@@ -16,8 +16,9 @@ uses that:
    run): a table per pattern of which driver crashes in which cell;
 2. `fit_reaction_times`: the (m, s, f) that make the report's counts most likely, with each
    pattern's collision probability the mean over the drivers of the probability mass, under
-   the log-normal of rt f^trial, of the cells in which that driver crashes (binomial likelihood;
-   three parameters, four counts, one degree of freedom left).
+   the log-normal of rt f^trial, of the cells in which that driver crashes (the product of the
+   four binomial likelihoods; three parameters, four counts. The counts share their drivers,
+   so this is a composite likelihood: the point estimate stands, its deviance is descriptive).
 
 Nothing but study 1's counts without the system enters the fit; what the system does is not
 looked at. ``fleetsafe paper fit-drivers`` runs it and prints the fit and each pattern's
@@ -41,11 +42,17 @@ REPORT_STUDY1_COLLISIONS: dict[str, int] = {"P1": 10, "P2": 1, "P3": 19, "P4": 1
 REPORT_STUDY1_DRIVERS = 24
 
 RT_GRID_LOW_S = 0.6
-"""Reaction times below this act as this one does in the grid [s] (no pattern of study 1 is
-crashed at it; `outcome_grid` checks)."""
+"""Reaction times below this act as this one does in the grid [s] (`outcome_grid` checks that
+no driver of any pattern crashes at it)."""
 RT_GRID_HIGH_S = 3.2
-"""Reaction times above this act as this one does in the grid [s] (every typical driver of
-every pattern crashes at it; `outcome_grid` checks)."""
+"""Reaction times above this act as this one does in the grid [s] (`outcome_grid` checks that
+most drivers of every pattern crash at it; a driver who survives it is taken to survive any
+longer reaction time)."""
+
+
+class CalibrationError(RuntimeError):
+    """The model did not give what the fit needs (the grid does not cover its range, or a run
+    lost drivers): a finding about the model, not bad input."""
 
 
 @dataclass(frozen=True)
@@ -60,6 +67,9 @@ class OutcomeGrid:
     step_length_s: float = 0.1
     drivers: int = 0
     seed: int = 1
+    sequential_trials: bool = True
+    """The patterns are successive trials of the same drivers (the practice factor applies
+    once per earlier pattern); False: every pattern is a first encounter."""
 
 
 def _same_reaction_time(base: Scenario, reaction_time_s: float) -> Scenario:
@@ -88,9 +98,10 @@ def outcome_grid(
     ``on_run(done, total)`` is called after each run (progress).
 
     Raises:
-        ValueError: if a pattern has a collision at the grid's lowest reaction time or a
-            driver who keeps the lane survives at its highest (the grid would not cover the
-            fit's range).
+        ValueError: if ``drivers`` is outside [1, 1000].
+        CalibrationError: if a driver of a pattern crashes at the grid's lowest reaction time,
+            or most survive its highest (the grid would not cover the fit's range), or a run
+            has not one event per driver.
     """
     if not 1 <= drivers <= 1000:
         raise ValueError(f"drivers must be in [1, 1000], got {drivers!r}")
@@ -114,23 +125,25 @@ def outcome_grid(
             )  # fmt: skip
             ev = run(cfg).events.sort_values("event_id")
             if len(ev) != drivers:
-                raise RuntimeError(f"pattern {pattern.name}: {len(ev)} events, not {drivers}")
+                raise CalibrationError(
+                    f"pattern {pattern.name}: {len(ev)} events, not one per driver ({drivers})"
+                )
             crashed[pattern.name][:, j] = ev["collision"].to_numpy(dtype=bool)
             done += 1
             if on_run:
                 on_run(done, total)
     for name, table in crashed.items():
         if table[:, 0].any():
-            raise ValueError(
+            raise CalibrationError(
                 f"pattern {name}: {int(table[:, 0].sum())} collisions at a reaction time of "
                 f"{mids[0]:.3f} s; lower RT_GRID_LOW_S"
             )
         if table[:, -1].mean() < 0.5:
-            raise ValueError(
+            raise CalibrationError(
                 f"pattern {name}: most drivers survive a reaction time of {mids[-1]:.3f} s; "
                 "raise RT_GRID_HIGH_S"
             )
-    return OutcomeGrid(edges, crashed, dt, drivers, seed)
+    return OutcomeGrid(edges, crashed, dt, drivers, seed, base.pair_study.sequential_trials)
 
 
 @dataclass(frozen=True)
@@ -146,19 +159,21 @@ class ReactionTimeFit:
     predicted: dict[str, float]
     """Collision probability of each pattern under the fit [-]."""
     deviance: float
-    """Binomial deviance of the fit against the counts (1 degree of freedom) [-]."""
-    p_value: float
-    """Chi-square goodness of fit of the deviance (1 degree of freedom) [-]."""
+    """Binomial deviance of the fit against the counts [-]: descriptive only. The four counts
+    come from the same drivers (each keeps their reaction time over the trials), so it has no
+    chi-square distribution to give a p-value."""
 
 
 def crash_probabilities(
     grid: OutcomeGrid, median_s: float, log_sd: float, practice_factor: float
 ) -> dict[str, float]:
     """Each pattern's collision probability: the mean over drivers of the log-normal mass
-    (of rt f^trial, trial = the pattern's position in study 1) of the cells they crash in."""
+    (of rt f^trial, trial = the pattern's position in study 1, 0 for every pattern when the
+    trials are not sequential) of the cells they crash in."""
     out = {}
     inner = np.log(grid.edges_s[1:-1])
-    for trial, (name, table) in enumerate(grid.crashed.items()):
+    for position, (name, table) in enumerate(grid.crashed.items()):
+        trial = position if grid.sequential_trials else 0
         loc = math.log(median_s) + trial * math.log(practice_factor)
         cdf = stats.norm.cdf((inner - loc) / max(log_sd, 1e-9))
         mass = np.diff(np.concatenate(([0.0], cdf, [1.0])))
@@ -198,14 +213,12 @@ def fit_reaction_times(
     predicted = crash_probabilities(grid, median_s, log_sd, factor)
     p_hat = np.clip(k / n, 1e-12, 1.0 - 1e-12)
     saturated = float(-(k * np.log(p_hat) + (n - k) * np.log1p(-p_hat)).sum())
-    deviance = max(2.0 * (float(best.fun) - saturated), 0.0)
     return ReactionTimeFit(
         median_s=median_s,
         log_sd=log_sd,
         practice_factor=factor,
         predicted=predicted,
-        deviance=deviance,
-        p_value=float(stats.chi2.sf(deviance, 1)),
+        deviance=max(2.0 * (float(best.fun) - saturated), 0.0),
     )
 
 

@@ -28,7 +28,7 @@ def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
 
 def test_compiled_substeps_equal_the_numpy_form_bit_for_bit():
     rng = np.random.default_rng(7)
-    compared = kinematic = saturated = 0
+    compared = kinematic = saturated = radial = 0
     for trial in range(400):
         n = int(rng.integers(1, 12))
         st = _random_batch(rng, n)
@@ -44,9 +44,17 @@ def test_compiled_substeps_equal_the_numpy_form_bit_for_bit():
                 compared += a.size
             kinematic += int(np.count_nonzero((st.vx_mps > 0) & (st.vx_mps < 2.0)))
             saturated += int(np.count_nonzero(np.abs(ax) > np.asarray(mu) * 9.81))
+            # The front axle's demand outside its friction circle: the radial scaling.
+            fz_f = VEH.mass_kg * 9.81 * VEH.lr_m / VEH.wheelbase_m
+            fx_f = fz_f * np.clip(ax, -np.asarray(mu) * 9.81, np.asarray(mu) * 9.81) / 9.81
+            slip = np.clip(delta, -0.6, 0.6) - (st.vy_mps + VEH.lf_m * st.r_radps) / np.maximum(
+                st.vx_mps, 2.0
+            )
+            demand = np.hypot(fx_f, VEH.cf_n_per_rad * slip)
+            radial += int(np.count_nonzero((st.vx_mps >= 2.0) & (demand > np.asarray(mu) * fz_f)))
             st = ref
     # The comparison covered the branches it is meant to.
-    assert compared > 20_000 and kinematic > 500 and saturated > 500
+    assert compared > 20_000 and kinematic > 500 and saturated > 500 and radial > 500
 
 
 def test_compiled_step_broadcasts_its_inputs():

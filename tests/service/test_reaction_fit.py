@@ -1,6 +1,10 @@
-"""The reaction-time fit's likelihood, on outcome grids made up for the purpose (no SUMO)."""
+"""The reaction-time fit's likelihood, on outcome grids made up for the purpose, and the
+command's refusals of bad arguments (no SUMO)."""
 
 from __future__ import annotations
+
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -60,3 +64,35 @@ def test_counts_of_other_patterns_than_the_grids_are_refused():
     grid = threshold_grid({"P1": np.full(3, 1.7)})
     with pytest.raises(ValueError, match="they must match"):
         fit_reaction_times(grid, {"P9": 3}, 24)
+
+
+def test_without_sequential_trials_no_pattern_gets_the_practice_factor():
+    sequential = threshold_grid({"A": np.full(10, 1.7), "B": np.full(10, 1.7)})
+    first_each = OutcomeGrid(sequential.edges_s, sequential.crashed, 0.1, 10, 1, False)
+    # The second trial's faster reactions crash less; without trials both are first ones.
+    p = crash_probabilities(sequential, 1.5, 0.2, 0.8)
+    assert p["B"] < p["A"]
+    p = crash_probabilities(first_each, 1.5, 0.2, 0.8)
+    assert p["A"] == p["B"]
+
+
+def fit_drivers(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "service.cli", "paper", "fit-drivers", *args],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--drivers", "0"], "--drivers must be in [1, 1000]"),
+        (["--check", "-1"], "--check must be in [0, 1000]"),
+        (["--step", "2"], "--step must be in [0.01, 1]"),
+        (["--seed", str(2**31 - 1)], "--seed must be in [0, 2147483646]"),
+    ],
+)
+def test_bad_fit_arguments_are_refused_before_sumo_starts(args, message):
+    proc = fit_drivers(*args)
+    assert proc.returncode == 2
+    assert message in proc.stderr
