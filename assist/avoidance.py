@@ -12,7 +12,9 @@ The law (SPEC.md "Automatic avoidance law"), evaluated afresh every control step
    feasible (a flip mid-manoeuvre would undo the lateral motion already gained); if it becomes
    infeasible and the other side is feasible, the law switches.
 3. If no direction is feasible, the ego brakes at the friction limit (-mu g, ay = 0): this
-   fallback is fleetsafe's, not the report's.
+   fallback is fleetsafe's, not the report's. In traffic it also holds the lane
+   (`lane_hold_brake`): straight on, a car that had turned toward a side no longer free kept
+   its heading and drove off the road.
 4. The intervention ends when the ego's front passes the leader's rear (xr >= 0) or the ego
    loses its leader; control returns to the driver. While it runs, driver brake and throttle
    inputs are ignored (the caller applies ``ax_cmd``/``ay_cmd`` instead of the driver's).
@@ -168,3 +170,29 @@ def avoidance_step(
         ax_cmd_mps2=np.broadcast_to(ax, shape).astype(np.float64),
         ay_cmd_mps2=np.broadcast_to(ay, shape).astype(np.float64),
     )
+
+
+def lane_hold_brake(
+    offset_m: ArrayLike,
+    lateral_velocity_mps: ArrayLike,
+    lane_lo_m: ArrayLike,
+    lane_hi_m: ArrayLike,
+    lane_width_m: float,
+    mu: ArrayLike,
+) -> tuple[FloatArray, FloatArray]:
+    """The brake fallback holding the lane: (ax [m/s^2], ay [m/s^2, left +]).
+
+    The lateral target is the driver model's lane keeping (`assist.driver.driver_step`): a PD
+    law (1 rad/s, damping ~0.9) toward the centre of the lane the car is heading into (its
+    offset 1 s ahead), kept between the centres of the road's outermost lanes ``lane_lo_m`` /
+    ``lane_hi_m``; ``offset_m`` is the front's lateral offset from the lane it started in.
+    The braking is what the friction circle leaves beside it (lateral priority), so the pair
+    is on the circle: at a lane centre, heading along the road, it is (-mu g, 0).
+    """
+    y = as_float(offset_m)
+    vy = as_float(lateral_velocity_mps)
+    lim = as_float(mu) * G_MPS2
+    centre = np.clip(np.rint((y + 1.0 * vy) / lane_width_m) * lane_width_m, lane_lo_m, lane_hi_m)
+    ay = np.clip(1.0 * (centre - y) - 1.8 * vy, -lim, lim)
+    ax = -np.sqrt(np.maximum(lim * lim - ay * ay, 0.0))
+    return np.asarray(ax, dtype=np.float64), np.asarray(ay, dtype=np.float64)

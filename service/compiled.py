@@ -1142,13 +1142,17 @@ def _commands_kernel(
         braking = (t >= brake_at[i]) and (t < brake_at[i] + duration[i])
         ax_h = -_min(decel[i], lim) if braking else 0.0
         v_s = _max(vx[i], p[_C_KIN])
-        ay_c = cmd[1, i]
+        ax_c, ay_c = cmd[0, i], cmd[1, i]
+        if auto and ints[0, i] == 0:  # the brake fallback holds the lane (see _control_py)
+            hold = _clip(np.rint((yo + 1.0 * vyl) / lw) * lw, lane_lo[i], lane_hi[i])
+            ay_c = _clip(1.0 * (hold - yo) - 1.8 * vyl, -lim, lim)
+            ax_c = -math.sqrt(_max(lim * lim - ay_c * ay_c, 0.0))
         d_auto = _clip(
             (ay_c + 0.5 * (ay_c - ay_st[i])) / _wheel_gain(v_s, stab, wb),
             -p[_C_MAX_WHEEL], p[_C_MAX_WHEEL],
         )  # fmt: skip
         if responder:
-            ax = cmd[0, i] if auto else ax_d
+            ax = ax_c if auto else ax_d
             delta = d_auto if auto else delta_driver
         else:
             ax = ax_h

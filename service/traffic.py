@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from assist.avoidance import ActivationIndex, AvoidanceParams, Side
+from assist.avoidance import ActivationIndex, AvoidanceParams, Side, lane_hold_brake
 from assist.constants import G_MPS2
 from assist.driver import (
     DriverPopulation,
@@ -1131,6 +1131,16 @@ class TrafficRun:
             params=cfg.avoidance,
         )
         auto = cmd.active & acting
+        # The brake fallback holds the lane (`assist.avoidance.lane_hold_brake`).
+        hold = auto & (cmd.side == _SIDE_NONE)
+        if hold.any():
+            ax_hold, ay_hold = lane_hold_brake(
+                yf - c["d_start"], vlat, c["lane_lo"], c["lane_hi"], self.pop.lane_width_m, mu
+            )
+            cmd = cmd._replace(
+                ax_cmd_mps2=np.where(hold, ax_hold, cmd.ax_cmd_mps2),
+                ay_cmd_mps2=np.where(hold, ay_hold, cmd.ay_cmd_mps2),
+            )
         # Haptic guidance (toward the feasible side with the smaller |LACA|).
         guiding = resp & c["equipped"] & (cfg.variant == "guided") & has_leader & ~auto
         g_on = guiding & guidance_active(idx.laca_right, idx.laca_left, idx.pdca, mu, cfg.guidance)

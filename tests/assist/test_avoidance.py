@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from assist.avoidance import AvoidanceParams, Mode, Side, avoidance_step
+from assist.avoidance import AvoidanceParams, Mode, Side, avoidance_step, lane_hold_brake
 from assist.constants import G_MPS2
 from assist.friction import utilisation
 
@@ -116,3 +116,21 @@ def test_vectorised_equals_scalar():
 def test_bad_activation_factor_is_refused():
     with pytest.raises(ValueError, match="activation_factor"):
         AvoidanceParams(activation_factor=0.0)
+
+
+def test_the_brake_fallback_holds_the_lane_on_the_friction_circle():
+    """In traffic the brake fallback holds the lane: at the lane centre heading along the road
+    it brakes at mu g; a car drifting toward the road's edge is steered back (and brakes less);
+    a car in the road's outermost lane is not sent toward a lane that does not exist. The pair
+    stays on the circle."""
+    mu, lw = 0.8, 3.5
+    y = np.array([0.0, -2.5, -1.5, 0.5])  # front's offset from its start lane [m]
+    vy = np.array([0.0, -2.2, -1.0, 1.5])  # lateral velocity [m/s]: the second heads right
+    lo = np.array([-3.5, -3.5, 0.0, -3.5])  # the third is in the road's rightmost lane
+    hi = np.array([3.5, 3.5, 3.5, 0.0])  # the fourth in its leftmost
+    ax, ay = lane_hold_brake(y, vy, lo, hi, lw, mu)
+    np.testing.assert_allclose(np.hypot(ax, ay), mu * G_MPS2)
+    assert ax[0] == -mu * G_MPS2 and ay[0] == 0.0
+    assert ay[1] > 0.0 and ax[1] > -mu * G_MPS2  # back toward the road, braking less
+    assert ay[2] > 0.0  # back into the rightmost lane, not further right
+    assert ay[3] < 0.0  # back into the leftmost lane
