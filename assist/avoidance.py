@@ -172,6 +172,11 @@ def avoidance_step(
     )
 
 
+HOLD_LATERAL_SHARE = 0.5
+"""Largest lateral acceleration the lane-holding brake fallback uses, as a share of mu g [-]:
+the braking keeps at least sqrt(1 - 0.5^2) = 87 % of mu g."""
+
+
 def lane_hold_brake(
     offset_m: ArrayLike,
     lateral_velocity_mps: ArrayLike,
@@ -182,17 +187,18 @@ def lane_hold_brake(
 ) -> tuple[FloatArray, FloatArray]:
     """The brake fallback holding the lane: (ax [m/s^2], ay [m/s^2, left +]).
 
-    The lateral target is the driver model's lane keeping (`assist.driver.driver_step`): a PD
-    law (1 rad/s, damping ~0.9) toward the centre of the lane the car is heading into (its
-    offset 1 s ahead), kept between the centres of the road's outermost lanes ``lane_lo_m`` /
-    ``lane_hi_m``; ``offset_m`` is the front's lateral offset from the lane it started in.
-    The braking is what the friction circle leaves beside it (lateral priority), so the pair
-    is on the circle: at a lane centre, heading along the road, it is (-mu g, 0).
+    The lateral target is the centre of the lane the front is in now (not the one it is
+    heading into: that may be the lane whose side just closed), kept between the centres of the
+    road's outermost lanes ``lane_lo_m`` / ``lane_hi_m``; ``offset_m`` is the front's lateral
+    offset from the lane it started in. The law is the driver model's lane keeping PD (1 rad/s,
+    damping ~0.9), its lateral acceleration at most ``HOLD_LATERAL_SHARE`` mu g; the braking is
+    what the friction circle leaves (`assist.friction.saturate`, lateral priority). At a lane
+    centre, heading along the road, it is the plain fallback's (-mu g, 0).
     """
     y = as_float(offset_m)
     vy = as_float(lateral_velocity_mps)
     lim = as_float(mu) * G_MPS2
-    centre = np.clip(np.rint((y + 1.0 * vy) / lane_width_m) * lane_width_m, lane_lo_m, lane_hi_m)
-    ay = np.clip(1.0 * (centre - y) - 1.8 * vy, -lim, lim)
-    ax = -np.sqrt(np.maximum(lim * lim - ay * ay, 0.0))
-    return np.asarray(ax, dtype=np.float64), np.asarray(ay, dtype=np.float64)
+    centre = np.clip(np.rint(y / lane_width_m) * lane_width_m, lane_lo_m, lane_hi_m)
+    share = HOLD_LATERAL_SHARE * lim
+    ay = np.clip(1.0 * (centre - y) - 1.8 * vy, -share, share)
+    return saturate(-lim, ay, mu, lateral_priority=True)

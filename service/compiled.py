@@ -33,7 +33,13 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from assist._types import ArrayLike, FloatArray, as_float
-from assist.avoidance import AvoidanceCommand, AvoidanceParams, Mode, Side
+from assist.avoidance import (
+    HOLD_LATERAL_SHARE,
+    AvoidanceCommand,
+    AvoidanceParams,
+    Mode,
+    Side,
+)
 from assist.constants import G_MPS2
 from assist.guidance import CooperationState
 from assist.threat import ThreatIndices, ThreatKernels, ThreatParams
@@ -225,6 +231,7 @@ _DEFAULT_AVOIDANCE = AvoidanceParams()
 _DEFAULT_THREAT = ThreatParams()
 _ROOM = 1.0 - 4.0 * np.finfo(np.float64).eps
 """`assist.friction.saturate`'s margin inside the friction circle (the same float)."""
+_HOLD_SHARE = HOLD_LATERAL_SHARE
 
 
 def avoidance_step(
@@ -1143,10 +1150,14 @@ def _commands_kernel(
         ax_h = -_min(decel[i], lim) if braking else 0.0
         v_s = _max(vx[i], p[_C_KIN])
         ax_c, ay_c = cmd[0, i], cmd[1, i]
-        if auto and ints[0, i] == 0:  # the brake fallback holds the lane (see _control_py)
-            hold = _clip(np.rint((yo + 1.0 * vyl) / lw) * lw, lane_lo[i], lane_hi[i])
-            ay_c = _clip(1.0 * (hold - yo) - 1.8 * vyl, -lim, lim)
-            ax_c = -math.sqrt(_max(lim * lim - ay_c * ay_c, 0.0))
+        if auto and ints[0, i] == _SIDE_NONE:  # assist.avoidance.lane_hold_brake
+            centre = _clip(np.rint(yo / lw) * lw, lane_lo[i], lane_hi[i])
+            share = _HOLD_SHARE * lim
+            ay_c = _clip(1.0 * (centre - yo) - 1.8 * vyl, -share, share)
+            lim_r = lim * _ROOM
+            ay_c = _clip(ay_c, -lim_r, lim_r)
+            ax_room = math.sqrt(_max(lim_r * lim_r - ay_c * ay_c, 0.0))
+            ax_c = _clip(-lim, -ax_room, ax_room)
         d_auto = _clip(
             (ay_c + 0.5 * (ay_c - ay_st[i])) / _wheel_gain(v_s, stab, wb),
             -p[_C_MAX_WHEEL], p[_C_MAX_WHEEL],

@@ -120,17 +120,20 @@ def test_bad_activation_factor_is_refused():
 
 def test_the_brake_fallback_holds_the_lane_on_the_friction_circle():
     """In traffic the brake fallback holds the lane: at the lane centre heading along the road
-    it brakes at mu g; a car drifting toward the road's edge is steered back (and brakes less);
-    a car in the road's outermost lane is not sent toward a lane that does not exist. The pair
-    stays on the circle."""
+    it brakes at mu g; a car drifting toward the road's edge is steered back (and brakes less,
+    never below 87 % of mu g); a car in the road's outermost lanes is not sent toward a lane
+    that does not exist. The pair stays inside the circle."""
     mu, lw = 0.8, 3.5
-    y = np.array([0.0, -2.5, -1.5, 0.5])  # front's offset from its start lane [m]
-    vy = np.array([0.0, -2.2, -1.0, 1.5])  # lateral velocity [m/s]: the second heads right
-    lo = np.array([-3.5, -3.5, 0.0, -3.5])  # the third is in the road's rightmost lane
-    hi = np.array([3.5, 3.5, 3.5, 0.0])  # the fourth in its leftmost
+    lim = mu * G_MPS2
+    y = np.array([0.0, -2.5, -2.0, 2.0, -2.0])  # front's offset from its start lane [m]
+    vy = np.array([0.0, -2.2, -0.5, 0.5, -5.0])  # lateral velocity [m/s]
+    lo = np.array([-3.5, -3.5, 0.0, -3.5, -3.5])  # the third is in the road's rightmost lane
+    hi = np.array([3.5, 3.5, 3.5, 0.0, 3.5])  # the fourth in its leftmost
     ax, ay = lane_hold_brake(y, vy, lo, hi, lw, mu)
-    np.testing.assert_allclose(np.hypot(ax, ay), mu * G_MPS2)
-    assert ax[0] == -mu * G_MPS2 and ay[0] == 0.0
-    assert ay[1] > 0.0 and ax[1] > -mu * G_MPS2  # back toward the road, braking less
-    assert ay[2] > 0.0  # back into the rightmost lane, not further right
+    assert np.all(utilisation(ax, ay, mu) <= 1.0)
+    np.testing.assert_allclose(np.hypot(ax, ay), lim, rtol=1e-12)
+    assert ax[0] == pytest.approx(-lim, rel=1e-12) and ay[0] == 0.0
+    assert ay[1] > 0.0 and ax[1] > ax[0]  # back toward the road, braking less
+    assert ay[2] > 0.0  # back into the rightmost lane, not on toward a lane right of it
     assert ay[3] < 0.0  # back into the leftmost lane
+    assert ay[4] == pytest.approx(0.5 * lim) and ax[4] <= -0.86 * lim  # a hard drift: capped

@@ -299,7 +299,7 @@ class _Recorder:
     ],
 )
 def test_compiled_control_step_equals_its_numpy_definition(
-    variant, mu, penetration, auto_avoidance, report_params
+    variant, mu, penetration, auto_avoidance, report_params, monkeypatch
 ):
     """The compiled control step gives the numpy definition's values to the last bit: the
     event rows, collisions, summary, every published sample and every run event of 70 s of
@@ -314,6 +314,13 @@ def test_compiled_control_step_equals_its_numpy_definition(
         extra = {"threat": ThreatParams(), "avoidance": AvoidanceParams.numerical_study()}
     cfg = RunConfig(scenario=s, penetration_rate=penetration, mu=mu, variant=variant, seed=3,
                     auto_avoidance=auto_avoidance, **extra)  # fmt: skip
+    import service.traffic as traffic_module
+
+    holds = []  # rows of the numpy run's lane-holding brake fallback
+    hold = traffic_module.lane_hold_brake
+    monkeypatch.setattr(
+        traffic_module, "lane_hold_brake", lambda y, *a: holds.append(len(y)) or hold(y, *a)
+    )
     out = {}
     for compiled in (True, False):
         rec = _Recorder()
@@ -327,6 +334,7 @@ def test_compiled_control_step_equals_its_numpy_definition(
         out[compiled] = (res, rec)
     (a, ra), (b, rb) = out[True], out[False]
     assert len(a.events) >= 5 and a.summary["hazards"] >= 3
+    assert bool(holds) is (auto_avoidance and variant != "off")  # the fallback was compared
     pd.testing.assert_frame_equal(a.events, b.events, check_exact=True)
     for name in a.events.columns:  # the frames' check takes -0.0 for 0.0: compare the bits
         if a.events[name].dtype.kind == "f":
