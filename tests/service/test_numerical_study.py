@@ -105,7 +105,11 @@ def test_more_friction_never_makes_the_assist_fail(mu):
     # The indices are capped at 10 m/s^2 for reporting, below mu g from mu ~1.02; the law
     # decides on the uncapped ones, so it activates and passes as at mu 0.8 (a capped DCA
     # never reached mu g: no activation, a collision at 9.25 m/s).
-    r = run_numerical_study(NumericalStudy(mu=mu))
+    # LACA without margin passes exactly at w/2, so the pass is a graze by construction; at
+    # mu 1.2 (utilisation 0.998) 0.01 s steps resolve its offset only to about one step's
+    # lateral travel (13.6 mm of overlap at 0.01 s, 2.3 mm at 0.005 s, 2.4 mm at 0.002 s), more
+    # than the 1 cm graze tolerance: the claim is checked at 0.005 s steps.
+    r = run_numerical_study(NumericalStudy(mu=mu, dt_s=0.005))
     s = r.summary
     assert s["activation_time_s"] is not None
     assert s["collision"] is False and s["pass_side"] == "right"
