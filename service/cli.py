@@ -335,6 +335,16 @@ def _cmd_paper_fit_drivers(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _add_step_argument(parser: argparse.ArgumentParser) -> None:
+    """``--step``: the SUMO step length of a study's runs."""
+    parser.add_argument(
+        "--step",
+        type=_float_in("--step", 0.01, 1.0),
+        default=None,
+        help="SUMO step length [s] (default: the scenario's, 0.1)",
+    )
+
+
 def _print_table(title: str, rows: list[dict[str, object]], *, transpose: bool = False) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -701,12 +711,7 @@ def build_parser() -> argparse.ArgumentParser:
             help="number of drivers (default: the scenario's, 24 as in the report)",
         )
         sim.add_argument("--seed", type=_int_in("--seed", 0, 2**31 - 1), default=1)
-        sim.add_argument(
-            "--step",
-            type=_float_in("--step", 0.01, 1.0),
-            default=None,
-            help="SUMO step length [s] (default: the scenario's, 0.1)",
-        )
+        _add_step_argument(sim)
         sim.add_argument("--json", action="store_true", help="print the rows as JSON")
         sim.set_defaults(func=_cmd_paper_sim, study=name)
 
@@ -744,12 +749,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="seed of the fit's drivers, in [0, 2^31 - 2]; the check uses SEED + 1 (default "
         "%(default)s)",
     )
-    fit.add_argument(
-        "--step",
-        type=_float_in("--step", 0.01, 1.0),
-        default=None,
-        help="SUMO step length [s] (default: the scenario's, 0.1)",
-    )
+    _add_step_argument(fit)
     fit.add_argument("--json", action="store_true", help="print the fit as JSON")
     fit.set_defaults(func=_cmd_paper_fit_drivers)
 

@@ -231,7 +231,6 @@ _DEFAULT_AVOIDANCE = AvoidanceParams()
 _DEFAULT_THREAT = ThreatParams()
 _ROOM = 1.0 - 4.0 * np.finfo(np.float64).eps
 """`assist.friction.saturate`'s margin inside the friction circle (the same float)."""
-_HOLD_SHARE = HOLD_LATERAL_SHARE
 
 
 def avoidance_step(
@@ -1152,7 +1151,7 @@ def _commands_kernel(
         ax_c, ay_c = cmd[0, i], cmd[1, i]
         if auto and ints[0, i] == _SIDE_NONE:  # assist.avoidance.lane_hold_brake
             centre = _clip(np.rint(yo / lw) * lw, lane_lo[i], lane_hi[i])
-            share = _HOLD_SHARE * lim
+            share = HOLD_LATERAL_SHARE * lim
             ay_c = _clip(1.0 * (centre - yo) - 1.8 * vyl, -share, share)
             lim_r = lim * _ROOM
             ay_c = _clip(ay_c, -lim_r, lim_r)

@@ -720,10 +720,13 @@ def with_overrides(
     hazard_rate_per_veh_h: float | None = None,
     drivers: int | None = None,
     step_length_s: float | None = None,
+    population: Mapping[str, float] | None = None,
 ) -> Scenario:
     """A validated copy of *s* with the given fields replaced (None: keep).
 
     ``drivers`` sets ``pair_study.drivers`` (the number of pairs) and needs a pair study.
+    ``population`` overrides fields of the driver population (the scenario's ``drivers``
+    table of `assist.driver.DriverPopulation` fields), on top of the scenario's own.
 
     Raises:
         ScenarioError: if the copy is invalid (e.g. a negative duration, or a warm-up that is no
@@ -743,6 +746,8 @@ def with_overrides(
                 "pair study, so the number of drivers cannot be set"
             )
         data["pair_study"]["drivers"] = drivers
+    if population:
+        data["drivers"] = {**data["drivers"], **population}
     return parse_scenario(data, source=f"scenario {s.name!r} (overrides)")
 
 

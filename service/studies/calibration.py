@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import optimize, stats
 
-from service.scenario import Scenario, load_scenario, parse_scenario, with_overrides
+from service.scenario import Scenario, load_scenario, with_overrides
 from service.traffic import RunConfig, run
 
 REPORT_STUDY1_COLLISIONS: dict[str, int] = {"P1": 10, "P2": 1, "P3": 19, "P4": 13}
@@ -75,15 +75,15 @@ class OutcomeGrid:
 def _same_reaction_time(base: Scenario, reaction_time_s: float) -> Scenario:
     """*base* with every driver reacting after exactly ``reaction_time_s`` in every trial; the
     other traits as the population's."""
-    data = base.model_dump()
-    data["drivers"] = {
-        **data["drivers"],
-        "reaction_time_median_s": reaction_time_s,
-        "reaction_time_log_sd": 0.0,
-        "reaction_time_min_s": 0.0,
-        "practice_factor_per_trial": 1.0,
-    }
-    return parse_scenario(data, source=f"scenario {base.name!r} (one reaction time)")
+    return with_overrides(
+        base,
+        population={
+            "reaction_time_median_s": reaction_time_s,
+            "reaction_time_log_sd": 0.0,
+            "reaction_time_min_s": 0.0,
+            "practice_factor_per_trial": 1.0,
+        },
+    )
 
 
 def outcome_grid(

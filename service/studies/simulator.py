@@ -12,7 +12,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from service.assist_config import run_config_overrides
-from service.scenario import Scenario, load_scenario, parse_scenario, with_overrides
+from service.scenario import Scenario, load_scenario, with_overrides
 from service.traffic import RunConfig, RunResult, run
 
 ROW_KEYS = (
@@ -59,12 +59,9 @@ def _scenario(
     step_length_s: float | None,
     population: Mapping[str, float] | None = None,
 ) -> Scenario:
-    s = with_overrides(load_scenario(name), drivers=drivers, step_length_s=step_length_s)
-    if population:
-        data = s.model_dump()
-        data["drivers"] = {**data["drivers"], **population}
-        s = parse_scenario(data, source=f"scenario {name!r} (driver population overrides)")
-    return s
+    return with_overrides(
+        load_scenario(name), drivers=drivers, step_length_s=step_length_s, population=population
+    )
 
 
 def study1(
