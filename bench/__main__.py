@@ -103,7 +103,8 @@ def run_bench(quick: bool, repeat: int, only: list[str] | None = None) -> dict[s
                 # Both against their own floors (the SSM device's is timed next to it).
                 r["ssm_over_this"] = _ratio(fig["ssm_sumo_s"]["ratio"], r["ratio"])
                 r["ssm_over_this_wall"] = _ratio(fig["ssm_sumo_s"]["median"], r["median"])
-            fig["fleetsafe_runs"] = runs
+            fig["fleetsafe_runs"] = [r for r in runs if r["hazard_model"]]
+            fig["fleetsafe_runs_no_hazards"] = [r for r in runs if not r["hazard_model"]]
             fig["breakdown_cpu_s"] = breakdowns
         if "campaign" in sections:
             from bench.campaign import measure_campaign
@@ -217,6 +218,13 @@ def print_table(results: dict[str, Any]) -> None:
             f"{r['published_samples']} samples published, {r['received_samples']} received"
             if r["telemetry"] != "off"
             else "",
+        )
+    for r in fig.get("fleetsafe_runs_no_hazards", []):
+        t.add_row(
+            f"fleetsafe p={r['penetration']:g} telemetry {r['telemetry']}, no hazard model",
+            f"{r['median']:.2f}",
+            f"{r['ratio']:.2f}",
+            "no event, so no vehicle for fleetsafe to drive: the run before its first hazard",
         )
     if "campaign" in fig:
         c = fig["campaign"]

@@ -55,6 +55,11 @@ def plot_results(results: dict[str, Any], path: Path) -> Path:
             values.append(float(client[mode]["median"]))
             ratios.append(float(client[mode]["ratio"]))
             colours.append("#b0b0b0")
+    for r in fig_data.get("fleetsafe_runs_no_hazards", []):
+        labels.append(f"p={r['penetration']:g}, telemetry {r['telemetry']}, no hazard model")
+        values.append(float(r["median"]))
+        ratios.append(float(r.get("ratio") or float(r["median"]) / floor))
+        colours.append("#c9c9a3")
     order = list(TELEMETRY_COLOURS)
     for r in sorted(runs, key=lambda r: (r["penetration"], order.index(r["telemetry"]))):
         labels.append(f"p={r['penetration']:g}, telemetry {r['telemetry']}")

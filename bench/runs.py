@@ -20,6 +20,11 @@ from bench.common import ROOT, figure, free_port
 
 PENETRATIONS = (0.0, 0.1, 0.5, 1.0)
 TELEMETRY = ("off", "default", "everything")
+NO_HAZARDS = ((0.0, "off"), (0.1, "default"))
+"""Configurations also run without the hazard model (no hazard event, so no event vehicle for
+fleetsafe to drive): what a run costs before its first event, against the same floor. The
+first is fleetsafe stepping and reading SUMO with nothing to compute, the second the 10 %
+target's configuration with its monitoring and telemetry but no event."""
 BREAKDOWN = ((0.1, "default"), (1.0, "default"), (1.0, "everything"))
 """Configurations whose CPU time is split by part of the step loop (bench/breakdown.py)."""
 VARIANT = "guided"
@@ -50,7 +55,8 @@ class _Counter:
 def measure_runs(
     quick: bool, repeat: int, floor: Callable[[], float] | None = None
 ) -> tuple[list[dict[str, Any]], list[dict[str, Any]], list[float]]:
-    """One figure per (penetration, telemetry): run wall time, samples published/received; the
+    """One figure per (penetration, telemetry), and per `NO_HAZARDS` configuration without the
+    hazard model (``hazard_model`` false): run wall time, samples published/received; the
     CPU-time split of one more run of each `BREAKDOWN` configuration; and, when ``floor`` is
     given (a plain-sumo timer), plain sumo timed right before every run (each figure's
     ``floor_s``, the same order as its samples, and all of them returned), so that each run's
@@ -65,8 +71,9 @@ def measure_runs(
     if session is None:
         raise RuntimeError(f"could not open the Zenoh endpoint {endpoint}")
     sub = session.declare_subscriber("fleetsafe/bench/**", counter)
-    configs = [(p, t) for p in PENETRATIONS for t in TELEMETRY]
-    samples: dict[tuple[float, str], list[dict[str, Any]]] = {c: [] for c in configs}
+    configs = [(p, t, True) for p in PENETRATIONS for t in TELEMETRY]
+    configs += [(p, t, False) for p, t in NO_HAZARDS]
+    samples: dict[tuple[float, str, bool], list[dict[str, Any]]] = {c: [] for c in configs}
     job = {"quick": quick, "endpoint": endpoint}
     child = subprocess.Popen(
         [sys.executable, "-m", "bench.runs"],
@@ -80,12 +87,13 @@ def measure_runs(
         child.stdin.write(json.dumps(job) + "\n")
         floors: list[float] = []
         for rep in range(repeat):
-            for p, t in configs:
+            for p, t, hz in configs:
                 fl = floor() if floor is not None else None
                 if fl is not None:
                     floors.append(fl)
                 counter.take()
-                child.stdin.write(json.dumps({"penetration": p, "telemetry": t, "rep": rep}) + "\n")
+                req = {"penetration": p, "telemetry": t, "hazards": hz, "rep": rep}
+                child.stdin.write(json.dumps(req) + "\n")
                 child.stdin.flush()
                 line = child.stdout.readline()
                 if not line:
@@ -94,7 +102,7 @@ def measure_runs(
                 time.sleep(0.3 if t != "off" else 0.0)  # samples still in flight
                 res["received_samples"], res["received_steps"] = counter.take()
                 res["floor_s"] = fl
-                samples[(p, t)].append(res)
+                samples[(p, t, hz)].append(res)
         breakdowns = []
         for p, t in BREAKDOWN[1:2] if quick else BREAKDOWN:
             req = {"penetration": p, "telemetry": t, "rep": "breakdown", "breakdown": True}
@@ -111,12 +119,13 @@ def measure_runs(
         sub.undeclare()
         hub.close()
     out = []
-    for (p, t), rs in samples.items():
+    for (p, t, hz), rs in samples.items():
         out.append(
             figure(
                 [r["wall_s"] for r in rs],
                 penetration=p,
                 telemetry=t,
+                hazard_model=hz,
                 variant=VARIANT,
                 hazards=rs[0]["hazards"],
                 collisions=rs[0]["collisions"],
@@ -133,11 +142,15 @@ def measure_runs(
 def _child() -> None:
     """The run process: read the job, then one run per request line, one JSON line back."""
     from bench.reference import MU, SEED, reference
+    from service.scenario import with_overrides
     from service.telemetry import TelemetrySettings, open_run_telemetry
     from service.traffic import RunConfig, TrafficRun
 
     job = json.loads(sys.stdin.readline())
     ref = reference(job["quick"])
+    calm = with_overrides(ref.scenario, hazard_rate_per_veh_h=0.0)
+    if calm.hazard.times_s:  # the reference's hazards are all random ones
+        raise RuntimeError("the reference scenario schedules hazards; NO_HAZARDS needs none")
     for line in sys.stdin:
         req = json.loads(line)
         if not req:
@@ -149,15 +162,16 @@ def _child() -> None:
             everything=mode == "everything",
         )
         tel = open_run_telemetry(
-            campaign="bench", run=f"p{p:g}-{mode}-{req['rep']}", settings=settings
+            campaign="bench",
+            run=f"p{p:g}-{mode}{'' if req.get('hazards', True) else '-calm'}-{req['rep']}",
+            settings=settings,
         )
         wait = getattr(tel, "wait_connected", None)
         if wait is not None and not wait(10.0):
             raise RuntimeError("the run's telemetry did not connect to the endpoint")
         timed = _TimedTelemetry(tel)
-        cfg = RunConfig(
-            scenario=ref.scenario, penetration_rate=p, mu=MU, variant=VARIANT, seed=SEED
-        )
+        scenario = ref.scenario if req.get("hazards", True) else calm
+        cfg = RunConfig(scenario=scenario, penetration_rate=p, mu=MU, variant=VARIANT, seed=SEED)
         tr = TrafficRun(cfg, timed)
         vehicle_steps = 0
         step = tr._step

@@ -42,9 +42,10 @@ def test_quick_bench_writes_every_figure_with_ratios_to_plain_sumo(tmp_path: Pat
         assert c["median"] > 0 and len(c["floor_s"]) == 1
         assert math.isclose(c["ratio"], c["samples"][0] / c["floor_s"][0]), mode
     assert 0.8 < client["read"]["vehicle_steps"] / runs_vehicle_steps(fig) < 1.2
-    # The runs' floors: plain sumo timed right before every run (12 configurations, once).
+    # The runs' floors: plain sumo timed right before every run (12 configurations and the 2
+    # without the hazard model, once).
     floor = fig["plain_sumo_paired_s"]
-    assert len(floor["samples"]) == 12 and min(floor["samples"]) > 0
+    assert len(floor["samples"]) == 14 and min(floor["samples"]) > 0
     runs = {(x["penetration"], x["telemetry"]): x for x in fig["fleetsafe_runs"]}
     assert set(runs) == {
         (p, t) for p in (0.0, 0.1, 0.5, 1.0) for t in ("off", "default", "everything")
@@ -61,6 +62,21 @@ def test_quick_bench_writes_every_figure_with_ratios_to_plain_sumo(tmp_path: Pat
             # congestion by design (a loaded machine), so only most of them are required.
             assert x["received_samples"] >= 0.5 * x["published_samples"], (p, t)
             assert x["received_samples"] <= x["published_samples"], (p, t)
+    # Without the hazard model: no event, so no collision, and the default telemetry has no
+    # intervening vehicle to publish every step (fewer samples than with the hazards).
+    calm = {(x["penetration"], x["telemetry"]): x for x in fig["fleetsafe_runs_no_hazards"]}
+    assert set(calm) == {(0.0, "off"), (0.1, "default")}
+    for (p, t), x in calm.items():
+        assert x["hazard_model"] is False and x["hazards"] == 0 and x["collisions"] == 0, (p, t)
+        assert len(x["floor_s"]) == 1 and x["floor_s"][0] in floor["samples"]
+        assert math.isclose(x["ratio"], x["samples"][0] / x["floor_s"][0]), (p, t)
+    assert calm[(0.0, "off")]["published_samples"] == 0
+    assert (
+        0
+        < calm[(0.1, "default")]["published_samples"]
+        < runs[(0.1, "default")]["published_samples"]
+    )
+    assert all(x["hazard_model"] is True for x in fig["fleetsafe_runs"])
     # Everything every step publishes one sample per vehicle per step.
     every = runs[(1.0, "everything")]
     assert every["published_samples"] == every["vehicle_steps"]
