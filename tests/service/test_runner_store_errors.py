@@ -42,23 +42,28 @@ def store(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Store]:
 
 
 class Lock:
-    """A second connection to the store's database holding its write lock."""
+    """A second connection to the store's database holding its write lock. Taken and released
+    from any thread (an executor's callback, a timer): the two steps of each happen under one
+    mutex, so a release racing the teardown's rolls back once."""
 
     def __init__(self, store: Store) -> None:
         self.conn = sqlite3.connect(store.path, isolation_level=None, check_same_thread=False)
         self.held = threading.Event()
+        self._mutex = threading.Lock()
 
     def take(self) -> None:
-        self.conn.execute("BEGIN IMMEDIATE")
-        self.held.set()
+        with self._mutex:
+            self.conn.execute("BEGIN IMMEDIATE")
+            self.held.set()
 
     def release(self) -> None:
-        self.conn.execute("ROLLBACK")
-        self.held.clear()
+        with self._mutex:
+            if self.held.is_set():
+                self.conn.execute("ROLLBACK")
+                self.held.clear()
 
     def close(self) -> None:
-        if self.held.is_set():
-            self.release()
+        self.release()
         self.conn.close()
 
 
