@@ -1,4 +1,10 @@
-"""Figures (matplotlib, Agg backend; imported lazily by the commands that plot)."""
+"""Figures (matplotlib, imported lazily by the commands that plot).
+
+Each figure is a `matplotlib.figure.Figure` of its own, drawn and saved without pyplot:
+pyplot keeps global state (its figure registry, the current figure and axes) that every
+thread shares, and the REST API draws plots in its request threads. A Figure saves a PNG
+through the Agg canvas directly. (The time is matplotlib's either way: ~0.8-1.1 s for the
+import and a campaign figure in a fresh process, with or without pyplot.)"""
 
 from __future__ import annotations
 
@@ -10,14 +16,12 @@ import pandas as pd
 
 def numerical_study_figure(ts: pd.DataFrame, summary: dict[str, Any], path: Path) -> Path:
     """The report's figure: positions, DCA, LACA and accelerations over time."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     mu_g = summary["mu"] * 9.8
     t = ts["time_s"]
-    fig, axes = plt.subplots(4, 1, figsize=(8, 10), sharex=True, constrained_layout=True)
+    fig = Figure(figsize=(8, 10), constrained_layout=True)
+    axes = fig.subplots(4, 1, sharex=True)
     ax = axes[0]
     ax.plot(t, ts["xf_m"], label="ego x_f (front)")
     ax.plot(t, ts["xp_m"], label="leader x_p (rear)")
@@ -73,7 +77,6 @@ def numerical_study_figure(ts: pd.DataFrame, summary: dict[str, Any], path: Path
     )
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return path
 
 
@@ -83,12 +86,10 @@ def campaign_figure(table: pd.DataFrame, path: Path, *, title: str) -> Path:
     ``table`` is the campaign statistics (service.stats); the collision-rate panel shades the
     exact Poisson (Garwood) 95 % interval of the collisions per hazard.
     """
-    import matplotlib
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
+    fig = Figure(figsize=(11, 4.2), constrained_layout=True)
+    ax1, ax2 = fig.subplots(1, 2)
     for (scenario, variant, mu), g in table.groupby(["scenario", "variant", "mu"], sort=True):
         g = g.sort_values("penetration_rate")
         x = 100.0 * g["penetration_rate"]
@@ -120,5 +121,4 @@ def campaign_figure(table: pd.DataFrame, path: Path, *, title: str) -> Path:
     fig.suptitle(title)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path

@@ -1178,16 +1178,15 @@ def junit_report(outcome: Outcome, suite: Suite, path: Path) -> None:
 
 
 def plot_case(comp: CaseComparison, path: Path) -> None:
-    """Collision rate (with exact Poisson intervals) against penetration, baseline vs current."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """Collision rate (with exact Poisson intervals) against penetration, baseline vs current
+    (a `matplotlib.figure.Figure` of its own, no pyplot: see `service.plots`)."""
+    from matplotlib.figure import Figure
 
     keys = sorted(
         {(str(r["variant"]), float(r["mu"])) for r in comp.current_rows + comp.baseline_rows}
     )
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
+    fig = Figure(figsize=(6.4, 4.0), dpi=110)
+    ax = fig.subplots()
     for label, rows, style in (
         ("baseline", comp.baseline_rows, "--"),
         ("current", comp.current_rows, "-"),
@@ -1235,7 +1234,6 @@ def plot_case(comp: CaseComparison, path: Path) -> None:
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path)
-    plt.close(fig)
 
 
 def history_record(
@@ -1301,19 +1299,15 @@ def plot_history(
     records: list[dict[str, Any]], out: Path, *, metrics: Iterable[str] | None = None
 ) -> list[Path]:
     """One PNG per case: each metric's trend over nights, one line per group."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     wanted = list(metrics or ("collision_rate", "auto_activations_per_hazard", "utilisation_p95"))
     out.mkdir(parents=True, exist_ok=True)
     cases = sorted({c for rec in records for c in rec["metrics"]})
     paths = []
     for case in cases:
-        fig, axes = plt.subplots(
-            len(wanted), 1, figsize=(7.0, 2.4 * len(wanted)), dpi=110, sharex=True, squeeze=False
-        )
+        fig = Figure(figsize=(7.0, 2.4 * len(wanted)), dpi=110)
+        axes = fig.subplots(len(wanted), 1, sharex=True, squeeze=False)
         groups = sorted({g for rec in records for g in rec["metrics"].get(case, {})})
         for ax, metric in zip(axes[:, 0], wanted, strict=True):
             for g in groups:
@@ -1337,7 +1331,6 @@ def plot_history(
         fig.tight_layout()
         p = out / f"history-{case}.png"
         fig.savefig(p)
-        plt.close(fig)
         paths.append(p)
     return paths
 
