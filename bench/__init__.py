@@ -10,7 +10,8 @@ motorway, 5 km, 5400 veh/h, 600 s at 0.1 s steps, hazard model on):
    client pays before doing work of its own;
 3. fleetsafe runs (variant ``guided``: the whole assist) at penetration 0, 0.1, 0.5 and 1 with
    telemetry off, on with the default publish policy, and on for every vehicle every step, one
-   subscriber each time;
+   subscriber each time; and p=0 (telemetry off) and 0.1 (default) without the hazard model:
+   the run before its first event;
 4. a campaign of 8 runs with 1 and with 2 local workers (parallel efficiency);
 5. `fleetsafe threat` rows per second on 10^6 rows;
 6. the REST API under 20 concurrent clients submitting and polling (p50 / p99 latency).

@@ -18,9 +18,9 @@ TELEMETRY_COLOURS = {"off": "#4c72b0", "default": "#dd8452", "everything": "#c44
 
 def plot_results(results: dict[str, Any], path: Path) -> Path:
     """Horizontal bars [s] of plain sumo (the floor), the SSM device, the bare libsumo clients
-    (`bench.client_floor`: what any in-process client pays) and every fleetsafe run
-    configuration (grouped by penetration, coloured by telemetry), with lines at the 1.3x and
-    2x targets; writes ``path`` (PNG) and returns it."""
+    (`bench.client_floor`: what any in-process client pays), the runs without the hazard model
+    and every fleetsafe run configuration (grouped by penetration, coloured by telemetry),
+    with lines at the 1.3x and 2x targets; writes ``path`` (PNG) and returns it."""
     import matplotlib
 
     matplotlib.use("Agg")

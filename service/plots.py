@@ -3,7 +3,7 @@
 Each figure is a `matplotlib.figure.Figure` of its own, drawn and saved without pyplot:
 pyplot keeps global state (its figure registry, the current figure and axes) that every
 thread shares, and the REST API draws plots in its request threads. A Figure saves a PNG
-through the Agg canvas directly. (The time is matplotlib's either way: ~0.8-1.1 s for the
+through the Agg canvas directly. (The time is matplotlib's either way: ~0.8-1.3 s for the
 import and a campaign figure in a fresh process, with or without pyplot.)"""
 
 from __future__ import annotations
