@@ -330,10 +330,7 @@ def _avoidance_kernel(
         steer = chosen != none
         ay = right[i] if chosen == r_side else (left[i] if chosen == l_side else 0.0)
         ax = -limit if (run and not steer) else 0.0
-        lim = mu[i] * g * room
-        ay_s = _clip(ay, -lim, lim)
-        ax_room = math.sqrt(_max(lim * lim - ay_s * ay_s, 0.0))
-        ax_s = _clip(ax, -ax_room, ax_room)
+        ax_s, ay_s = _inside_lateral(ax, ay, mu[i] * g * room)
         out[0, i] = ax_s if run else 0.0
         out[1, i] = ay_s if run else 0.0
         started_out[i] = started
@@ -1153,10 +1150,7 @@ def _commands_kernel(
             centre = _clip(np.rint(yo / lw) * lw, lane_lo[i], lane_hi[i])
             share = HOLD_LATERAL_SHARE * lim
             ay_c = _clip(1.0 * (centre - yo) - 1.8 * vyl, -share, share)
-            lim_r = lim * _ROOM
-            ay_c = _clip(ay_c, -lim_r, lim_r)
-            ax_room = math.sqrt(_max(lim_r * lim_r - ay_c * ay_c, 0.0))
-            ax_c = _clip(-lim, -ax_room, ax_room)
+            ax_c, ay_c = _inside_lateral(-lim, ay_c, lim * _ROOM)
         d_auto = _clip(
             (ay_c + 0.5 * (ay_c - ay_st[i])) / _wheel_gain(v_s, stab, wb),
             -p[_C_MAX_WHEEL], p[_C_MAX_WHEEL],
@@ -1295,9 +1289,20 @@ def _clip_py(a: float, lo: float, hi: float) -> float:  # pragma: no cover - run
     return _min(_max(a, lo), hi)
 
 
+def _inside_lateral_py(
+    ax: float, ay: float, limit: float
+) -> tuple[float, float]:  # pragma: no cover - runs compiled
+    """`assist.friction.saturate`'s lateral-priority branch for one command (``limit``: mu g
+    with its margin already applied): ay clipped to the circle, ax to what is left."""
+    ay_s = _clip(ay, -limit, limit)
+    ax_room = math.sqrt(_max(limit * limit - ay_s * ay_s, 0.0))
+    return _clip(ax, -ax_room, ax_room), ay_s
+
+
 _max: Callable[[float, float], float] = _max_py
 _min: Callable[[float, float], float] = _min_py
 _clip: Callable[[float, float, float], float] = _clip_py
+_inside_lateral: Callable[[float, float, float], tuple[float, float]] = _inside_lateral_py
 _stop_time: Callable[[float, float], float] = _stop_time_py
 _segment_root: Callable[[float, float, float], float] = _segment_root_py
 _contact_one: Callable[[float, float, float, float, float], float] = _contact_one_py
@@ -1310,7 +1315,8 @@ _avoid_k: Callable[..., None] = _avoidance_kernel
 @functools.cache
 def _kernels() -> dict[str, Any]:
     """Compile the kernels (numba imported here, on first use)."""
-    global _max, _min, _clip, _stop_time, _segment_root, _contact_one, _advance, _dca_one
+    global _max, _min, _clip, _inside_lateral, _stop_time, _segment_root, _contact_one
+    global _advance, _dca_one
     global _threat_k, _avoid_k, _wheel_gain
     import numba
 
@@ -1319,6 +1325,7 @@ def _kernels() -> dict[str, Any]:
     # NaN as in numpy (error_model), not an exception.
     inline = numba.njit(cache=True, inline="always", error_model="numpy")
     _max, _min, _clip = inline(_max_py), inline(_min_py), inline(_clip_py)
+    _inside_lateral = inline(_inside_lateral_py)
     _stop_time, _segment_root = inline(_stop_time_py), inline(_segment_root_py)
     _advance = inline(_advance_py)
     _contact_one = numba.njit(cache=True, error_model="numpy")(_contact_one_py)
