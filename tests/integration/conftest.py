@@ -59,11 +59,18 @@ def dask_cluster() -> Iterator[StartCluster]:
         return DaskCluster(addr, scheduler, workers)
 
     yield start
-    for p in reversed(procs):
-        if p.poll() is None:
-            p.terminate()
-    for p in procs:
-        try:
-            p.wait(20)
-        except subprocess.TimeoutExpired:
-            p.kill()
+    # The workers first, each gone before its scheduler is stopped: a worker sent SIGTERM
+    # while its scheduler closes can hang in its own close (Dask's plugin removal cancelled
+    # mid-way) until it is killed, 20 s of nothing in about half the tests that stop one.
+    workers = [p for p in procs if p.args[3] == "worker"]
+    schedulers = [p for p in procs if p.args[3] != "worker"]
+    for group in (workers, schedulers):
+        for p in group:
+            if p.poll() is None:
+                p.terminate()
+        for p in group:
+            try:
+                p.wait(20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
