@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -267,6 +268,7 @@ def _cmd_paper_fit_drivers(args: argparse.Namespace) -> int:
                 drivers=args.drivers,
                 seed=args.seed,
                 step_length_s=args.step,
+                workers=args.workers or max(1, os.cpu_count() or 1),
                 on_run=lambda done, total: progress.update(task, completed=done, total=total),
             )
         fit = fit_reaction_times(grid)
@@ -750,6 +752,13 @@ def build_parser() -> argparse.ArgumentParser:
         "%(default)s)",
     )
     _add_step_argument(fit)
+    fit.add_argument(
+        "--workers",
+        type=_int_in("--workers", 1, 256),
+        default=None,
+        help="processes running the fit's study 1 runs at once, in [1, 256]; the fit is the "
+        "same for any number (default: one per core)",
+    )
     fit.add_argument("--json", action="store_true", help="print the fit as JSON")
     fit.set_defaults(func=_cmd_paper_fit_drivers)
 

@@ -27,8 +27,11 @@ predicted count.
 
 from __future__ import annotations
 
+import functools
 import math
+import multiprocessing
 from collections.abc import Callable, Mapping
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -86,26 +89,70 @@ def _same_reaction_time(base: Scenario, reaction_time_s: float) -> Scenario:
     )
 
 
+MAX_WORKERS = 256
+"""Most processes `outcome_grid` runs study 1 in at once (as for a campaign's local workers)."""
+
+
+def _study1_base(drivers: int, step_length_s: float | None) -> Scenario:
+    return with_overrides(load_scenario("paper-ds1"), drivers=drivers, step_length_s=step_length_s)
+
+
+def _crashed(base: Scenario, reaction_time_s: float, pattern_name: str, seed: int) -> np.ndarray:
+    """Which driver of *base*'s study 1 crashes in ``pattern_name`` with every driver reacting
+    after ``reaction_time_s`` (bool, one per driver, in the order of their events)."""
+    s = _same_reaction_time(base, reaction_time_s)
+    assert s.pair_study is not None
+    pattern = next(p for p in s.pair_study.patterns if p.name == pattern_name)
+    cfg = RunConfig(
+        scenario=s, penetration_rate=1.0, mu=s.defaults.mu, variant="off", seed=seed,
+        pattern=pattern,
+    )  # fmt: skip
+    ev = run(cfg).events.sort_values("event_id")
+    drivers = s.pair_study.drivers
+    if len(ev) != drivers:
+        raise CalibrationError(
+            f"pattern {pattern.name}: {len(ev)} events, not one per driver ({drivers})"
+        )
+    return ev["collision"].to_numpy(dtype=bool)
+
+
+@functools.lru_cache(maxsize=4)
+def _cached_base(drivers: int, step_length_s: float | None) -> Scenario:
+    return _study1_base(drivers, step_length_s)
+
+
+def _crashed_in_worker(
+    drivers: int, step_length_s: float | None, reaction_time_s: float, pattern_name: str, seed: int
+) -> np.ndarray:
+    """`_crashed` in a pool process (the scenario loaded once a process)."""
+    return _crashed(_cached_base(drivers, step_length_s), reaction_time_s, pattern_name, seed)
+
+
 def outcome_grid(
     *,
     drivers: int = 240,
     seed: int = 1,
     step_length_s: float | None = None,
+    workers: int = 1,
     on_run: Callable[[int, int], None] | None = None,
 ) -> OutcomeGrid:
     """Run study 1 (no system) once per reaction-time cell of the step grid.
 
-    ``on_run(done, total)`` is called after each run (progress).
+    ``workers`` > 1 runs that many at once, each in a process of its own (started fresh:
+    SUMO holds one simulation a process); every run is seeded alike, so the grid is the same
+    for any number of workers. ``on_run(done, total)`` is called after each run (progress).
 
     Raises:
-        ValueError: if ``drivers`` is outside [1, 1000].
+        ValueError: if ``drivers`` is outside [1, 1000] or ``workers`` outside [1, MAX_WORKERS].
         CalibrationError: if a driver of a pattern crashes at the grid's lowest reaction time,
             or most survive its highest (the grid would not cover the fit's range), or a run
             has not one event per driver.
     """
     if not 1 <= drivers <= 1000:
         raise ValueError(f"drivers must be in [1, 1000], got {drivers!r}")
-    base = with_overrides(load_scenario("paper-ds1"), drivers=drivers, step_length_s=step_length_s)
+    if not 1 <= workers <= MAX_WORKERS:
+        raise ValueError(f"workers must be in [1, {MAX_WORKERS}], got {workers!r}")
+    base = _study1_base(drivers, step_length_s)
     assert base.pair_study is not None
     dt = base.step_length_s
     j_lo = math.floor(RT_GRID_LOW_S / dt + 1e-9)
@@ -114,24 +161,29 @@ def outcome_grid(
     mids = edges[:-1] + 0.5 * dt  # the middle of each cell: clear of float ties at its ends
     patterns = base.pair_study.patterns
     crashed = {p.name: np.zeros((drivers, len(mids)), dtype=bool) for p in patterns}
-    total, done = len(mids) * len(patterns), 0
-    for j, rt in enumerate(mids):
-        s = _same_reaction_time(base, float(rt))
-        assert s.pair_study is not None
-        for pattern in s.pair_study.patterns:
-            cfg = RunConfig(
-                scenario=s, penetration_rate=1.0, mu=s.defaults.mu, variant="off", seed=seed,
-                pattern=pattern,
-            )  # fmt: skip
-            ev = run(cfg).events.sort_values("event_id")
-            if len(ev) != drivers:
-                raise CalibrationError(
-                    f"pattern {pattern.name}: {len(ev)} events, not one per driver ({drivers})"
-                )
-            crashed[pattern.name][:, j] = ev["collision"].to_numpy(dtype=bool)
-            done += 1
+    cells = [(j, float(rt), p.name) for j, rt in enumerate(mids) for p in patterns]
+    total = len(cells)
+    if workers == 1:
+        for done, (j, rt, name) in enumerate(cells, start=1):
+            crashed[name][:, j] = _crashed(base, rt, name, seed)
             if on_run:
                 on_run(done, total)
+    else:
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=min(workers, total), mp_context=ctx) as pool:
+            futures = {
+                pool.submit(_crashed_in_worker, drivers, step_length_s, rt, name, seed): (j, name)
+                for j, rt, name in cells
+            }
+            try:
+                for done, fut in enumerate(as_completed(futures), start=1):
+                    j, name = futures[fut]
+                    crashed[name][:, j] = fut.result()
+                    if on_run:
+                        on_run(done, total)
+            except BaseException:
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise
     for name, table in crashed.items():
         if table[:, 0].any():
             raise CalibrationError(

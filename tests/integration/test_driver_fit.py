@@ -6,10 +6,12 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 from scipy import stats
 
 from assist.driver import DriverPopulation
+from service.studies.calibration import outcome_grid
 
 pytestmark = [pytest.mark.sumo, pytest.mark.slow]
 
@@ -43,3 +45,21 @@ def test_the_shipped_reaction_times_are_what_the_fit_gives_and_predict_study1():
         # ... and study 1 with the fit lands inside the 99 % range of the fit's prediction.
         lo, hi = stats.binom.interval(0.99, 96, max(row["fit"], 0.2) / 24)
         assert lo <= row["check"] * 96 / 24 <= hi, row
+
+
+def test_the_grid_is_the_same_run_in_worker_processes_as_in_one():
+    """Each run of the grid is seeded alike wherever it runs: two worker processes give the
+    table one process gives, every cell reported once (a coarse grid, one driver: 52 runs)."""
+    seen: list[tuple[int, int]] = []
+    one = outcome_grid(drivers=1, seed=2, step_length_s=0.2)
+    two = outcome_grid(
+        drivers=1, seed=2, step_length_s=0.2, workers=2, on_run=lambda d, t: seen.append((d, t))
+    )
+    assert list(two.crashed) == list(one.crashed) == ["P1", "P2", "P3", "P4"]
+    for name, table in one.crashed.items():
+        assert np.array_equal(two.crashed[name], table), name
+    # the patterns differ (the test would see cells landing in the wrong pattern or column)
+    assert len({table.tobytes() for table in one.crashed.values()}) > 1
+    total = 4 * (len(one.edges_s) - 1)
+    assert seen == [(d, total) for d in range(1, total + 1)]
+    assert np.array_equal(two.edges_s, one.edges_s)

@@ -90,6 +90,7 @@ def fit_drivers(*args: str) -> subprocess.CompletedProcess[str]:
         (["--check", "-1"], "--check must be in [0, 1000]"),
         (["--step", "2"], "--step must be in [0.01, 1]"),
         (["--seed", str(2**31 - 1)], "--seed must be in [0, 2147483646]"),
+        (["--workers", "0"], "--workers must be in [1, 256]"),
     ],
 )
 def test_bad_fit_arguments_are_refused_before_sumo_starts(args, message):
