@@ -22,7 +22,8 @@ so only event participants can be endangered or saved, and only they are actuate
 Collisions are overlaps of the oriented-rectangle footprints of a controlled vehicle and any
 other vehicle (partial lateral overlap included), classified rear-end (first contact mostly
 front to rear) or side-swipe, and secondary when not between the hazard vehicle and its first
-responder. Collided vehicles are recorded and removed; the run goes on.
+responder. Every contact of a step is recorded (a vehicle in two contacts of one step, in
+both), then the collided vehicles are removed; the run goes on.
 """
 
 from __future__ import annotations
@@ -1418,8 +1419,11 @@ class TrafficRun:
         for i, j in zip(ki[hit], nj[hit], strict=True):
             va, vb = c.vid[int(i)], arr.ids[int(j)]
             pair = frozenset((va, vb))
-            if pair in seen or va in gone or vb in gone:
+            if pair in seen:
                 continue
+            # A vehicle in two contacts of this step (a chain closing up: the hazard hit from
+            # behind while its responder is hit in turn) is in both rows; its event row keeps
+            # the type of the first. It leaves the road once, after the loop.
             seen.add(pair)
             # Who is behind: the one whose front is farther back along the frame's axis.
             ia, ib = index[va], index[vb]
@@ -1456,7 +1460,7 @@ class TrafficRun:
             self._event("collision", dict(self.collisions[-1]))
             for v in (va, vb):
                 p = ctl_pos.get(v)
-                if p is not None:
+                if p is not None and not c["m_collision"][p]:
                     c["m_collision"][p] = True
                     c["m_ctype"][p] = ctype
                 gone[v] = None
@@ -1601,6 +1605,9 @@ class TrafficRun:
             "utilisation_max": float(ev["utilisation_max"].max()) if len(ev) else 0.0,
             "utilisation_mean": float(ev["util_sum"].sum()) / n_samples if n_samples else 0.0,
             "workload_max": float(ev["workload_max"].max()) if len(ev) else 0.0,
+            "workload_mean": float((ev["workload_mean"] * ev["samples"]).sum()) / n_samples
+            if n_samples
+            else 0.0,
             "odca_max": max(
                 self.stats["odca_max_mps2"], float(ev["odca_max_mps2"].max()) if len(ev) else 0.0
             ),

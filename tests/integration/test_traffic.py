@@ -190,7 +190,8 @@ def test_run_command_prints_the_summary_and_writes_events(tmp_path):
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout)
     keys = {"collisions", "hazards", "auto_activations", "guidance_activations"}
-    keys |= {"utilisation_max", "utilisation_mean", "odca_max", "laca_max", "vehicle_km"}
+    keys |= {"utilisation_max", "utilisation_mean", "workload_max", "workload_mean"}
+    keys |= {"odca_max", "laca_max", "vehicle_km"}
     assert keys <= set(summary)
     assert summary["hazards"] == 24 and summary["auto_activations"] > 0
     events = pd.read_parquet(tmp_path / "events.parquet")
@@ -559,6 +560,12 @@ def test_event_measures_are_the_accelerations_each_step_applies(compiled):
         assert row["workload_mean"] == pytest.approx(np.mean(norm) / 9.8, rel=1e-9)
         assert row["decel_max_mps2"] == pytest.approx(np.max(-a[:, 0]), rel=1e-12)
         assert row["lat_accel_max_mps2"] == pytest.approx(np.max(np.abs(a[:, 1])), rel=1e-12)
+    # The run's means are over every responder sample: the workload is mu times the
+    # utilisation (W = |a| / g, eta = |a| / (mu g)) at one road friction.
+    every = np.concatenate([np.hypot(*np.array(v).T) for v in applied.values()])
+    assert res.summary["utilisation_mean"] == pytest.approx(np.mean(every) / (0.6 * 9.8), rel=1e-9)
+    assert res.summary["workload_mean"] == pytest.approx(np.mean(every) / 9.8, rel=1e-9)
+    assert res.summary["workload_max"] == pytest.approx(np.max(every) / 9.8, rel=1e-9)
 
 
 def test_a_vehicle_sumo_takes_off_the_network_leaves_its_event_and_the_run(monkeypatch):
