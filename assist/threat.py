@@ -75,7 +75,8 @@ def dca(
     potential for PDCA). Closed form (SPEC.md, reconstructed), with the state after the delay
     D_T, vf_T, vp_T, vr_T = vf_T - vp_T:
 
-    - contact inside the delay -> +cap; ego stopped after the delay -> 0;
+    - contact inside the delay (t_c <= T, or D_T <= 0) -> +cap; ego stopped after the delay
+      -> 0;
     - leader not braking (ap >= 0): max(vr_T, 0)^2 / (2 D_T) - ap (may be negative);
     - leader braking, speeds equalise before it stops (vr_T > 0, 2 D_T / vr_T <= vp_T / |ap|):
       vr_T^2 / (2 D_T) + |ap|;
@@ -95,7 +96,9 @@ def dca(
     dxp, vp_t = advance(vp, ap, delay_s)
     gap_t = gap - dxf + dxp
     t_c = contact_time(gap, vf, af, vp, ap) if contact_time_s is None else as_float(contact_time_s)
-    contact_in_delay = t_c <= delay_s
+    # The gap after the delay says so too: at a contact a hair past the delay, rounding can
+    # leave D_T <= 0 with t_c > T, where the closed forms below would divide by it.
+    contact_in_delay = (t_c <= delay_s) | (gap_t <= 0.0)
     vr_t = vf_t - vp_t
     dec_p = -ap  # leader deceleration, > 0 when braking
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -443,7 +443,7 @@ def _dca_one_py(
     t_c = t_c_in if given else _contact_one(gap, vf, a_f, vp, a_p)
     vr_t = vf_t - vp_t
     dec_p = -a_p
-    if t_c <= delay:
+    if t_c <= delay or gap_t <= 0.0:
         res = cap
     elif vf_t <= 0.0:
         res = 0.0

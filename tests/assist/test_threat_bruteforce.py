@@ -533,6 +533,21 @@ def test_dca_contact_inside_delay_is_cap(gap, vf, vp, af, ap, delay):
     assert scalar(dca(-gap, vf, vp, af, ap, delay_s=delay, cap_mps2=CAP)) == CAP
 
 
+def test_dca_at_a_contact_just_past_the_delay_is_cap_not_negative():
+    # Contact a hair past T = 0.01 s (t_c = 0.010000000000000054 s), where rounding leaves the
+    # gap after the delay at -3.5e-18 m: the closed forms would divide by it (-10 capped,
+    # -7e13 uncapped: "no braking needed" at the moment of contact). Both forms give +cap.
+    from service import compiled
+
+    pair = (-1.2107396624448356e-4, 1.8146678376374226, 1.8127132613277208,
+            1.5465904448898016, -0.4839736180594958)  # fmt: skip
+    for cap in (CAP, math.inf):
+        for fn in (dca, compiled.dca):
+            assert scalar(fn(*pair, delay_s=0.01, cap_mps2=cap)) == cap, (fn, cap)
+    idx = compiled.compute_threat(pair[0], 0.0, *pair[1:], 0.0, 0.0, 0.0, 1.8, 1.8)
+    assert scalar(idx.dca) == scalar(idx.pdca) == CAP  # the default params: T = 0.01 s
+
+
 @FAST
 @given(gaps, q(0.0, 5.0), speeds, q(-9.0, 0.0), accels, delays)
 def test_dca_ego_stopped_after_delay_is_zero(gap, vf, vp, af, ap, delay):
