@@ -134,8 +134,10 @@ class CampaignRunner:
         """Stop dispatching; wait up to ``grace_s`` [s] for the running runs to finish, then put
         those still running back in the queue (attempt not counted). Returns their ids.
 
-        With ``grace_s`` 0 (the default) nothing is waited for and nothing is requeued here
-        (`Store.requeue_interrupted` at the next start does it).
+        With ``grace_s`` 0 (the default) nothing is waited for and nothing is requeued here:
+        the runs still running stay "running" in the store (a failure the executor's shutdown
+        gives them, killing their processes, is not recorded: no attempt spent, no run failed)
+        and `Store.requeue_interrupted` at the next start puts them back in the queue.
 
         Results that the store refused so far are tried again during the grace. A result still
         not committed when the grace ends (or at a stop without grace) is given up: its run is
@@ -150,6 +152,8 @@ class CampaignRunner:
             self._thread.join(timeout=10)
             self._thread = None
         if grace_s <= 0:
+            with self._lock:
+                self._abandoned.update(set(self._inflight) - set(self._uncommitted))
             self._log_uncommitted_at_stop()
             return []
         deadline = time.monotonic() + grace_s

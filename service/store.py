@@ -415,11 +415,14 @@ class Store:
         conn.execute("BEGIN IMMEDIATE" if immediate else "BEGIN")
         try:
             yield conn
+            # Inside the try: a COMMIT that fails (disk full, I/O error, a deferred constraint)
+            # does not always end the transaction, and one left open would hold the write lock
+            # for every later call on this connection and every other one.
+            conn.execute("COMMIT")
         except BaseException:
             if conn.in_transaction:
                 conn.execute("ROLLBACK")
             raise
-        conn.execute("COMMIT")
 
     def close(self) -> None:
         """Close every connection of this store (idempotent)."""

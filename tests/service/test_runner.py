@@ -94,6 +94,32 @@ def test_a_graceful_stop_stores_what_finishes_in_time_and_requeues_the_rest(tmp_
     assert sorted(ended) == ["done", "interrupted"]
 
 
+def test_a_stop_without_grace_leaves_the_running_runs_to_the_next_start(tmp_path):
+    # FLEETSAFE_SHUTDOWN_GRACE_S=0, or Ctrl-C on `campaign run`: the executor's shutdown then
+    # kills the runs' processes. That is no failure of theirs: no attempt spent, none failed
+    # (each was on its last attempt here), and the next start queues them again.
+    ex = FakeExecutor(hold=True)
+    store = Store(tmp_path)
+    runner = CampaignRunner(store=store, executor=ex, poll_s=0.01, max_attempts=1)
+    cid = submit_campaign(store, parse_campaign(SPEC))
+    runner.start()
+    deadline = time.monotonic() + 10
+    while len(ex.pending) < 2:
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    assert runner.stop(grace_s=0) == []
+    for fut in ex.pending:
+        fut.set_exception(RuntimeError("the worker process died (signal 9)"))
+    time.sleep(0.2)  # the futures' callbacks have run
+    runs, _ = store.list_runs(cid)
+    running = [r for r in runs if r["status"] == "running"]
+    assert len(running) == 2 and all(r["error"] is None for r in running)
+    assert sum(r["status"] == "queued" for r in runs) == 2
+    assert store.get_campaign(cid)["status"] not in ("failed", "done")
+    assert store.requeue_interrupted() == 2
+    assert all(r["status"] == "queued" for r in store.list_runs(cid)[0])
+
+
 def test_a_dispatcher_given_its_campaigns_leaves_the_others_queued(tmp_path):
     # `fleetsafe campaign run --data DIR` and `fleetsafe regress --data DIR` on a store that
     # holds other queued campaigns (e.g. the API's, with dispatching off) run only their own.

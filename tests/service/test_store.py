@@ -133,6 +133,31 @@ def test_newer_schema_is_refused(tmp_path: Path) -> None:
 
 
 # ------------------------------------------------------------------------------- run life cycle
+def test_a_commit_that_fails_ends_its_transaction_and_the_store_goes_on(store: Store) -> None:
+    # A COMMIT can fail (disk full, an I/O error; here a deferred foreign key) without SQLite
+    # ending the transaction: left open, it would hold the write lock for good.
+    cid = store.create_campaign(name="c", spec={}, runs=_runs(1))
+    with pytest.raises(sqlite3.IntegrityError):
+        with store._tx() as conn:
+            conn.execute("PRAGMA defer_foreign_keys = ON")
+            conn.execute("INSERT INTO run_events (run_id, seq, data) VALUES (999, 0, '{}')")
+    assert not store._conn().in_transaction
+    assert [r["key"] for r in store.claim_runs(limit=1)] == ["run-0"]  # this thread
+    got: list[object] = []
+
+    def other() -> None:  # another thread's connection takes the write lock at once
+        other_store = Store(store.path.parent)
+        try:
+            got.append(other_store.cancel_campaign(cid))
+        finally:
+            other_store.close()
+
+    t = threading.Thread(target=other)
+    t.start()
+    t.join(10)
+    assert got and store.get_campaign(cid)["status"] == "cancelled"
+
+
 def test_create_claim_finish_moves_counts_and_completes_campaign(store: Store) -> None:
     cid = store.create_campaign(name="c", spec={"n": 3}, runs=_runs(3))
     c = store.get_campaign(cid)
