@@ -907,13 +907,18 @@ class TrafficRun:
             c["o_x"], c["o_y"], c["u_x"], c["u_y"], xf, yf, c["width"], c["length"],
             c["lane_w"], me,
         )  # fmt: skip
-        geo = self._latched_obstacles(arr, index, xf, geo)
+        geo = self._latched_obstacles(arr, index, st, xf, geo)
         row_ctl = np.full(arr.n, -1, dtype=np.int64)
         row_ctl[me] = np.arange(len(c))
         return me, st, yf, geo, row_ctl[geo.leader]
 
     def _latched_obstacles(
-        self, arr: VehicleArrays, index: dict[str, int], xf: np.ndarray, geo: PathAndSides
+        self,
+        arr: VehicleArrays,
+        index: dict[str, int],
+        st: BicycleState,
+        xf: np.ndarray,
+        geo: PathAndSides,
     ) -> PathAndSides:
         """An automatic intervention is against the leader it started on: it ends when the
         ego's front passes that leader's rear (SPEC), or when that vehicle is gone. Once the
@@ -922,7 +927,15 @@ class TrafficRun:
         (braking at the friction limit when no side was free) until the ego left the road.
         Rows whose intervention runs get that leader's geometry (as `path_and_sides` computes
         it: rear-bumper centre and velocity in the ego's road frame); the others latch the
-        obstacle in their path for an intervention that starts at this step."""
+        obstacle in their path for an intervention that starts at this step.
+
+        Unless the vehicle in the path is itself a threat: where its activation index (ODCA
+        against it, uncapped, its speed and acceleration as the law takes them: a controlled
+        vehicle's model values) exceeds the activation level, the intervention latches it
+        instead, as one starting at this step would. Held on the first leader, which the ego
+        had moved out of the path of, LACA against it was 0 both ways and the law went on
+        with neither brake nor steer (and the driver's brake ignored) into the vehicle in
+        the path, one braking in its lane, until its front passed the first one's rear."""
         c = self.ctl
         active = c["av_active"]
         ids = arr.ids
@@ -938,6 +951,15 @@ class TrafficRun:
              for v, on in zip(lead, active.tolist(), strict=True)],
             dtype=np.int64,
         )  # fmt: skip
+        other = active & (row >= 0) & geo.has_leader & (row != li)
+        if other.any():
+            j = np.flatnonzero(other)
+            threat = self._path_threat(arr, st, geo, j) > (
+                self.cfg.avoidance.activation_factor * self.cfg.mu * G_MPS2
+            )
+            for i in j[threat].tolist():
+                self._av_lead[c.vid[i]] = ids[int(li[i])]
+                row[i] = li[i]
         swap = active & (row >= 0) & ~(geo.has_leader & (row == li))
         gone = active & (row < 0)
         if not (swap.any() or gone.any()):
@@ -956,6 +978,25 @@ class TrafficRun:
         return geo._replace(
             leader=li, has_leader=has, gap_m=gap, d_rear_m=d_rear, v_long_mps=v_long,
             v_lat_mps=v_lat,
+        )  # fmt: skip
+
+    def _path_threat(
+        self, arr: VehicleArrays, st: BicycleState, geo: PathAndSides, j: np.ndarray
+    ) -> np.ndarray:
+        """ODCA [m/s^2, uncapped] of controlled rows ``j`` against the obstacle in their path,
+        the leader's speed and acceleration as `_control_py` takes them (a controlled
+        leader's model values, else SUMO's)."""
+        c = self.ctl
+        li = geo.leader[j]
+        vf = st.vx_mps * np.cos(st.psi_rad)
+        ctl_row = {v: i for i, v in enumerate(c.vid)}
+        lc = np.array([ctl_row.get(arr.ids[int(r)], -1) for r in li], dtype=np.int64)
+        ctl = lc >= 0
+        vp = np.where(ctl, vf[np.maximum(lc, 0)], geo.v_long_mps[j])
+        ap = np.where(ctl, st.ax_mps2[np.maximum(lc, 0)], arr.accel_at(li))
+        return dca(
+            -geo.gap_m[j], vf[j], vp, st.ax_mps2[j], ap,
+            delay_s=self.cfg.threat.delay_brake_s, cap_mps2=math.inf,
         )  # fmt: skip
 
     def _pseudo_work(
