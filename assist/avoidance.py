@@ -182,7 +182,7 @@ def lane_hold_brake(
     lateral_velocity_mps: ArrayLike,
     lane_lo_m: ArrayLike,
     lane_hi_m: ArrayLike,
-    lane_width_m: float,
+    lane_width_m: ArrayLike,
     mu: ArrayLike,
 ) -> tuple[FloatArray, FloatArray]:
     """The brake fallback holding the lane: (ax [m/s^2], ay [m/s^2, left +]).
@@ -198,7 +198,8 @@ def lane_hold_brake(
     y = as_float(offset_m)
     vy = as_float(lateral_velocity_mps)
     lim = as_float(mu) * G_MPS2
-    centre = np.clip(np.rint(y / lane_width_m) * lane_width_m, lane_lo_m, lane_hi_m)
+    lw = as_float(lane_width_m)
+    centre = np.clip(np.rint(y / lw) * lw, lane_lo_m, lane_hi_m)
     share = HOLD_LATERAL_SHARE * lim
     ay = np.clip(1.0 * (centre - y) - 1.8 * vy, -share, share)
     return saturate(-lim, ay, mu, lateral_priority=True)

@@ -94,7 +94,8 @@ class DriverPopulation:
     torque_perceive_nm: float = 0.5
     """Guidance torque that a driver feels [N m]."""
     lane_width_m: float = 3.5
-    """Lateral offset an evading driver aims at [m]."""
+    """Lane width [m] of a road without a network (`driver_step`'s default): an evading driver
+    aims one lane over, a driver keeps to the lane centres. Traffic runs use their road's."""
 
     def __post_init__(self) -> None:
         checks = {
@@ -216,6 +217,7 @@ def driver_step(
     population: DriverPopulation = DriverPopulation(),
     lane_lo_m: ArrayLike = -np.inf,
     lane_hi_m: ArrayLike = np.inf,
+    lane_width_m: ArrayLike | None = None,
 ) -> tuple[DriverState, DriverCommand]:
     """One step of the driver model for a batch.
 
@@ -224,7 +226,9 @@ def driver_step(
     t - dt. ``ax_nominal_mps2`` is what the driver would do without a hazard (car following / speed
     hold); ``lateral_offset_m`` is the offset from the lane centre the driver started in;
     ``lane_lo_m`` / ``lane_hi_m`` are the offsets of the centres of the road's outermost lanes
-    (right, left) from it: the driver keeps to, and evades into, a lane that exists.
+    (right, left) from it: the driver keeps to, and evades into, a lane that exists;
+    ``lane_width_m`` the width of the lanes [m] (default the population's `lane_width_m`, for
+    a road without a network: a traffic run passes its road's).
     """
     p = population
     # The leader's acceleration is that of the step just ended, so its brake lights came on
@@ -246,8 +250,9 @@ def driver_step(
     vy = as_float(lateral_velocity_mps)
     # Lane keeping aims at the centre of the lane the car is heading into (its position 1 s
     # ahead), so a car pushed sideways (an avoidance manoeuvre) settles in the new lane.
-    lane_keep = np.rint((y + 1.0 * vy) / p.lane_width_m) * p.lane_width_m
-    y_target = np.where(responding & traits.evades, traits.evasion_side * p.lane_width_m, lane_keep)
+    lw = p.lane_width_m if lane_width_m is None else as_float(lane_width_m)
+    lane_keep = np.rint((y + 1.0 * vy) / lw) * lw
+    y_target = np.where(responding & traits.evades, traits.evasion_side * lw, lane_keep)
     y_target = np.clip(y_target, as_float(lane_lo_m), as_float(lane_hi_m))
     # PD law on the lateral offset: natural frequency 1 rad/s, damping ratio ~0.9.
     ay = np.clip(

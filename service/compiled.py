@@ -838,7 +838,6 @@ CONTROL_PARAMS = (
     "ttc_perceive",
     "torque_perceive",
     "jerk_dt",
-    "lane_width",
     "k_s",
     "eps1",
     "eps2",
@@ -850,7 +849,7 @@ CONTROL_PARAMS = (
 (
     _C_MU, _C_LIM, _C_ACTING, _C_GUIDED, _C_DELAY_B, _C_DELAY_S, _C_CAP, _C_POT, _C_MARGIN,
     _C_FACTOR, _C_ALPHA_LIM, _C_BETA_LIM, _C_TGAIN, _C_TMAX, _C_DCG, _C_WB, _C_STAB, _C_RATIO,
-    _C_BLT, _C_TTCP, _C_TORQP, _C_JERK_DT, _C_LANE_W, _C_KS, _C_EPS1, _C_EPS2, _C_DT,
+    _C_BLT, _C_TTCP, _C_TORQP, _C_JERK_DT, _C_KS, _C_EPS1, _C_EPS2, _C_DT,
     _C_KIN, _C_MAX_WHEEL,
 ) = range(len(CONTROL_PARAMS))  # fmt: skip
 
@@ -891,7 +890,7 @@ def control_params(
         "brake_light": population.brake_light_threshold_mps2,
         "ttc_perceive": population.ttc_perceive_s,
         "torque_perceive": population.torque_perceive_nm,
-        "jerk_dt": population.brake_jerk_mps3 * dt_s, "lane_width": population.lane_width_m,
+        "jerk_dt": population.brake_jerk_mps3 * dt_s,
         "k_s": population.steering_stiffness_nm_per_rad, "eps1": guidance.eps1_nm2,
         "eps2": guidance.eps2_nm2, "dt": dt_s, "kinematic_below": KINEMATIC_BELOW_MPS,
         "max_wheel_angle": MAX_WHEEL_ANGLE_RAD,
@@ -918,7 +917,7 @@ def control_commands(
     arrays: tuple[np.ndarray, ...], t_s: float, params: FloatArray
 ) -> ControlCommands:
     """The commands of a control step (`_commands_kernel`; ``arrays`` its arguments ``x`` to
-    ``yf``, each of shape (K,))."""
+    ``lane_w``, each of shape (K,))."""
     k = arrays[0].size
     out = ControlCommands(
         np.empty((len(COMMAND_FLOATS), k)), np.empty((len(COMMAND_FLAGS), k), dtype=np.bool_),
@@ -1011,6 +1010,7 @@ def _commands_kernel(
     free_l: Any,
     free_r: Any,
     yf: Any,
+    lane_w: Any,
     t: float,
     p: Any,
     fo: Any,
@@ -1131,7 +1131,7 @@ def _commands_kernel(
         ax_d = ramp if responding else 0.0
         yo = yf[i] - d_start[i]
         vyl = vlat[i]
-        lw = p[_C_LANE_W]
+        lw = lane_w[i]  # the width of the lane the event started in [m]
         lane_keep = np.rint((yo + 1.0 * vyl) / lw) * lw
         y_target = evasion_side[i] * lw if (responding and evades[i]) else lane_keep
         y_target = _clip(y_target, lane_lo[i], lane_hi[i])  # a lane that exists
@@ -1366,7 +1366,7 @@ def _warm_control() -> None:
         return tuple(by_kind[c].copy() for c in kinds)
 
     par = np.ones(len(CONTROL_PARAMS))
-    commands = control_commands(arrays("fffffffffffffbbbsfffffbsffffffffffbffffIffbbf"), 0.0, par)
+    commands = control_commands(arrays("fffffffffffffbbbsfffffbsffffffffffbffffIffbbff"), 0.0, par)
     control_measures(commands, arrays("bfbffffff"), 0.0, par, arrays("fffffffffffffsfffbffbs"))
 
 

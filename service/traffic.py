@@ -731,12 +731,20 @@ class TrafficRun:
         # the first control step's lateral accelerations are its own, not a jump from 0.
         v_lat0 = vx0 * np.sin(psi)
         lane_lo, lane_hi = np.full(k, -np.inf), np.full(k, np.inf)
-        lw = self.pop.lane_width_m
+        # The width of the lane each starts in [m]: lane keeping, evasion and the road's
+        # outermost lanes are counted in it (the lanes of an edge share one width here).
+        lane_w = np.array([self.sim.lane_width(arr.lane_of(i)) for i in members])
+        # Lanes left of the one each starts in (-1: on a junction's internal lane). Where an
+        # edge gains or loses lanes, it is on the right (an on-ramp's acceleration lane: the
+        # networks' edges are aligned at their left border), so this count names the same
+        # lane on the next edge, where the SUMO lane index does not (`_free_sides`).
+        rank0 = np.full(k, -1, np.int64)
         for j, i in enumerate(members):
             edge, lane = self.sim.edge_and_lane(arr.ids[i], arr.lane_of(i))
             if edge and not edge.startswith(":"):
-                lane_lo[j] = -lane * lw
-                lane_hi[j] = (self.sim.lane_count(edge) - 1 - lane) * lw
+                rank0[j] = self.sim.lane_count(edge) - 1 - lane
+                lane_lo[j] = -lane * lane_w[j]
+                lane_hi[j] = rank0[j] * lane_w[j]
         ev = _Event(
             event_id=len(self.events),
             t_start_s=t_start,
@@ -768,11 +776,12 @@ class TrafficRun:
             "duration": np.full(k, duration),
             "lat_amp": np.full(k, lat_amp * lat_phase_sign),
             "lat_period": np.full(k, lat_period),
-            "lane_w": np.array([self.sim.lane_width(arr.lane_of(i)) for i in members]),
-            # The road's outermost lane centres from the lane each starts in [m] (the driver
-            # model's lane width; unbounded on a junction's internal lane).
+            "lane_w": lane_w,
+            # The road's outermost lane centres from the lane each starts in [m] (in its lane's
+            # width; unbounded on a junction's internal lane).
             "lane_lo": lane_lo,
             "lane_hi": lane_hi,
+            "rank0": rank0,
             "b_x_cg_m": s_front - dcg * np.cos(psi),
             "b_y_cg_m": d_front - dcg * np.sin(psi),
             "b_psi_rad": psi,
@@ -783,7 +792,7 @@ class TrafficRun:
             "b_ay_mps2": z.copy(),
             "av_active": np.zeros(k, np.bool_),
             "av_side": np.zeros(k, np.int8),
-            "av_lane": np.full(k, -1, np.int64),  # the lane an intervention started in
+            "av_rank": np.full(k, -1, np.int64),  # lanes left of where an intervention started
             "gain": np.ones(k),
             "pw_c": np.zeros((k, self.window_steps)),
             "pw_das": np.zeros((k, self.window_steps)),
@@ -1036,7 +1045,7 @@ class TrafficRun:
                 cc["d_ax_mps2"], cc["lane_lo"], cc["lane_hi"], cc["brake_at"], cc["duration"],
                 cc["decel"], has_leader, gap,
                 geo.d_rear_m, geo.v_long_mps, geo.v_lat_mps, lead_ctl, arr.accel_at(li),
-                arr.width_m[li], free_left, free_right, yf,
+                arr.width_m[li], free_left, free_right, yf, cc["lane_w"],
             ),
             t,
             par,
@@ -1177,7 +1186,7 @@ class TrafficRun:
         hold = auto & (cmd.side == _SIDE_NONE)
         if hold.any():
             ax_hold, ay_hold = lane_hold_brake(
-                yf - c["d_start"], vlat, c["lane_lo"], c["lane_hi"], self.pop.lane_width_m, mu
+                yf - c["d_start"], vlat, c["lane_lo"], c["lane_hi"], c["lane_w"], mu
             )
             cmd = cmd._replace(
                 ax_cmd_mps2=np.where(hold, ax_hold, cmd.ax_cmd_mps2),
@@ -1207,6 +1216,7 @@ class TrafficRun:
             population=self.pop,
             lane_lo_m=c["lane_lo"],
             lane_hi_m=c["lane_hi"],
+            lane_width_m=c["lane_w"],
         )
         g_sw = steering_wheel_gain(np.maximum(st.vx_mps, 1.0), veh)
         di = dcmd.ay_intent_mps2 / g_sw
@@ -1368,19 +1378,32 @@ class TrafficRun:
         self, arr: VehicleArrays, me: np.ndarray, geo: PathAndSides
     ) -> tuple[np.ndarray, np.ndarray]:
         """Whether each side has a lane and no vehicle in the space to move into (left, right;
-        see `service.event_geometry` for what blocks a side)."""
+        see `service.event_geometry` for what blocks a side).
+
+        Lanes are counted from the road's left border (see ``rank0`` in `_open_event`), so
+        that an edge that gains or loses a lane on its right keeps them apart. On an edge of
+        the road (not a junction's), the road's outermost lane centres as seen from the lane
+        each started in (``lane_lo`` / ``lane_hi``, the driver's and the lane-holding brake's
+        bounds) are also set for the edge it is on now: past an on-ramp's end its right bound
+        is the lane that goes on, not the one that ended."""
         where = [self.sim.edge_and_lane(arr.ids[j], arr.lane_of(j)) for j in me.tolist()]
-        lane_idx = np.array([lane for _, lane in where])
-        n_lanes = np.array([self.sim.lane_count(edge) for edge, _ in where])
+        lane_idx = np.array([lane for _, lane in where], dtype=np.int64)
+        n_lanes = np.array([self.sim.lane_count(edge) for edge, _ in where], dtype=np.int64)
+        rank = n_lanes - 1 - lane_idx  # lanes left of the current one
+        c = self.ctl
+        on_edge = np.array([bool(e) and not e.startswith(":") for e, _ in where], np.bool_)
+        known = on_edge & (c["rank0"] >= 0)
+        if known.any():
+            lo = -(n_lanes - 1 - c["rank0"]) * c["lane_w"]
+            c["lane_lo"] = np.where(known, lo, c["lane_lo"])
         # A running intervention judges which lanes exist from the lane it started in: its
         # front entering the lane it avoids into must not make that side "no lane" (the side
         # was then dropped mid-manoeuvre for the friction-limit brake).
-        c = self.ctl
-        lane_idx = np.where(c["av_active"], c["av_lane"], lane_idx)
-        c["av_lane"] = lane_idx
+        rank = np.where(c["av_active"], c["av_rank"], rank)
+        c["av_rank"] = rank
         return (
-            (lane_idx < n_lanes - 1) & ~geo.left_blocked,
-            (lane_idx > 0) & ~geo.right_blocked,
+            (rank > 0) & ~geo.left_blocked,
+            (rank < n_lanes - 1) & ~geo.right_blocked,
         )
 
     def _place(self, arr: VehicleArrays, me: np.ndarray, st: BicycleState) -> None:

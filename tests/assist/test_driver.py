@@ -125,6 +125,22 @@ def test_evading_drivers_move_about_one_lane_and_others_stay():
     assert np.all(y[~ev] == 0.0)
 
 
+def test_on_narrower_lanes_drivers_evade_and_keep_to_the_roads_lane_centres():
+    # An urban road's 3.2 m lanes (the arterial network): evaders end one such lane over, not
+    # at the population's 3.5 m, and a driver carried 2.9 m aside settles at the centre 3.2 m
+    # over (with 3.5 m lanes the nearest centre would be 3.5 m, 0.3 m into the next lane).
+    traits = sample_drivers(100, rng=np.random.default_rng(8))
+    y = simulate(traits, seconds=12.0, lane_width_m=3.2)[-1][3]
+    ev = traits.evades
+    np.testing.assert_allclose(np.abs(y[ev]), 3.2, atol=0.3)
+    assert np.all(np.abs(np.abs(y[ev]) - POP.lane_width_m) > 0.1)
+    quiet = sample_drivers(
+        20, DriverPopulation(evasion_probability=0.0), rng=np.random.default_rng(9)
+    )
+    kept = simulate(quiet, seconds=12.0, leader_brakes_at=99.0, y0=2.9, lane_width_m=3.2)
+    np.testing.assert_allclose(kept[-1][3], 3.2, atol=0.05)
+
+
 def test_bad_population_is_refused():
     with pytest.raises(ValueError, match="evasion_probability"):
         DriverPopulation(evasion_probability=1.5)

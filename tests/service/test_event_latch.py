@@ -61,3 +61,55 @@ def test_a_harmless_vehicle_in_the_path_leaves_the_latch_on_its_leader():
     # the ego's front passes R1's rear (SPEC), as before.
     leader, run = latched(200.0, 20.0, 0.0)
     assert leader == "R1" and run._av_lead["R2"] == "R1"
+
+
+def sides_on(start_lane: str, now_lane: str, *, active: bool) -> tuple[bool, bool, TrafficRun]:
+    """`TrafficRun._free_sides` of one vehicle whose event started on ``start_lane`` and that
+    is on ``now_lane`` now, nothing beside it, on the on-ramp network's lane counts (mw_in 2,
+    accel 3: the ramp's lane added on the right, mw_out 2)."""
+    counts = {"mw_in": 2, "accel": 3, "mw_out": 2}
+    sim = SimpleNamespace(
+        edge_and_lane=lambda vid, lane: (lane.rpartition("_")[0], int(lane.rpartition("_")[2])),
+        lane_count=counts.__getitem__,
+    )
+    edge, lane = sim.edge_and_lane("e", start_lane)
+    rank0 = counts[edge] - 1 - lane
+    run = TrafficRun.__new__(TrafficRun)
+    run.sim = sim
+    run.ctl = _Table()
+    run.ctl.append(["e"], {
+        "av_active": np.array([active]), "av_rank": np.array([rank0]),
+        "rank0": np.array([rank0]), "lane_w": np.array([3.5]),
+        "lane_lo": np.array([-lane * 3.5]), "lane_hi": np.array([rank0 * 3.5]),
+    })  # fmt: skip
+    arr = SimpleNamespace(ids=["e"], lane_of=lambda i: now_lane)
+    geo = SimpleNamespace(left_blocked=np.array([False]), right_blocked=np.array([False]))
+    left, right = run._free_sides(arr, np.array([0]), geo)
+    return bool(left[0]), bool(right[0]), run
+
+
+def test_lanes_are_counted_from_the_left_border_across_an_edge_that_gains_a_lane():
+    # Avoiding from mw_in's left lane (index 1) onto accel, where the same lane is index 2 of
+    # 3: still no lane on the left, one on the right (by the latched index 1 against accel's
+    # 3 lanes the left side was free: the median).
+    left, right, run = sides_on("mw_in_1", "accel_2", active=True)
+    assert (left, right) == (False, True)
+    # From accel's middle lane (the mainline's right lane) onto mw_out, where it is index 0:
+    # no lane on the right any more (by the latched index 1 the right was free: the
+    # acceleration lane, which has ended).
+    left, right, run = sides_on("accel_1", "mw_out_0", active=True)
+    assert (left, right) == (True, False)
+    # The driver's bounds follow the edge: the start lane is now the rightmost.
+    assert run.ctl["lane_lo"][0] == 0.0 and run.ctl["lane_hi"][0] == 3.5
+
+
+def test_an_acceleration_lane_that_ends_moves_the_right_bound_left_of_the_start_lane():
+    # Started in the acceleration lane (accel_0, two lanes to its left); on mw_out that lane
+    # has ended: the rightmost lane centre is one lane to the left of where it started.
+    left, right, run = sides_on("accel_0", "mw_out_0", active=False)
+    assert (left, right) == (True, False)
+    assert run.ctl["lane_lo"][0] == 3.5 and run.ctl["lane_hi"][0] == 7.0
+    # On the edge it started on, nothing changes.
+    left, right, run = sides_on("accel_0", "accel_0", active=False)
+    assert (left, right) == (True, False)
+    assert run.ctl["lane_lo"][0] == 0.0 and run.ctl["lane_hi"][0] == 7.0
