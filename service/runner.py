@@ -135,9 +135,10 @@ class CampaignRunner:
         those still running back in the queue (attempt not counted). Returns their ids.
 
         With ``grace_s`` 0 (the default) nothing is waited for and nothing is requeued here:
-        the runs still running stay "running" in the store (a failure the executor's shutdown
-        gives them, killing their processes, is not recorded: no attempt spent, no run failed)
-        and `Store.requeue_interrupted` at the next start puts them back in the queue.
+        the runs still running stay "running" in the store (the failure the executor's
+        shutdown gives them, killing their processes, is not recorded as theirs: no error, no
+        run failed) and `Store.requeue_interrupted` at the next start puts them back in the
+        queue, the attempt they started with counted, as after a crash.
 
         Results that the store refused so far are tried again during the grace. A result still
         not committed when the grace ends (or at a stop without grace) is given up: its run is

@@ -96,8 +96,8 @@ def test_a_graceful_stop_stores_what_finishes_in_time_and_requeues_the_rest(tmp_
 
 def test_a_stop_without_grace_leaves_the_running_runs_to_the_next_start(tmp_path):
     # FLEETSAFE_SHUTDOWN_GRACE_S=0, or Ctrl-C on `campaign run`: the executor's shutdown then
-    # kills the runs' processes. That is no failure of theirs: no attempt spent, none failed
-    # (each was on its last attempt here), and the next start queues them again.
+    # kills the runs' processes. That is no failure of theirs: no error, none failed (each was
+    # on its last attempt here), and the next start queues them again.
     ex = FakeExecutor(hold=True)
     store = Store(tmp_path)
     runner = CampaignRunner(store=store, executor=ex, poll_s=0.01, max_attempts=1)
