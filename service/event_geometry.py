@@ -12,7 +12,8 @@ vehicle of the step (all N) in its own road frame: origin ``(o_x, o_y)`` [m] and
 - **Free sides**: a vehicle blocks a side when its rear-centre lateral offset from the ego's
   front lies between 0.3 m and one lane width plus the two half widths on that side, and its
   longitudinal extent overlaps the stretch from `ADJACENT_BEHIND_M` behind the ego's rear to
-  5 m past the obstacle's rear (the obstacle itself and the ego never block).
+  5 m past the obstacle's rear (the obstacle itself and the ego never block; for a running
+  automatic intervention the obstacle is the leader it is latched on, see `sides_blocked`).
 
 `path_and_sides` states this in numpy over (K, N) arrays: the definition.
 `service.compiled.path_and_sides` is the same arithmetic in the same order, compiled (one
@@ -119,11 +120,8 @@ def path_and_sides(
     ux, uy = u_x[:, None], u_y[:, None]
     rx = x_m[None, :] - length_m[None, :] * hx[None, :] - o_x_m[:, None]
     ry = y_m[None, :] - length_m[None, :] * hy[None, :] - o_y_m[:, None]
-    fx = x_m[None, :] - o_x_m[:, None]
-    fy = y_m[None, :] - o_y_m[:, None]
     s_rear = rx * ux + ry * uy
     d_rear = -rx * uy + ry * ux
-    s_front = fx * ux + fy * uy
     v_long = speed_mps[None, :] * (hx[None, :] * ux + hy[None, :] * uy)
     v_lat = speed_mps[None, :] * (-hx[None, :] * uy + hy[None, :] * ux)
     # Obstacle ahead in each controlled vehicle's path.
@@ -136,19 +134,10 @@ def path_and_sides(
     li = np.argmin(dxm, axis=1)
     has_leader = np.isfinite(dxm[np.arange(k), li])
     gap = np.where(has_leader, dxm[np.arange(k), li], np.inf)
-    # Vehicles beside the ego over the stretch it would move along.
-    ahead = np.where(has_leader, np.minimum(gap, SIDE_AHEAD_CAP_M), SIDE_AHEAD_NO_LEADER_M)
-    lo = xf_m - ego_length_m - ADJACENT_BEHIND_M
-    hi = xf_m + ahead + SIDE_PAST_OBSTACLE_M
-    overlap_long = (s_front > lo[:, None]) & (s_rear < hi[:, None])
-    lat = d_rear - yf_m[:, None]
-    band = lane_width_m[:, None] + 0.5 * (ego_width_m[:, None] + width_m[None, :])
-    others = np.ones_like(overlap_long)
-    others[np.arange(k), ego_row] = False
-    others[np.arange(k), li] &= ~has_leader
-    near = overlap_long & others
-    left = (near & (lat > SIDE_MIN_OFFSET_M) & (lat < band)).any(axis=1)
-    right = (near & (lat < -SIDE_MIN_OFFSET_M) & (lat > -band)).any(axis=1)
+    left, right = sides_blocked(
+        x_m, y_m, hx, hy, length_m, width_m, o_x_m, o_y_m, u_x, u_y, xf_m, yf_m,
+        ego_width_m, ego_length_m, lane_width_m, ego_row, li, has_leader, gap,
+    )  # fmt: skip
     rows = np.arange(k)
     return PathAndSides(
         li.astype(np.int64),
@@ -157,6 +146,60 @@ def path_and_sides(
         d_rear[rows, li],
         v_long[rows, li],
         v_lat[rows, li],
-        np.asarray(left),
-        np.asarray(right),
+        left,
+        right,
     )
+
+
+def sides_blocked(
+    x_m: FloatArray,
+    y_m: FloatArray,
+    hx: FloatArray,
+    hy: FloatArray,
+    length_m: FloatArray,
+    width_m: FloatArray,
+    o_x_m: FloatArray,
+    o_y_m: FloatArray,
+    u_x: FloatArray,
+    u_y: FloatArray,
+    xf_m: FloatArray,
+    yf_m: FloatArray,
+    ego_width_m: FloatArray,
+    ego_length_m: FloatArray,
+    lane_width_m: FloatArray,
+    ego_row: np.ndarray,
+    obstacle_row: np.ndarray,
+    has_obstacle: np.ndarray,
+    gap_m: FloatArray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Whether a vehicle occupies the space to each controlled vehicle's left and right (the
+    free-sides rule of the module docstring), given its obstacle: row ``obstacle_row`` (K,)
+    where ``has_obstacle``, ``gap_m`` ahead of its front [m]. The obstacle is the one the
+    threat indices are computed against (LACA says whether passing it is possible), so it
+    blocks no side; the stretch checked reaches past its rear. `path_and_sides` calls this with
+    the vehicle it finds in the path; a running intervention latched on another leader
+    (`service.traffic.TrafficRun._latched_obstacles`) calls it again with that leader. The
+    arguments are `path_and_sides`' (vehicles (N,), controlled vehicles (K,))."""
+    k = len(ego_row)
+    ux, uy = u_x[:, None], u_y[:, None]
+    rx = x_m[None, :] - length_m[None, :] * hx[None, :] - o_x_m[:, None]
+    ry = y_m[None, :] - length_m[None, :] * hy[None, :] - o_y_m[:, None]
+    fx = x_m[None, :] - o_x_m[:, None]
+    fy = y_m[None, :] - o_y_m[:, None]
+    s_rear = rx * ux + ry * uy
+    d_rear = -rx * uy + ry * ux
+    s_front = fx * ux + fy * uy
+    # Vehicles beside the ego over the stretch it would move along.
+    ahead = np.where(has_obstacle, np.minimum(gap_m, SIDE_AHEAD_CAP_M), SIDE_AHEAD_NO_LEADER_M)
+    lo = xf_m - ego_length_m - ADJACENT_BEHIND_M
+    hi = xf_m + ahead + SIDE_PAST_OBSTACLE_M
+    overlap_long = (s_front > lo[:, None]) & (s_rear < hi[:, None])
+    lat = d_rear - yf_m[:, None]
+    band = lane_width_m[:, None] + 0.5 * (ego_width_m[:, None] + width_m[None, :])
+    others = np.ones_like(overlap_long)
+    others[np.arange(k), ego_row] = False
+    others[np.arange(k), obstacle_row] &= ~has_obstacle
+    near = overlap_long & others
+    left = (near & (lat > SIDE_MIN_OFFSET_M) & (lat < band)).any(axis=1)
+    right = (near & (lat < -SIDE_MIN_OFFSET_M) & (lat > -band)).any(axis=1)
+    return np.asarray(left), np.asarray(right)

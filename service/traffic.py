@@ -83,7 +83,7 @@ from service.compiled import (  # assist's functions, compiled: the same values 
     monitor_indices,
     path_and_sides,
 )
-from service.event_geometry import PathAndSides, leader_geometry
+from service.event_geometry import PathAndSides, leader_geometry, sides_blocked
 from service.native_read import ALL_ACCEL, NO_ACCEL, PAIRS_ACCEL
 from service.scenario import (
     PAIR_STUDY_EDGE,
@@ -916,7 +916,7 @@ class TrafficRun:
             c["o_x"], c["o_y"], c["u_x"], c["u_y"], xf, yf, c["width"], c["length"],
             c["lane_w"], me,
         )  # fmt: skip
-        geo = self._latched_obstacles(arr, index, st, xf, geo)
+        geo = self._latched_obstacles(arr, index, st, xf, geo, yf, me)
         row_ctl = np.full(arr.n, -1, dtype=np.int64)
         row_ctl[me] = np.arange(len(c))
         return me, st, yf, geo, row_ctl[geo.leader]
@@ -928,6 +928,8 @@ class TrafficRun:
         st: BicycleState,
         xf: np.ndarray,
         geo: PathAndSides,
+        yf: np.ndarray,
+        me: np.ndarray,
     ) -> PathAndSides:
         """An automatic intervention is against the leader it started on: it ends when the
         ego's front passes that leader's rear (SPEC), or when that vehicle is gone. Once the
@@ -944,7 +946,11 @@ class TrafficRun:
         instead, as one starting at this step would. Held on the first leader, which the ego
         had moved out of the path of, LACA against it was 0 both ways and the law went on
         with neither brake nor steer (and the driver's brake ignored) into the vehicle in
-        the path, one braking in its lane, until its front passed the first one's rear."""
+        the path, one braking in its lane, until its front passed the first one's rear.
+
+        The free sides of a row whose leader changes here are judged again against that
+        leader (`service.event_geometry.sides_blocked`); ``yf`` and ``me`` are the rows'
+        front-end lateral positions [m] and their rows in ``arr``."""
         c = self.ctl
         active = c["av_active"]
         ids = arr.ids
@@ -976,17 +982,27 @@ class TrafficRun:
         has, gap = geo.has_leader.copy(), geo.gap_m.copy()
         d_rear, v_long, v_lat = geo.d_rear_m.copy(), geo.v_long_mps.copy(), geo.v_lat_mps.copy()
         has[gone], gap[gone] = False, np.inf
+        hx, hy = arr.heading()
         if swap.any():
             j, r = np.flatnonzero(swap), row[swap]
-            hx, hy = arr.heading()
             li[j], has[j] = r, True
             gap[j], d_rear[j], v_long[j], v_lat[j] = leader_geometry(
                 arr.x_m[r], arr.y_m[r], hx[r], hy[r], arr.length_m[r], arr.speed_mps[r],
                 c["o_x"][j], c["o_y"][j], c["u_x"][j], c["u_y"][j], xf[j],
             )  # fmt: skip
+        # The sides again against the latched leader (or none): it, not the vehicle in the
+        # path, is the obstacle LACA is computed against, so it blocks no side and the vehicle
+        # in the path may; the stretch checked reaches past its rear.
+        j = np.flatnonzero(swap | gone)
+        left, right = geo.left_blocked.copy(), geo.right_blocked.copy()
+        left[j], right[j] = sides_blocked(
+            arr.x_m, arr.y_m, hx, hy, arr.length_m, arr.width_m, c["o_x"][j], c["o_y"][j],
+            c["u_x"][j], c["u_y"][j], xf[j], yf[j], c["width"][j], c["length"][j],
+            c["lane_w"][j], me[j], li[j], has[j], gap[j],
+        )  # fmt: skip
         return geo._replace(
             leader=li, has_leader=has, gap_m=gap, d_rear_m=d_rear, v_long_mps=v_long,
-            v_lat_mps=v_lat,
+            v_lat_mps=v_lat, left_blocked=left, right_blocked=right,
         )  # fmt: skip
 
     def _path_threat(

@@ -10,20 +10,23 @@ import numpy as np
 from assist.avoidance import AvoidanceParams
 from assist.threat import ThreatParams
 from assist.vehicle import VehicleParams, bicycle_from_front
-from service.event_geometry import path_and_sides
+from service.event_geometry import PathAndSides, path_and_sides
 from service.traffic import TrafficRun, _Table
 
 LENGTH_M, WIDTH_M, MU = 4.5, 1.8, 0.8
 
 
-def latched(h_rear_x_m: float, h_speed_mps: float, h_accel_mps2: float) -> tuple[str, TrafficRun]:
+def latched(
+    h_rear_x_m: float, h_speed_mps: float, h_accel_mps2: float, h_y_m: float = 0.0
+) -> tuple[str, TrafficRun, PathAndSides]:
     """Ego R2 (front at 0, 1.2 m right of the hazard's line, 20 m/s) in an intervention
     against R1, which has moved out of its path to the left (rear 8 m ahead, 1 m left,
     15 m/s, braking at 6 m/s^2); the hazard vehicle H in the ego's path, rear at
-    ``h_rear_x_m``. Returns the leader the step's geometry holds, and the run."""
+    ``h_rear_x_m``, ``h_y_m`` left of its line. Returns the leader the step's geometry holds,
+    the run and that geometry."""
     ids = ["R2", "R1", "H"]
     x = np.array([0.0, 8.0 + LENGTH_M, h_rear_x_m + LENGTH_M])  # front-end centres [m]
-    y = np.array([-1.2, 1.0, 0.0])
+    y = np.array([-1.2, 1.0, h_y_m])
     ones, n = np.ones(3), 3
     speed = np.array([20.0, 15.0, h_speed_mps])
     accel = np.array([0.0, -6.0, h_accel_mps2])
@@ -42,25 +45,40 @@ def latched(h_rear_x_m: float, h_speed_mps: float, h_accel_mps2: float) -> tuple
     run.cfg = SimpleNamespace(avoidance=AvoidanceParams.experiments(), threat=ThreatParams(), mu=MU)
     run.ctl = _Table()
     run.ctl.append(["R2"], {"av_active": np.array([True]), "o_x": z, "o_y": z,
-                            "u_x": np.ones(1), "u_y": z})  # fmt: skip
+                            "u_x": np.ones(1), "u_y": z, "width": np.array([WIDTH_M]),
+                            "length": np.array([LENGTH_M]), "lane_w": np.array([3.5])})  # fmt: skip
     run._av_lead = {"R2": "R1"}
     st = bicycle_from_front(np.zeros(1), yf, np.array([20.0]), VehicleParams())
-    out = run._latched_obstacles(arr, {v: i for i, v in enumerate(ids)}, st, xf, geo)
-    return ids[int(out.leader[0])], run
+    out = run._latched_obstacles(arr, {v: i for i, v in enumerate(ids)}, st, xf, geo, yf, me)
+    return ids[int(out.leader[0])], run, out
 
 
 def test_a_threat_in_the_path_takes_over_the_latch_from_a_leader_left_behind():
     # H 15 m ahead at 10 m/s, braking at 6 m/s^2: ODCA 8.65 against the level 0.95 mu g =
     # 7.45 m/s^2. Held on R1 (LACA 0 both ways: out of the path), the law would coast into H.
-    leader, run = latched(15.0, 10.0, -6.0)
+    leader, run, geo = latched(15.0, 10.0, -6.0)
     assert leader == "H" and run._av_lead["R2"] == "H"
+    # H is the obstacle again (LACA against it): R1, 2.2 m left of the ego's front, blocks
+    # the left.
+    assert geo.left_blocked[0] and not geo.right_blocked[0]
 
 
 def test_a_harmless_vehicle_in_the_path_leaves_the_latch_on_its_leader():
     # H 200 m ahead at the ego's speed: no threat; the intervention stays against R1 until
     # the ego's front passes R1's rear (SPEC), as before.
-    leader, run = latched(200.0, 20.0, 0.0)
+    leader, run, _ = latched(200.0, 20.0, 0.0)
     assert leader == "R1" and run._av_lead["R2"] == "R1"
+
+
+def test_the_sides_are_judged_against_the_latched_leader_not_the_vehicle_in_the_path():
+    # H 10 m ahead at the ego's speed (no threat), 0.8 m right of the ego's front: in its path,
+    # and within the stretch beside the ego. The intervention stays against R1, so R1 is the
+    # obstacle LACA is computed against and blocks no side, while H, not the obstacle, takes
+    # the space to the right. (Judged against H, the vehicle in the path, the sides came out
+    # the other way round: R1 blocking the left, the right free towards H.)
+    leader, _, geo = latched(10.0, 20.0, 0.0, h_y_m=-2.0)
+    assert leader == "R1"
+    assert not geo.left_blocked[0] and geo.right_blocked[0]
 
 
 def sides_on(start_lane: str, now_lane: str, *, active: bool) -> tuple[bool, bool, TrafficRun]:

@@ -35,6 +35,14 @@ def run_with(executor, tmp_path, max_attempts=3):
     return store, cid, record
 
 
+def wait_until(done, what: str, timeout_s: float = 10.0) -> None:
+    """Poll ``done()`` every 10 ms until it is true; fail naming ``what`` after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while not done():
+        assert time.monotonic() < deadline, f"{what} did not happen within {timeout_s} s"
+        time.sleep(0.01)
+
+
 def test_failing_runs_are_retried_then_failed_with_their_reason(tmp_path):
     ex = FakeExecutor(crash={2})
     store, cid, record = run_with(ex, tmp_path, max_attempts=3)
@@ -74,10 +82,7 @@ def test_a_graceful_stop_stores_what_finishes_in_time_and_requeues_the_rest(tmp_
     )
     cid = submit_campaign(store, parse_campaign(SPEC))
     runner.start()
-    deadline = time.monotonic() + 10
-    while len(ex.pending) < 2:
-        assert time.monotonic() < deadline
-        time.sleep(0.01)
+    wait_until(lambda: len(ex.pending) >= 2, "two runs started")
     # One run finishes during the grace, the other is still running when it ends.
     threading.Timer(0.1, ex.pending[0].set_result,
                     [{"summary": {"hazards": 1}, "events": [{"x": 1}]}]).start()  # fmt: skip
@@ -103,10 +108,7 @@ def test_a_stop_without_grace_leaves_the_running_runs_to_the_next_start(tmp_path
     runner = CampaignRunner(store=store, executor=ex, poll_s=0.01, max_attempts=1)
     cid = submit_campaign(store, parse_campaign(SPEC))
     runner.start()
-    deadline = time.monotonic() + 10
-    while len(ex.pending) < 2:
-        assert time.monotonic() < deadline
-        time.sleep(0.01)
+    wait_until(lambda: len(ex.pending) >= 2, "two runs started")
     assert runner.stop(grace_s=0) == []
     for fut in ex.pending:
         fut.set_exception(RuntimeError("the worker process died (signal 9)"))
@@ -163,10 +165,7 @@ def test_cancelling_a_campaign_stops_only_its_own_run_of_an_equal_spec(tmp_path,
     b = submit_campaign(store, parse_campaign({**one, "name": "b"}))
     runner.start()
     try:
-        deadline = time.monotonic() + 10
-        while runner.inflight < 2:
-            assert time.monotonic() < deadline
-            time.sleep(0.01)
+        wait_until(lambda: runner.inflight >= 2, "two runs in flight")
         store.cancel_campaign(a)
         record_b = runner.wait(b, timeout_s=20)
         record_a = runner.wait(a, timeout_s=20)
@@ -234,10 +233,7 @@ def test_a_failed_attempts_end_never_takes_the_record_of_its_retry(tmp_path):
     cid = submit_campaign(store, parse_campaign(spec))
     runner.start()
     try:
-        deadline = time.monotonic() + 10
-        while len(ex.calls) < 2:
-            assert time.monotonic() < deadline, "the retry was never launched"
-            time.sleep(0.01)
+        wait_until(lambda: len(ex.calls) >= 2, "the retry's launch")
         time.sleep(0.8)  # the first attempt's callback has ended
         assert runner.inflight == 1
         store.cancel_campaign(cid)
