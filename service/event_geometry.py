@@ -90,6 +90,25 @@ def leader_geometry(
     )
 
 
+def _rear_in_frames(
+    x_m: FloatArray,
+    y_m: FloatArray,
+    hx: FloatArray,
+    hy: FloatArray,
+    length_m: FloatArray,
+    o_x_m: FloatArray,
+    o_y_m: FloatArray,
+    u_x: FloatArray,
+    u_y: FloatArray,
+) -> tuple[FloatArray, FloatArray]:
+    """Every vehicle's rear-bumper centre (N,) in each controlled vehicle's road frame (K,):
+    along the road ``s`` and across it ``d`` [m], (K, N) each."""
+    rx = x_m[None, :] - length_m[None, :] * hx[None, :] - o_x_m[:, None]
+    ry = y_m[None, :] - length_m[None, :] * hy[None, :] - o_y_m[:, None]
+    ux, uy = u_x[:, None], u_y[:, None]
+    return rx * ux + ry * uy, -rx * uy + ry * ux
+
+
 def path_and_sides(
     x_m: FloatArray,
     y_m: FloatArray,
@@ -118,10 +137,7 @@ def path_and_sides(
     """
     k = len(ego_row)
     ux, uy = u_x[:, None], u_y[:, None]
-    rx = x_m[None, :] - length_m[None, :] * hx[None, :] - o_x_m[:, None]
-    ry = y_m[None, :] - length_m[None, :] * hy[None, :] - o_y_m[:, None]
-    s_rear = rx * ux + ry * uy
-    d_rear = -rx * uy + ry * ux
+    s_rear, d_rear = _rear_in_frames(x_m, y_m, hx, hy, length_m, o_x_m, o_y_m, u_x, u_y)
     v_long = speed_mps[None, :] * (hx[None, :] * ux + hy[None, :] * uy)
     v_lat = speed_mps[None, :] * (-hx[None, :] * uy + hy[None, :] * ux)
     # Obstacle ahead in each controlled vehicle's path.
@@ -181,14 +197,10 @@ def sides_blocked(
     (`service.traffic.TrafficRun._latched_obstacles`) calls it again with that leader. The
     arguments are `path_and_sides`' (vehicles (N,), controlled vehicles (K,))."""
     k = len(ego_row)
-    ux, uy = u_x[:, None], u_y[:, None]
-    rx = x_m[None, :] - length_m[None, :] * hx[None, :] - o_x_m[:, None]
-    ry = y_m[None, :] - length_m[None, :] * hy[None, :] - o_y_m[:, None]
-    fx = x_m[None, :] - o_x_m[:, None]
-    fy = y_m[None, :] - o_y_m[:, None]
-    s_rear = rx * ux + ry * uy
-    d_rear = -rx * uy + ry * ux
-    s_front = fx * ux + fy * uy
+    s_rear, d_rear = _rear_in_frames(x_m, y_m, hx, hy, length_m, o_x_m, o_y_m, u_x, u_y)
+    s_front = (x_m[None, :] - o_x_m[:, None]) * u_x[:, None] + (
+        y_m[None, :] - o_y_m[:, None]
+    ) * u_y[:, None]
     # Vehicles beside the ego over the stretch it would move along.
     ahead = np.where(has_obstacle, np.minimum(gap_m, SIDE_AHEAD_CAP_M), SIDE_AHEAD_NO_LEADER_M)
     lo = xf_m - ego_length_m - ADJACENT_BEHIND_M
