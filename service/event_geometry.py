@@ -13,7 +13,8 @@ vehicle of the step (all N) in its own road frame: origin ``(o_x, o_y)`` [m] and
   front lies between 0.3 m and one lane width plus the two half widths on that side, and its
   longitudinal extent overlaps the stretch from `ADJACENT_BEHIND_M` behind the ego's rear to
   5 m past the obstacle's rear (the obstacle itself and the ego never block; for a running
-  automatic intervention the obstacle is the leader it is latched on, see `sides_blocked`).
+  automatic intervention the obstacle is the leader it is latched on, and none once that
+  leader is gone, see `sides_blocked`).
 
 `path_and_sides` states this in numpy over (K, N) arrays: the definition.
 `service.compiled.path_and_sides` is the same arithmetic in the same order, compiled (one

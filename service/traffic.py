@@ -948,9 +948,9 @@ class TrafficRun:
         with neither brake nor steer (and the driver's brake ignored) into the vehicle in
         the path, one braking in its lane, until its front passed the first one's rear.
 
-        The free sides of a row whose leader changes here are judged again against that
-        leader (`service.event_geometry.sides_blocked`); ``yf`` and ``me`` are the rows'
-        front-end lateral positions [m] and their rows in ``arr``."""
+        The free sides of a row whose leader changes here, or is dropped (gone), are judged
+        again against that leader, or none (`service.event_geometry.sides_blocked`); ``yf``
+        and ``me`` are the rows' front-end lateral positions [m] and their rows in ``arr``."""
         c = self.ctl
         active = c["av_active"]
         ids = arr.ids
