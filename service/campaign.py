@@ -591,6 +591,32 @@ class LocalExecutor:
         close_idle()  # the warm run processes waiting for a next run
 
 
+DASK_RESULT_WAIT_S = 30.0
+"""Longest wait [s] for a finished Dask future's result in its callback (the result is a small
+dict already on a worker: milliseconds on a live cluster)."""
+
+
+def settle_from_dask(fut: Future[dict[str, Any]], d: Any, *, closing: bool) -> None:
+    """Hand a finished Dask future ``d``'s outcome to ``fut``; runs in Dask's callback thread.
+
+    That thread is one per process, shared by every future of every client, and
+    ``d.result()`` waits for a coroutine on its client's event loop. A client closed while the
+    callback runs never runs it: without a limit the wait lasted for ever, and every later
+    callback in the process waited behind it (a new executor's runs finished on the cluster,
+    their futures never did; at exit, the interpreter waits for the thread). So an executor
+    that is shutting down (``closing``) takes no result (the run is interrupted: RunFailed),
+    and otherwise the wait is bounded by `DASK_RESULT_WAIT_S`."""
+    if closing:
+        fut.set_exception(RunFailed("the executor shut down before the run's result came"))
+        return
+    try:
+        result = d.result(timeout=DASK_RESULT_WAIT_S)
+    except BaseException as exc:
+        fut.set_exception(exc)
+    else:
+        fut.set_result(result)
+
+
 class DaskExecutor:
     """A Dask distributed cluster (`dask scheduler` + `dask worker`) at an address.
 
@@ -618,6 +644,9 @@ class DaskExecutor:
         self._futures: dict[str, tuple[Any, str]] = {}
         """`run_key` -> the Dask future of its attempt in flight and the `attempt_key`."""
         self._lock = threading.Lock()
+        self._closing = False
+        """Set by `shutdown` before the client closes: the futures' callbacks then take no
+        result (see `settle_from_dask`)."""
         self._workers = 1
         self._workers_at = -float("inf")
         self._refresh_workers()
@@ -650,11 +679,7 @@ class DaskExecutor:
 
         def done(d: Any) -> None:
             try:
-                result = d.result()
-            except BaseException as exc:
-                fut.set_exception(exc)
-            else:
-                fut.set_result(result)
+                settle_from_dask(fut, d, closing=self._closing)
             finally:
                 with self._lock:
                     if self._futures.get(key, (None,))[0] is d:
@@ -695,6 +720,7 @@ class DaskExecutor:
         after the client closes), then close the client."""
         with self._lock:
             attempts = [attempt for _, attempt in self._futures.values()]
+            self._closing = True
         if attempts:
             try:
                 self._client.run(stop_runs, attempts)
