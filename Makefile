@@ -30,8 +30,12 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(VENV)/bin/mypy
 
+# The suite in TEST_WORKERS processes (pytest-xdist), then the tests marked `serial` (they
+# assert wall-time bounds) alone.
+TEST_WORKERS ?= 2
 unit: $(STAMP)
-	$(PY) -m pytest
+	$(PY) -m pytest -n $(TEST_WORKERS) -m "not serial"
+	$(PY) -m pytest -m serial
 
 ## bench-threat: rows per second of `fleetsafe threat` on 10^6 random pairs
 bench-threat: $(STAMP)

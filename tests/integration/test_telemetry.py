@@ -591,6 +591,7 @@ def test_telemetry_off_is_null_and_never_imports_zenoh() -> None:
         assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-2000:]
 
 
+@pytest.mark.serial  # wall-time bounds: run alone (see the Makefile's unit)
 def test_no_router_never_blocks_then_telemetry_resumes(port: int) -> None:
     """Without a router a client run cannot open a session: step() goes on, quickly and
     without raising, and telemetry starts once the router appears; when the router dies and
@@ -810,6 +811,7 @@ with zenoh.open(conf) as session:
 """
 
 
+@pytest.mark.serial  # wall-time bounds: run alone (see the Makefile's unit)
 def test_a_slow_subscriber_does_not_slow_the_run():
     from service.scenario import load_scenario, with_overrides
     from service.traffic import RunConfig, run
@@ -861,6 +863,7 @@ def test_a_slow_subscriber_does_not_slow_the_run():
     assert excess[1] < 0.3, (alone, with_slow)
 
 
+@pytest.mark.serial  # wall-time bounds: run alone (see the Makefile's unit)
 def test_a_frozen_subscriber_stalls_no_run_and_starves_no_other_subscriber(
     hub: tm.Hub, port: int
 ) -> None:
