@@ -1,7 +1,7 @@
-"""Assist configuration read from the environment by each run's worker process.
+"""Assist configuration: read from the environment by the process that submits runs.
 
-These settings change what the assist does in every run of a process tree (the service, its
-local worker processes, or the processes of a Dask worker started with them):
+These settings change what the assist does in every run a process submits (the service,
+`fleetsafe campaign run`, `fleetsafe regress`, `fleetsafe run`):
 
 - ``FLEETSAFE_ASSIST_AUTO_AVOIDANCE`` (default true): false disables the automatic
   brake-and-steer avoidance of the ``auto`` and ``guided`` variants (guidance stays on). A
@@ -11,15 +11,20 @@ local worker processes, or the processes of a Dask worker started with them):
 - ``FLEETSAFE_ASSIST_LATERAL_MARGIN_M`` (default 0.3, accepted 0 to 2): LACA's clearance beyond
   w/2 in traffic runs [m].
 
-They are not part of a run's spec: a campaign's results depend on them, so `fleetsafe regress`
-records them with every baseline. The service and `fleetsafe campaign run` check them at start
-(`service.settings.load_settings`): a bad value stops the start (exit code 2) instead of failing
-every run.
+They are not part of a run's spec, but every run job carries the submitter's values
+(`job_assist`; `service.campaign.LocalExecutor` and `DaskExecutor` read them when a run is
+submitted) and the run uses those, not the environment of the process that executes it
+(`assist_from_job`): a Dask worker started with other ``FLEETSAFE_ASSIST_*`` values, or none,
+gives the same results as a local worker. A campaign's results depend on them, so `fleetsafe
+regress` records them with every baseline. The service and `fleetsafe campaign run` check them
+at start (`service.settings.load_settings`): a bad value stops the start (exit code 2) instead
+of failing every run.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from typing import Annotated, Any
 
 from pydantic import Field, ValidationError
@@ -37,7 +42,7 @@ class AssistSettingsError(ValueError):
 
 
 class AssistSettings(BaseSettings):
-    """Assist tuning shared by every run of this process tree."""
+    """Assist tuning of the runs this process submits (see the module docstring)."""
 
     model_config = SettingsConfigDict(env_prefix="FLEETSAFE_ASSIST_", extra="ignore", frozen=True)
 
@@ -72,6 +77,39 @@ def assist_settings_problems() -> list[str]:
     except ValidationError as exc:
         return _problems(exc)
     return []
+
+
+def job_assist(settings: AssistSettings | None = None) -> dict[str, Any]:
+    """The assist settings a run job carries (plain data): ``settings``, or this process's
+    FLEETSAFE_ASSIST_* (AssistSettingsError when invalid)."""
+    return (settings or load_assist_settings()).model_dump()
+
+
+def assist_from_job(values: Mapping[str, Any]) -> AssistSettings:
+    """The settings a job carries (`job_assist`), every field given: nothing comes from the
+    environment of the process that runs the job. AssistSettingsError names a missing,
+    unknown or invalid field (and its accepted range)."""
+    fields = set(AssistSettings.model_fields)
+    given = set(values)
+    if given != fields:
+        missing, unknown = sorted(fields - given), sorted(given - fields)
+        what = "; ".join(
+            part
+            for part in (
+                f"missing {', '.join(missing)}" if missing else "",
+                f"unknown {', '.join(unknown)}" if unknown else "",
+            )
+            if part
+        )
+        raise AssistSettingsError(
+            f"the run's assist settings must give exactly {', '.join(sorted(fields))}: {what}"
+        )
+    try:
+        return AssistSettings.model_validate(dict(values))
+    except ValidationError as exc:
+        raise AssistSettingsError(
+            "invalid assist settings in the run's job: " + "; ".join(_problems(exc))
+        ) from None
 
 
 def run_config_overrides(settings: AssistSettings | None = None) -> dict[str, Any]:

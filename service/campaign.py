@@ -17,7 +17,7 @@ import threading
 import time
 import tomllib
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Annotated, Any, Literal, Protocol
@@ -347,20 +347,24 @@ def execute_run(
     *,
     campaign: str = "local",
     on_step: Callable[[int], None] | None = None,
+    assist: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Run one RunSpec in this process; return {"summary": ..., "events": [...]} (JSON-able).
 
     ``campaign`` names the campaign the run belongs to ("local" outside one). ``on_step`` is
     called with the step index at every simulation step (the worker's fault-injection hook).
+    ``assist``: the assist settings the submitter read (`service.assist_config.job_assist`),
+    which the run uses; None: this process's FLEETSAFE_ASSIST_*.
 
     This is what the child process executes; everything it returns is plain data.
     """
-    from service.assist_config import run_config_overrides
+    from service.assist_config import assist_from_job, run_config_overrides
     from service.run_output import jsonable_summary
     from service.scenario import load_scenario, with_overrides
     from service.traffic import RunConfig, run
 
     rs = RunSpec.model_validate(spec)
+    settings = None if assist is None else assist_from_job(assist)  # the submitter's
     scenario = with_overrides(
         load_scenario(rs.scenario),
         duration_s=rs.duration_s,
@@ -383,7 +387,7 @@ def execute_run(
                 variant=rs.variant,
                 seed=rs.seed,
                 pattern=pattern,
-                **run_config_overrides(),  # FLEETSAFE_ASSIST_* of this process
+                **run_config_overrides(settings),
             ),
             tel if on_step is None else _StepHook(tel, on_step),
         )
@@ -400,6 +404,7 @@ def run_in_child(
     timeout_s: float = RUN_TIMEOUT_S,
     on_start: Callable[[RunHandle], None] | None = None,
     attempt: str | None = None,
+    assist: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Execute one run in a child process: this thread's warm run process
     (`python -m service.worker --serve`, see `service.run_process`: started on the thread's
@@ -415,7 +420,9 @@ def run_in_child(
     that started it (a killed service or Dask worker leaves no run behind, see
     `service.worker`); on a Dask worker it also ends within `TASK_WATCH_S` once the worker no
     longer wants its task (its client, the service, killed), and it runs with a fixed
-    PYTHONHASHSEED (a run's results do not depend on it; a safeguard).
+    PYTHONHASHSEED (a run's results do not depend on it; a safeguard). ``assist``: the assist
+    settings the run uses (`service.assist_config.job_assist` of the process that submitted
+    it; the executors pass them), None: the child's FLEETSAFE_ASSIST_*.
     """
     from service.run_process import run_job
 
@@ -440,6 +447,8 @@ def run_in_child(
             ).start()  # fmt: skip
 
     job = {"spec": spec, "campaign": campaign, "parent": os.getpid()}
+    if assist is not None:
+        job["assist"] = dict(assist)
     try:
         return run_job(job, timeout_s=timeout_s, on_start=started)
     finally:
@@ -553,7 +562,10 @@ class LocalExecutor:
         return self._workers
 
     def submit(self, spec: dict[str, Any], campaign: str = "local") -> Future[dict[str, Any]]:
+        from service.assist_config import job_assist
+
         key = run_key(spec, campaign)
+        assist = job_assist()  # this process's, as on a Dask cluster: the submitter's
 
         def keep(handle: RunHandle) -> None:
             with self._lock:
@@ -567,7 +579,7 @@ class LocalExecutor:
             if self._closed:  # picked up after shutdown: start no child
                 raise RuntimeError("the local executor was shut down")
             try:
-                return run_in_child(spec, campaign=campaign, on_start=keep)
+                return run_in_child(spec, campaign=campaign, on_start=keep, assist=assist)
             finally:
                 with self._lock:
                     self._procs.pop(key, None)
@@ -671,8 +683,12 @@ class DaskExecutor:
         fut: Future[dict[str, Any]] = Future()
         key = run_key(spec, campaign)
         attempt = attempt_key(spec, campaign)  # not Dask's `key=`: the task's own name
+        from service.assist_config import job_assist
+
+        # The run uses this process's assist settings, not those of the worker it lands on.
+        assist = job_assist()
         dfut = self._client.submit(
-            run_in_child, spec, campaign=campaign, attempt=attempt, pure=False
+            run_in_child, spec, campaign=campaign, attempt=attempt, assist=assist, pure=False
         )
         with self._lock:
             self._futures[key] = (dfut, attempt)
@@ -704,8 +720,9 @@ class DaskExecutor:
 
     def worker_versions(self) -> dict[str, dict[str, Any]]:
         """What produces this cluster's results: `service.versions.code_versions` as each
-        worker process reports it (its packages, the commit of its source tree, its
-        FLEETSAFE_ASSIST_* settings), by worker address; empty when none answers."""
+        worker process reports it (its packages, the commit of its source tree; its own
+        FLEETSAFE_ASSIST_* settings, which its runs do not use: they carry the submitter's),
+        by worker address; empty when none answers."""
         from service.versions import code_versions
 
         try:

@@ -286,9 +286,11 @@ def provenance(
     With ``service`` (its ``GET /health`` answer) the runs execute in the service, so its
     versions are what counts (``"unknown (service)"`` where it does not report one). With
     ``workers`` (a Dask cluster's `code_versions` by worker address, asked once the runs are
-    done: the workers there then) the runs execute on those workers, so theirs count: a field
-    on which the workers disagree is ``"mixed"`` (never `same_producer`), and ``workers``
-    records how many answered. ``platform`` is this process's.
+    done: the workers there then) the runs execute on those workers, so their code counts: a
+    field on which the workers disagree is ``"mixed"`` (never `same_producer`), and
+    ``workers`` records how many answered. The assist settings are this process's there too
+    (every run carries the submitter's, see `service.assist_config`). ``platform`` is this
+    process's.
     """
     from service.versions import code_versions
 
@@ -298,6 +300,7 @@ def provenance(
         for k in PRODUCER_KEYS:
             values = [r.get(k, "unknown") for r in reports]
             versions[k] = values[0] if all(v == values[0] for v in values) else "mixed"
+        versions["assist"] = code_versions()["assist"]  # what the submitted runs carried
         versions["workers"] = len(reports)
     elif service is None:
         versions = code_versions()

@@ -36,7 +36,7 @@ def _git(*args: str) -> str | None:
 
 def code_versions() -> dict[str, Any]:
     """fleetsafe, SUMO and libsumo versions, commit and whether the tree is dirty, Python, and
-    the FLEETSAFE_ASSIST_* settings of this process (what its runs are produced by)."""
+    the FLEETSAFE_ASSIST_* settings of this process (what the runs it submits carry)."""
     from service.assist_config import AssistSettingsError, load_assist_settings
 
     try:

@@ -4,7 +4,8 @@ One baseline is made by this code (module fixture); the same code passes against
 a deliberately degraded assist (automatic avoidance off through FLEETSAFE_ASSIST_AUTO_AVOIDANCE)
 is reported as regressed with exit code 1, a deliberately improved one (against a baseline made
 with the report's zero LACA margin, which side-swipes at 50 km/h) as improved with exit code 0,
-and the same suite over HTTP and on a Dask cluster gives the identical results.
+and the same suite over HTTP and on a Dask cluster gives the identical results (a Dask worker
+started with other FLEETSAFE_ASSIST_* values too: the runs carry the submitter's).
 """
 
 from __future__ import annotations
@@ -282,9 +283,14 @@ def test_over_http_a_case_cancelled_on_the_service_stops_the_night(tmp_path: Pat
 
 
 def test_on_a_dask_cluster_the_suite_gives_the_baseline_exactly(
-    made: dict[str, Path], tmp_path: Path, dask_cluster
+    made: dict[str, Path], tmp_path: Path, dask_cluster, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    # The worker is started with the automatic avoidance off (ds1's collisions 0 -> 38 of 96
+    # where a run uses it); each run carries this process's assist settings, so its own
+    # environment changes nothing.
+    monkeypatch.setenv("FLEETSAFE_ASSIST_AUTO_AVOIDANCE", "false")
     cluster = dask_cluster(["--nthreads", "2"], n_workers=1)
+    monkeypatch.delenv("FLEETSAFE_ASSIST_AUTO_AVOIDANCE")
     report = tmp_path / "dask"
     r = regress(str(SUITE), "--quick", "--case", "ds1-auto", "--baseline", str(made["baseline"]),
                 "--dask", cluster.address, "--report", str(report))  # fmt: skip
@@ -292,23 +298,5 @@ def test_on_a_dask_cluster_the_suite_gives_the_baseline_exactly(
     assert comparison(report)["cases"]["ds1-auto"]["exact"] == []
     produced = json.loads((report / "results.json").read_text())["produced_by"]
     assert produced["executor"] == f"dask {cluster.address}" and produced["workers"] == 1
-
-
-def test_on_a_dask_cluster_the_results_record_what_the_workers_run(
-    made: dict[str, Path], tmp_path: Path, dask_cluster, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    # The worker runs the assist with another activation level than this process would.
-    monkeypatch.setenv("FLEETSAFE_ASSIST_ACTIVATION_FACTOR", "0.9")
-    cluster = dask_cluster(["--nthreads", "2"], n_workers=1)
-    monkeypatch.delenv("FLEETSAFE_ASSIST_ACTIVATION_FACTOR")
-    base = tmp_path / "baseline.json"
-    base.write_bytes(made["baseline"].read_bytes())
-    r = regress(str(SUITE), "--quick", "--case", "ds1-auto", "--baseline", str(base),
-                "--update-baseline", "--dask", cluster.address)  # fmt: skip
-    assert r.returncode == 0, r.stdout + r.stderr
-    assert "the Dask workers run other assist than this process" in r.stderr
-    produced = json.loads(base.read_text())["cases"]["ds1-auto"]["produced_by"]
-    assert produced["assist"]["activation_factor"] == 0.9  # the worker's, not this process's
-    assert produced["executor"] == f"dask {cluster.address}" and produced["workers"] == 1
-    local = json.loads(made["baseline"].read_text())["cases"]["ds1-auto"]["produced_by"]
-    assert local["assist"]["activation_factor"] == 0.95
+    assert produced["assist"]["auto_avoidance"] is True  # what the runs carried
+    assert "other assist" not in r.stderr

@@ -1,12 +1,20 @@
-"""FLEETSAFE_ASSIST_* settings: the defaults are the traffic runs' own, bad values are named."""
+"""FLEETSAFE_ASSIST_* settings: the defaults are the traffic runs' own, bad values are named, and
+a run job carries the submitter's values."""
 
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import pytest
 
-from service.assist_config import AssistSettingsError, load_assist_settings, run_config_overrides
+from service.assist_config import (
+    AssistSettingsError,
+    assist_from_job,
+    job_assist,
+    load_assist_settings,
+    run_config_overrides,
+)
 from service.traffic import RunConfig
 
 
@@ -43,3 +51,43 @@ def test_bad_values_name_the_variable(
     monkeypatch.setenv(f"FLEETSAFE_ASSIST_{var}", value)
     with pytest.raises(AssistSettingsError, match=f"FLEETSAFE_ASSIST_{var}"):
         load_assist_settings()
+
+
+def test_a_job_carries_the_submitters_settings_whatever_the_runner_has(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setenv("FLEETSAFE_ASSIST_AUTO_AVOIDANCE", "false")
+    monkeypatch.setenv("FLEETSAFE_ASSIST_ACTIVATION_FACTOR", "1.2")
+    job = job_assist()  # the submitting process
+    assert json.loads(json.dumps(job)) == job  # plain data, as a job line or a Dask argument
+    # The process that runs the job has other values, or none.
+    monkeypatch.setenv("FLEETSAFE_ASSIST_ACTIVATION_FACTOR", "0.5")
+    monkeypatch.setenv("FLEETSAFE_ASSIST_LATERAL_MARGIN_M", "1.5")
+    o = run_config_overrides(assist_from_job(job))
+    assert o["auto_avoidance"] is False
+    assert o["avoidance"].activation_factor == 1.2
+    assert o["threat"].lateral_margin_m == 0.3  # the submitter's default, not the 1.5 here
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"activation_factor": 7.0}, r"FLEETSAFE_ASSIST_ACTIVATION_FACTOR.*accepted: 0\.1 to 2"),
+        ({"lateral_margin_m": None}, r"LATERAL_MARGIN_M"),
+        ({"speed_mps": 3.0}, r"unknown speed_mps"),
+    ],
+)
+def test_a_bad_job_names_the_field(change: dict, message: str) -> None:
+    job = {**job_assist(), **change}
+    with pytest.raises(AssistSettingsError, match=message):
+        assist_from_job(job)
+
+
+def test_a_job_missing_a_field_is_refused_not_filled_from_the_environment(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setenv("FLEETSAFE_ASSIST_LATERAL_MARGIN_M", "1.5")
+    job = job_assist()
+    del job["lateral_margin_m"]
+    with pytest.raises(AssistSettingsError, match="missing lateral_margin_m"):
+        assist_from_job(job)

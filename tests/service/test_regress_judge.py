@@ -37,6 +37,7 @@ from service.regress import (
     same_producer,
 )
 from service.stats import campaign_statistics, results_json
+from service.versions import code_versions
 
 ROOT = Path(__file__).resolve().parents[2]
 NIGHTLY = ROOT / "regression" / "nightly.toml"
@@ -200,7 +201,9 @@ def test_dask_workers_that_disagree_are_mixed_and_never_one_producer() -> None:
     assert same["commit"] == "a" * 40 and same["workers"] == 2
     assert same_producer(same, dict(same))  # one clean producer: differences are real
     mixed = provenance(executor="dask x", workers={"w1": base, "w2": other})
-    assert mixed["commit"] == "mixed" and mixed["assist"] == base["assist"]
+    assert mixed["commit"] == "mixed"
+    # The runs carried this process's assist settings (the workers' own do not count).
+    assert mixed["assist"] == code_versions()["assist"] == same["assist"] != base["assist"]
     # Runs landing on either worker may differ: not a determinism failure to compare.
     assert not same_producer(mixed, dict(mixed))
 
