@@ -131,8 +131,12 @@ def point_mass_step(
 ) -> PointMassState:
     """Advance a point mass by dt with the command saturated onto the friction circle.
 
-    Longitudinal motion never reverses (a braking vehicle stops and stays stopped); lateral
-    motion is integrated exactly for the constant command.
+    Longitudinal motion never reverses (a braking vehicle stops and stays stopped). Lateral
+    motion is integrated exactly for the constant command while the vehicle moves forward: a
+    car's tyres make lateral force only while they roll, so a vehicle standing still (speed 0
+    and no forward acceleration) or once it has stopped within the step has no lateral
+    velocity and does not move sideways (what lateral velocity was left ends with the forward
+    motion). The reported accelerations are the means over the step of those applied.
     """
     ax, ay = saturate(ax_cmd_mps2, ay_cmd_mps2, mu, lateral_priority=True)
     vx = state.vx_mps
@@ -142,9 +146,16 @@ def point_mass_step(
     x = state.x_m + vx * t_move + 0.5 * ax * t_move * t_move
     vx_new = np.maximum(vx + ax * t_move, 0.0)
     ax_eff = np.where(t_move < dt_s, -vx / dt_s, ax)
-    y = state.y_m + state.vy_mps * dt_s + 0.5 * ay * dt_s * dt_s
-    vy = state.vy_mps + ay * dt_s
-    return PointMassState(x, y, vx_new, vy, np.asarray(ax_eff, dtype=np.float64), ay)
+    # Time of the step during which the vehicle rolls forward [s].
+    t_roll = np.where((vx > 0.0) | (ax > 0.0), t_move, 0.0)
+    vy0 = state.vy_mps
+    y = state.y_m + vy0 * t_roll + 0.5 * ay * t_roll * t_roll
+    rolling = t_roll >= dt_s
+    vy = np.where(rolling, vy0 + ay * dt_s, 0.0)
+    ay_eff = ay * (t_roll / dt_s)
+    return PointMassState(
+        x, y, vx_new, vy, np.asarray(ax_eff, dtype=np.float64), np.asarray(ay_eff, dtype=np.float64)
+    )
 
 
 class BicycleState(NamedTuple):

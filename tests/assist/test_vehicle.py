@@ -80,6 +80,30 @@ def test_braking_vehicles_stop_and_stay_stopped():
     np.testing.assert_allclose(pm.x_m[0], 25.0 / 12.0, rtol=1e-12)
 
 
+def test_a_point_mass_moves_sideways_only_while_it_rolls():
+    """Tyres make lateral force only while rolling: a standing point mass given a lateral
+    command stays where it is, and one that brakes to a stop moves sideways until the stop."""
+    zero = PointMassState(*(np.zeros(2) for _ in range(6)))
+    standing = zero._replace(vy_mps=np.array([0.0, 0.5]))  # at rest, one with a lateral drift
+    for _ in range(50):
+        standing = point_mass_step(standing, np.array([0.0, -3.0]), 4.0, 0.8, 0.01)
+    np.testing.assert_array_equal(standing.y_m, 0.0)
+    np.testing.assert_array_equal(standing.vy_mps, 0.0)
+    np.testing.assert_array_equal(standing.ay_mps2, 0.0)
+    # Braking from 1 m/s at 6 m/s^2 while commanding 2 m/s^2 to the left (inside mu g).
+    pm = zero._replace(vx_mps=np.array([1.0, 1.0]))
+    ys = []
+    for _ in range(100):
+        pm = point_mass_step(pm, -6.0, 2.0, 1.0, 0.01)
+        ys.append(pm.y_m[0])
+    t_stop = 1.0 / 6.0
+    np.testing.assert_allclose(pm.y_m, 0.5 * 2.0 * t_stop**2, rtol=1e-12)  # then no further
+    assert ys[20] == ys[-1] and pm.vy_mps[0] == 0.0
+    # Starting from rest with a forward acceleration, it rolls and steers as before.
+    go = point_mass_step(zero, 2.0, 1.0, 0.8, 0.1)
+    np.testing.assert_allclose(go.y_m, 0.5 * 1.0 * 0.1**2)
+
+
 def test_front_end_geometry():
     st = bicycle_from_front(np.array([10.0]), np.array([1.0]), np.array([15.0]), VEH, psi_rad=0.1)
     x, y = front_position(st, VEH)
