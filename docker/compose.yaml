@@ -80,8 +80,9 @@ services:
       FLEETSAFE_ZENOH_ROUTER: external
       FLEETSAFE_ZENOH_MODE: client
       FLEETSAFE_ZENOH_CONNECT: tcp/zenohd:7447
-      # What the assist does in every run the service submits: each run carries these values
-      # to the worker it lands on (a worker's own FLEETSAFE_ASSIST_* do not count).
+      # What the assist does in the campaigns the service creates: each run's spec records
+      # these values and the worker it lands on uses them (its own FLEETSAFE_ASSIST_* do not
+      # count).
       FLEETSAFE_ASSIST_AUTO_AVOIDANCE: "true"
       FLEETSAFE_ASSIST_ACTIVATION_FACTOR: "0.95"
       FLEETSAFE_ASSIST_LATERAL_MARGIN_M: "0.3"

@@ -11,27 +11,31 @@ These settings change what the assist does in every run a process submits (the s
 - ``FLEETSAFE_ASSIST_LATERAL_MARGIN_M`` (default 0.3, accepted 0 to 2): LACA's clearance beyond
   w/2 in traffic runs [m].
 
-They are not part of a run's spec, but every run job carries the submitter's values
-(`job_assist`; `service.campaign.LocalExecutor` and `DaskExecutor` read them when a run is
-submitted) and the run uses those, not the environment of the process that executes it
-(`assist_from_job`): a Dask worker started with other ``FLEETSAFE_ASSIST_*`` values, or none,
-gives the same results as a local worker. A campaign's results depend on them, so `fleetsafe
-regress` records them with every baseline. The service and `fleetsafe campaign run` check them
-at start (`service.settings.load_settings`): a bad value stops the start (exit code 2) instead
-of failing every run.
+Every run's spec carries the values it uses (`service.campaign.RunSpec.assist`, see
+`service.assist_values`): `service.runner.submit_campaign` records the submitting process's
+in each run of a campaign when it is created (the service's for a campaign posted to the
+API), so the runs of one campaign all use the same values, also when they run again after a
+restart under other settings. A run spec without them (stored before they were recorded, or
+built by hand) gets those of the process that hands it to an executor
+(`service.campaign.LocalExecutor`, `DaskExecutor`). The environment of the process that
+executes a run never counts: a Dask worker started with other ``FLEETSAFE_ASSIST_*`` values,
+or none, gives the same results as a local worker. A campaign's results depend on them, so
+`fleetsafe regress` records them with every baseline. The service and `fleetsafe campaign
+run` check them at start (`service.settings.load_settings`): a bad value stops the start (exit
+code 2) instead of failing every run.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
-from typing import Annotated, Any
+from typing import Any
 
-from pydantic import Field, ValidationError
+from pydantic import ValidationError
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from assist.avoidance import AvoidanceParams
 from assist.threat import ThreatParams
+from service.assist_values import ActivationFactor, AssistValues, LateralMargin
 from service.traffic import TRAFFIC_LATERAL_MARGIN_M
 
 _EXPERIMENTS = AvoidanceParams.experiments()
@@ -48,9 +52,9 @@ class AssistSettings(BaseSettings):
 
     auto_avoidance: bool = True
     """Run the automatic avoidance law on equipped vehicles (variants auto and guided)."""
-    activation_factor: Annotated[float, Field(ge=0.1, le=2.0)] = _EXPERIMENTS.activation_factor
+    activation_factor: ActivationFactor = _EXPERIMENTS.activation_factor
     """Activation level as a fraction of mu g [-] (default: the report's experiments)."""
-    lateral_margin_m: Annotated[float, Field(ge=0.0, le=2.0)] = TRAFFIC_LATERAL_MARGIN_M
+    lateral_margin_m: LateralMargin = TRAFFIC_LATERAL_MARGIN_M
     """LACA clearance beyond w/2 [m] (default: `service.traffic.TRAFFIC_LATERAL_MARGIN_M`)."""
 
 
@@ -79,41 +83,15 @@ def assist_settings_problems() -> list[str]:
     return []
 
 
-def job_assist(settings: AssistSettings | None = None) -> dict[str, Any]:
-    """The assist settings a run job carries (plain data): ``settings``, or this process's
-    FLEETSAFE_ASSIST_* (AssistSettingsError when invalid)."""
-    return (settings or load_assist_settings()).model_dump()
+def submitter_assist() -> AssistValues:
+    """This process's FLEETSAFE_ASSIST_* settings as a run's spec carries them
+    (`service.campaign.RunSpec.assist`); AssistSettingsError when invalid."""
+    return AssistValues(**load_assist_settings().model_dump())
 
 
-def assist_from_job(values: Mapping[str, Any]) -> AssistSettings:
-    """The settings a job carries (`job_assist`), every field given: nothing comes from the
-    environment of the process that runs the job. AssistSettingsError names a missing,
-    unknown or invalid field (and its accepted range)."""
-    fields = set(AssistSettings.model_fields)
-    given = set(values)
-    if given != fields:
-        missing, unknown = sorted(fields - given), sorted(given - fields)
-        what = "; ".join(
-            part
-            for part in (
-                f"missing {', '.join(missing)}" if missing else "",
-                f"unknown {', '.join(unknown)}" if unknown else "",
-            )
-            if part
-        )
-        raise AssistSettingsError(
-            f"the run's assist settings must give exactly {', '.join(sorted(fields))}: {what}"
-        )
-    try:
-        return AssistSettings.model_validate(dict(values))
-    except ValidationError as exc:
-        raise AssistSettingsError(
-            "invalid assist settings in the run's job: " + "; ".join(_problems(exc))
-        ) from None
-
-
-def run_config_overrides(settings: AssistSettings | None = None) -> dict[str, Any]:
-    """Keyword arguments of `service.traffic.RunConfig` that apply these settings."""
+def run_config_overrides(settings: AssistSettings | AssistValues | None = None) -> dict[str, Any]:
+    """Keyword arguments of `service.traffic.RunConfig` that apply these settings (default:
+    this process's)."""
     s = settings or load_assist_settings()
     return {
         "auto_avoidance": s.auto_avoidance,

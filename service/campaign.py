@@ -17,7 +17,7 @@ import threading
 import time
 import tomllib
 import uuid
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Annotated, Any, Literal, Protocol
@@ -32,6 +32,7 @@ from pydantic import (
     field_validator,
 )
 
+from service.assist_values import AssistValues
 from service.run_process import RunFailed as RunFailed  # re-exported: run_in_child raises it
 from service.run_process import RunHandle, close_idle
 
@@ -99,6 +100,11 @@ class RunSpec(BaseModel):
     pattern: str | None = None
     duration_s: float | None = None
     hazard_rate_per_veh_h: float | None = None
+    assist: AssistValues | None = None
+    """What the assist does in the run: recorded when its campaign is created
+    (`service.runner.submit_campaign`, the submitting process's FLEETSAFE_ASSIST_*, the same for
+    every run of the campaign); None: those of the process that hands it to an executor (see
+    `with_assist`). Not part of the key: a campaign's runs all have the same."""
 
     def key(self) -> str:
         """A stable, human-readable key, unique within a campaign."""
@@ -347,24 +353,22 @@ def execute_run(
     *,
     campaign: str = "local",
     on_step: Callable[[int], None] | None = None,
-    assist: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Run one RunSpec in this process; return {"summary": ..., "events": [...]} (JSON-able).
 
     ``campaign`` names the campaign the run belongs to ("local" outside one). ``on_step`` is
     called with the step index at every simulation step (the worker's fault-injection hook).
-    ``assist``: the assist settings the submitter read (`service.assist_config.job_assist`),
-    which the run uses; None: this process's FLEETSAFE_ASSIST_*.
+    The run uses the spec's assist settings (`RunSpec.assist`; the executors always give
+    them), or this process's FLEETSAFE_ASSIST_* where it has none.
 
     This is what the child process executes; everything it returns is plain data.
     """
-    from service.assist_config import assist_from_job, run_config_overrides
+    from service.assist_config import run_config_overrides
     from service.run_output import jsonable_summary
     from service.scenario import load_scenario, with_overrides
     from service.traffic import RunConfig, run
 
     rs = RunSpec.model_validate(spec)
-    settings = None if assist is None else assist_from_job(assist)  # the submitter's
     scenario = with_overrides(
         load_scenario(rs.scenario),
         duration_s=rs.duration_s,
@@ -387,7 +391,7 @@ def execute_run(
                 variant=rs.variant,
                 seed=rs.seed,
                 pattern=pattern,
-                **run_config_overrides(settings),
+                **run_config_overrides(rs.assist),  # None: this process's
             ),
             tel if on_step is None else _StepHook(tel, on_step),
         )
@@ -404,7 +408,6 @@ def run_in_child(
     timeout_s: float = RUN_TIMEOUT_S,
     on_start: Callable[[RunHandle], None] | None = None,
     attempt: str | None = None,
-    assist: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Execute one run in a child process: this thread's warm run process
     (`python -m service.worker --serve`, see `service.run_process`: started on the thread's
@@ -420,9 +423,7 @@ def run_in_child(
     that started it (a killed service or Dask worker leaves no run behind, see
     `service.worker`); on a Dask worker it also ends within `TASK_WATCH_S` once the worker no
     longer wants its task (its client, the service, killed), and it runs with a fixed
-    PYTHONHASHSEED (a run's results do not depend on it; a safeguard). ``assist``: the assist
-    settings the run uses (`service.assist_config.job_assist` of the process that submitted
-    it; the executors pass them), None: the child's FLEETSAFE_ASSIST_*.
+    PYTHONHASHSEED (a run's results do not depend on it; a safeguard).
     """
     from service.run_process import run_job
 
@@ -447,8 +448,6 @@ def run_in_child(
             ).start()  # fmt: skip
 
     job = {"spec": spec, "campaign": campaign, "parent": os.getpid()}
-    if assist is not None:
-        job["assist"] = dict(assist)
     try:
         return run_job(job, timeout_s=timeout_s, on_start=started)
     finally:
@@ -490,6 +489,18 @@ def run_key(spec: dict[str, Any], campaign: str) -> str:
     """What names one run of one campaign among those running (an equal spec of another
     campaign is another run)."""
     return json.dumps([campaign, spec], sort_keys=True)
+
+
+def with_assist(spec: dict[str, Any]) -> dict[str, Any]:
+    """``spec`` with its assist settings: its own, or where it has none this process's
+    FLEETSAFE_ASSIST_* (`service.assist_config.submitter_assist`), so that the process that
+    executes the run never uses its own environment (a Dask worker started with other
+    values)."""
+    if spec.get("assist") is not None:
+        return spec
+    from service.assist_config import submitter_assist
+
+    return {**spec, "assist": submitter_assist().model_dump()}
 
 
 def attempt_key(spec: dict[str, Any], campaign: str) -> str:
@@ -562,10 +573,8 @@ class LocalExecutor:
         return self._workers
 
     def submit(self, spec: dict[str, Any], campaign: str = "local") -> Future[dict[str, Any]]:
-        from service.assist_config import job_assist
-
         key = run_key(spec, campaign)
-        assist = job_assist()  # this process's, as on a Dask cluster: the submitter's
+        job_spec = with_assist(spec)  # read now, in the submitting thread
 
         def keep(handle: RunHandle) -> None:
             with self._lock:
@@ -579,7 +588,7 @@ class LocalExecutor:
             if self._closed:  # picked up after shutdown: start no child
                 raise RuntimeError("the local executor was shut down")
             try:
-                return run_in_child(spec, campaign=campaign, on_start=keep, assist=assist)
+                return run_in_child(job_spec, campaign=campaign, on_start=keep)
             finally:
                 with self._lock:
                     self._procs.pop(key, None)
@@ -683,12 +692,8 @@ class DaskExecutor:
         fut: Future[dict[str, Any]] = Future()
         key = run_key(spec, campaign)
         attempt = attempt_key(spec, campaign)  # not Dask's `key=`: the task's own name
-        from service.assist_config import job_assist
-
-        # The run uses this process's assist settings, not those of the worker it lands on.
-        assist = job_assist()
         dfut = self._client.submit(
-            run_in_child, spec, campaign=campaign, attempt=attempt, assist=assist, pure=False
+            run_in_child, with_assist(spec), campaign=campaign, attempt=attempt, pure=False
         )
         with self._lock:
             self._futures[key] = (dfut, attempt)

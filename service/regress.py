@@ -289,8 +289,8 @@ def provenance(
     done: the workers there then) the runs execute on those workers, so their code counts: a
     field on which the workers disagree is ``"mixed"`` (never `same_producer`), and
     ``workers`` records how many answered. The assist settings are this process's there too
-    (every run carries the submitter's, see `service.assist_config`). ``platform`` is this
-    process's.
+    (the runs of the campaigns this process creates record them, see `service.assist_config`).
+    ``platform`` is this process's.
     """
     from service.versions import code_versions
 

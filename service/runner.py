@@ -52,8 +52,15 @@ WARN_EVERY_S = 60.0
 
 
 def submit_campaign(store: Store, spec: CampaignSpec) -> str:
-    """Record a campaign and its grid of queued runs; return its id."""
-    runs = [(rs.key(), rs.model_dump()) for rs in expand(spec)]
+    """Record a campaign and its grid of queued runs; return its id. Every run records this
+    process's assist settings (`RunSpec.assist`): the campaign's runs use them wherever and
+    whenever they execute."""
+    from service.assist_config import submitter_assist
+
+    assist = submitter_assist()
+    runs = [
+        (rs.key(), rs.model_copy(update={"assist": assist}).model_dump()) for rs in expand(spec)
+    ]
     return store.create_campaign(name=spec.name, spec=spec.model_dump(), runs=runs)
 
 

@@ -36,7 +36,8 @@ def _git(*args: str) -> str | None:
 
 def code_versions() -> dict[str, Any]:
     """fleetsafe, SUMO and libsumo versions, commit and whether the tree is dirty, Python, and
-    the FLEETSAFE_ASSIST_* settings of this process (what the runs it submits carry)."""
+    the FLEETSAFE_ASSIST_* settings of this process (what the runs of the campaigns it creates
+    record and use)."""
     from service.assist_config import AssistSettingsError, load_assist_settings
 
     try:

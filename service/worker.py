@@ -1,14 +1,15 @@
 """Child-process entry point of runs.
 
 `python -m service.worker --serve` is a warm run process (what `service.campaign.run_in_child`
-starts, see `service.run_process`): it reads one job {"spec": RunSpec, "campaign": id, "parent":
-pid, "assist": the submitter's assist settings} per line on stdin and answers each with one line of
-JSON on stdout ({"summary": ..., "events": [...]}), running the simulations one after another
-(libsumo holds one simulation at a time; each run starts and closes its own). It saves a run the
-interpreter's start, the imports, numba's and the native reader's caches and the network's tables
-(~2 s a run of the reference). Whatever else would write to stdout (SUMO's C++ included) goes to
-stderr. A run that fails ends the process with its reason on stderr and exit code 1, so that
-nothing of a failed simulation is left for the next run; so does the end of stdin.
+starts, see `service.run_process`): it reads one job {"spec": RunSpec, "campaign": id,
+"parent": pid} per line on stdin and answers each with one line of JSON on stdout
+({"summary": ..., "events": [...]}), running the simulations one after another (libsumo holds
+one simulation at a time; each run starts and closes its own). It saves a run the
+interpreter's start, the imports, numba's and the native reader's caches and the network's
+tables (~2 s a run of the reference). Whatever else would write to stdout (SUMO's C++
+included) goes to stderr. A run that fails ends the process with its reason on stderr and
+exit code 1, so that nothing of a failed simulation is left for the next run; so does the end
+of stdin.
 
 The process dies with the thread that started it (Linux: ``PR_SET_PDEATHSIG``; that thread
 waits in `service.campaign.run_in_child` until the run ends, and a run whose parent is already
@@ -168,10 +169,7 @@ def _execute(job: dict[str, Any]) -> dict[str, Any]:
         raise ValueError(f"invalid fault-injection settings: {msgs}") from None
     fault = plan_fault(key, settings)
     on_step: Callable[[int], None] | None = fault.on_step if fault else None
-    return execute_run(
-        job["spec"], campaign=job.get("campaign", "local"), on_step=on_step,
-        assist=job.get("assist"),
-    )  # fmt: skip
+    return execute_run(job["spec"], campaign=job.get("campaign", "local"), on_step=on_step)
 
 
 def _fail(exc: Exception) -> int:

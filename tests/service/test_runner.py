@@ -242,3 +242,27 @@ def test_a_failed_attempts_end_never_takes_the_record_of_its_retry(tmp_path):
         runner.stop()
     assert len(ex.cancelled) == 1 and ex.pending[0].done()  # the retry was stopped
     assert record["status"] == "cancelled" and record["counts"]["done"] == 0
+
+
+def test_a_campaigns_runs_keep_the_assist_settings_it_was_created_with(tmp_path, monkeypatch):
+    """The runs record the settings of the process that created the campaign; a later start
+    under other settings (a restart of the service) runs them with those they recorded."""
+    monkeypatch.setenv("FLEETSAFE_ASSIST_ACTIVATION_FACTOR", "0.8")
+    store = Store(tmp_path)
+    cid = submit_campaign(store, parse_campaign(SPEC))
+    monkeypatch.setenv("FLEETSAFE_ASSIST_ACTIVATION_FACTOR", "1.5")
+    monkeypatch.setenv("FLEETSAFE_ASSIST_AUTO_AVOIDANCE", "false")
+    ex = FakeExecutor()
+    runner = CampaignRunner(store=store, executor=ex, poll_s=0.01)
+    runner.start()
+    try:
+        assert runner.wait(cid, timeout_s=20)["counts"]["done"] == 4
+    finally:
+        runner.stop()
+    assert len(ex.calls) == 4
+    for spec in ex.calls:
+        assert spec["assist"] == {
+            "auto_avoidance": True, "activation_factor": 0.8, "lateral_margin_m": 0.3,
+        }  # fmt: skip
+    stored, _ = store.list_runs(cid)
+    assert all(r["spec"]["assist"]["activation_factor"] == 0.8 for r in stored)
