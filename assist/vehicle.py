@@ -132,14 +132,17 @@ def point_mass_step(
     """Advance a point mass by dt with the command saturated onto the friction circle.
 
     Longitudinal motion never reverses (a braking vehicle stops and stays stopped). Lateral
-    motion is integrated exactly for the constant command while the vehicle moves forward: a
-    car's tyres make lateral force only while they roll, so a vehicle standing still (speed 0
-    and no forward acceleration) or once it has stopped within the step has no lateral
-    velocity and does not move sideways (what lateral velocity was left ends with the forward
-    motion). The reported accelerations are the means over the step of those applied.
+    motion is integrated exactly for the constant command while the vehicle rolls forward: a
+    car's tyres make lateral force only while they roll. A vehicle at rest (speed 0) gets no
+    lateral command (its longitudinal one has the whole friction budget, so it can drive off)
+    and has no lateral velocity; one that stops within the step moves sideways until the stop,
+    and its lateral velocity ends with the forward motion. The reported accelerations are the
+    means over the step (the changes of the velocities divided by dt).
     """
-    ax, ay = saturate(ax_cmd_mps2, ay_cmd_mps2, mu, lateral_priority=True)
     vx = state.vx_mps
+    rolls = vx > 0.0
+    ay_req = np.where(rolls, ay_cmd_mps2, 0.0)
+    ax, ay = saturate(ax_cmd_mps2, ay_req, mu, lateral_priority=True)
     with np.errstate(divide="ignore", invalid="ignore"):
         t_stop = np.where(ax < 0.0, vx / -ax, np.inf)
     t_move = np.minimum(dt_s, t_stop)
@@ -147,12 +150,12 @@ def point_mass_step(
     vx_new = np.maximum(vx + ax * t_move, 0.0)
     ax_eff = np.where(t_move < dt_s, -vx / dt_s, ax)
     # Time of the step during which the vehicle rolls forward [s].
-    t_roll = np.where((vx > 0.0) | (ax > 0.0), t_move, 0.0)
+    t_roll = np.where(rolls, t_move, 0.0)
     vy0 = state.vy_mps
     y = state.y_m + vy0 * t_roll + 0.5 * ay * t_roll * t_roll
-    rolling = t_roll >= dt_s
-    vy = np.where(rolling, vy0 + ay * dt_s, 0.0)
-    ay_eff = ay * (t_roll / dt_s)
+    whole = t_roll >= dt_s
+    vy = np.where(whole, vy0 + ay * dt_s, 0.0)
+    ay_eff = np.where(whole, ay, (vy - vy0) / dt_s)
     return PointMassState(
         x, y, vx_new, vy, np.asarray(ax_eff, dtype=np.float64), np.asarray(ay_eff, dtype=np.float64)
     )

@@ -89,19 +89,33 @@ def test_a_point_mass_moves_sideways_only_while_it_rolls():
         standing = point_mass_step(standing, np.array([0.0, -3.0]), 4.0, 0.8, 0.01)
     np.testing.assert_array_equal(standing.y_m, 0.0)
     np.testing.assert_array_equal(standing.vy_mps, 0.0)
-    np.testing.assert_array_equal(standing.ay_mps2, 0.0)
+    np.testing.assert_array_equal(standing.x_m, 0.0)
     # Braking from 1 m/s at 6 m/s^2 while commanding 2 m/s^2 to the left (inside mu g).
     pm = zero._replace(vx_mps=np.array([1.0, 1.0]))
-    ys = []
+    ys, vys = [], []
     for _ in range(100):
+        prev = pm
         pm = point_mass_step(pm, -6.0, 2.0, 1.0, 0.01)
         ys.append(pm.y_m[0])
+        vys.append(pm.vy_mps[0])
+        # The reported accelerations are the velocity changes over the step.
+        np.testing.assert_allclose(pm.ay_mps2, (pm.vy_mps - prev.vy_mps) / 0.01, atol=1e-9)
+        np.testing.assert_allclose(pm.ax_mps2, (pm.vx_mps - prev.vx_mps) / 0.01, atol=1e-9)
     t_stop = 1.0 / 6.0
     np.testing.assert_allclose(pm.y_m, 0.5 * 2.0 * t_stop**2, rtol=1e-12)  # then no further
-    assert ys[20] == ys[-1] and pm.vy_mps[0] == 0.0
-    # Starting from rest with a forward acceleration, it rolls and steers as before.
-    go = point_mass_step(zero, 2.0, 1.0, 0.8, 0.1)
-    np.testing.assert_allclose(go.y_m, 0.5 * 1.0 * 0.1**2)
+    assert ys[20] == ys[-1] and vys[-1] == 0.0
+
+
+def test_a_point_mass_at_rest_drives_off_whatever_its_lateral_command():
+    """At rest the longitudinal command gets the whole friction budget, even with a lateral
+    command at mu g or more (lateral priority would leave it nothing): it drives off, and
+    steers once it rolls."""
+    pm = PointMassState(*(np.zeros(1) for _ in range(6)))
+    pm = point_mass_step(pm, 2.0, 8.0, 0.8, 0.01)
+    assert pm.vx_mps[0] == 2.0 * 0.01 and pm.y_m[0] == 0.0 and pm.vy_mps[0] == 0.0
+    for _ in range(10):
+        pm = point_mass_step(pm, 2.0, 8.0, 0.8, 0.01)
+    assert pm.y_m[0] > 0.0 and pm.vx_mps[0] > 0.0  # rolling: the lateral command acts
 
 
 def test_front_end_geometry():
