@@ -240,6 +240,12 @@ def print_table(results: dict[str, Any]) -> None:
             + ", ".join(f"{x:.2f}" for x in c["speedup_samples"])
             + f"), efficiency {c['parallel_efficiency']:.2f}",
         )  # fmt: skip
+        b, a = c["before_first_run_s"], c["after_last_run_s"]
+        t.add_row(
+            "campaign: before its first run, after its last", "", "",
+            f"1 worker {b['1']['median']:.2f} s, {a['1']['median']:.2f} s; "
+            f"2 workers {b['2']['median']:.2f} s, {a['2']['median']:.2f} s",
+        )  # fmt: skip
     if "threat" in fig:
         th = fig["threat"]
         t.add_row(

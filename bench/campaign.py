@@ -1,18 +1,26 @@
 """A campaign of runs with 1 and with 2 local workers: throughput and parallel efficiency.
 
 Each measurement is a real `fleetsafe campaign run SPEC.toml --workers N` (its own data folder,
-one child process per run, the default telemetry on a free loopback port)."""
+one child process per run, the default telemetry on a free loopback port). Its serial parts
+come from the store's run times: how long after the command's start its first run started
+(the imports, the store, the Zenoh endpoint, the campaign's creation) and how long the command
+ran after its last run ended (the statistics, the result files, the figure)."""
 
 from __future__ import annotations
 
 import os
+import sqlite3
 import sys
+import time
+from contextlib import closing
+from datetime import datetime
 from pathlib import Path
 from statistics import median
 from typing import Any
 
 from bench.common import figure, free_port, timed_run
 from bench.reference import MU, Reference
+from service.store import DB_FILENAME
 
 
 def _spec(ref: Reference, runs: int, path: Path) -> Path:
@@ -35,9 +43,21 @@ def _spec(ref: Reference, runs: int, path: Path) -> Path:
     return path
 
 
+def _serial_parts(data: Path, start_unix_s: float, wall_s: float) -> tuple[float, float]:
+    """Seconds from the command's start to its first run's start, and from its last run's end
+    to the command's end (the store's UTC times of the runs' last attempts)."""
+    with closing(sqlite3.connect(data / DB_FILENAME)) as db:
+        rows = db.execute("SELECT started_at, finished_at FROM runs").fetchall()
+    starts = [datetime.fromisoformat(a).timestamp() for a, _ in rows]
+    ends = [datetime.fromisoformat(b).timestamp() for _, b in rows]
+    return min(starts) - start_unix_s, start_unix_s + wall_s - max(ends)
+
+
 def measure_campaign(ref: Reference, tmp: Path, runs: int, repeat: int) -> dict[str, Any]:
     spec = _spec(ref, runs, tmp / "bench-campaign.toml")
     times: dict[int, list[float]] = {1: [], 2: []}
+    before: dict[int, list[float]] = {1: [], 2: []}
+    after: dict[int, list[float]] = {1: [], 2: []}
     timeout = 120.0 + runs * (30.0 + 10.0 * ref.duration_s)
     for rep in range(repeat):
         # A round is the two campaigns back to back, in alternating order: this machine's
@@ -53,7 +73,11 @@ def measure_campaign(ref: Reference, tmp: Path, runs: int, repeat: int) -> dict[
             cmd = [sys.executable, "-m", "service.cli", "campaign", "run", str(spec),
                    "--workers", str(workers), "--data", str(data), "--out", str(data / "out"),
                    "--json"]  # fmt: skip
+            t0 = time.time()
             times[workers].append(timed_run(cmd, env=env, timeout_s=timeout))
+            first, last = _serial_parts(data, t0, times[workers][-1])
+            before[workers].append(first)
+            after[workers].append(last)
     one, two = figure(times[1]), figure(times[2])
     thr1 = runs / one["median"]
     thr2 = runs / two["median"]
@@ -69,4 +93,7 @@ def measure_campaign(ref: Reference, tmp: Path, runs: int, repeat: int) -> dict[
         "speedup_samples": [round(x, 3) for x in rounds],
         "speedup_of_medians": thr2 / thr1,
         "parallel_efficiency": paired / 2.0,
+        # The command's serial parts [s]: before its first run started, after its last ended.
+        "before_first_run_s": {str(w): figure(before[w]) for w in (1, 2)},
+        "after_last_run_s": {str(w): figure(after[w]) for w in (1, 2)},
     }

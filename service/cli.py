@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import os
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -368,13 +370,74 @@ def _print_table(title: str, rows: list[dict[str, object]], *, transpose: bool =
     Console(width=None if sys.stdout.isatty() else 200).print(table)
 
 
+END_MODULES = (
+    "service.stats",
+    "service.plots",
+    "matplotlib.figure",
+    "matplotlib.backends.backend_agg",
+)
+"""What `campaign run` needs once its runs are done (statistics: statsmodels and scipy.stats;
+the figure: matplotlib): ~2-3 s of imports, made ahead by `EndPreload`."""
+
+
+class EndPreload:
+    """Imports `END_MODULES` on a thread of their own while the runs execute, on a core that
+    they leave idle, so that the statistics and the figure at the end wait for little: as soon
+    as a run has started where this machine has more cores than local workers (or the runs
+    execute on a Dask cluster: ``workers`` None), else once no run is queued and fewer than
+    ``workers`` run (the last runs of the campaign). The first run starts sooner too: these
+    imports used to come before it."""
+
+    def __init__(
+        self,
+        workers: int | None,
+        *,
+        cores: int | None = None,
+        modules: tuple[str, ...] = END_MODULES,
+    ) -> None:
+        if cores is None:
+            cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
+        self.modules = modules
+        self._spare_core = workers is None or cores > workers
+        self._workers = workers
+        self._thread: threading.Thread | None = None
+
+    @property
+    def started(self) -> bool:
+        return self._thread is not None
+
+    def update(self, counts: dict[str, int]) -> None:
+        """Start the imports if a core is idle now (``counts``: the campaign's run counts)."""
+        if self._thread is not None:
+            return
+        if self._spare_core:
+            idle = counts.get("running", 0) + counts.get("done", 0) + counts.get("failed", 0) > 0
+        else:
+            assert self._workers is not None
+            idle = counts.get("queued", 0) == 0 and counts.get("running", 0) < self._workers
+        if idle:
+            self._thread = threading.Thread(target=self._run, name="fleetsafe-preload", daemon=True)
+            self._thread.start()
+
+    def _run(self) -> None:
+        for name in self.modules:
+            try:
+                importlib.import_module(name)
+            except Exception:  # the command imports it again where it needs it, and says why
+                return
+
+    def join(self) -> None:
+        """Wait for the imports that have started (none started: nothing to wait for)."""
+        if self._thread is not None:
+            self._thread.join()
+
+
 def _cmd_campaign_run(args: argparse.Namespace) -> int:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
     from service.campaign import CampaignError, DaskExecutor, LocalExecutor, load_campaign_file
     from service.runner import CampaignRunner, submit_campaign
     from service.settings import SettingsError, check_dask_address, load_settings
-    from service.stats import campaign_statistics, results_json
     from service.store import Store, StoreError
 
     try:
@@ -414,6 +477,7 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
         campaigns=[cid],  # other campaigns queued in this store are not this command's
     )
     runner.start()
+    preload = EndPreload(None if args.dask else workers)
     try:
         with Progress(
             "[progress.description]{task.description}",
@@ -429,12 +493,16 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
                 counts = c["counts"]
                 assert isinstance(counts, dict)
                 bar.update(task, total=counts["total"], completed=counts["done"] + counts["failed"])
+                preload.update(counts)
 
             record = runner.wait(cid, progress=show)
     finally:
         runner.stop()
         executor.shutdown()
         hub.close()
+    preload.join()
+    from service.stats import campaign_statistics, results_json
+
     table = campaign_statistics(store.campaign_run_table(cid), store.campaign_event_table(cid))
     out: Path = args.out or Path("out") / "campaigns" / cid
     out.mkdir(parents=True, exist_ok=True)

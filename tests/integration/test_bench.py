@@ -92,6 +92,12 @@ def test_quick_bench_writes_every_figure_with_ratios_to_plain_sumo(tmp_path: Pat
     assert math.isclose(
         c["speedup_of_medians"], c["workers_1_s"]["median"] / c["workers_2_s"]["median"]
     )
+    # The serial parts: the first run starts after the command does, the last ends before it.
+    for w in ("1", "2"):
+        walls = c[f"workers_{w}_s"]["samples"]
+        for b, a, wall in zip(c["before_first_run_s"][w]["samples"],
+                              c["after_last_run_s"][w]["samples"], walls, strict=True):  # fmt: skip
+            assert 0.0 < b and 0.0 < a and b + a < wall
     # Each campaign's wall time per run against one plain sumo run (the runs' floors).
     for w in (1, 2):
         per_run = c[f"workers_{w}_s"]["median"] / c["runs"]
