@@ -133,11 +133,16 @@ def point_mass_step(
 
     Longitudinal motion never reverses (a braking vehicle stops and stays stopped). Lateral
     motion is integrated exactly for the constant command while the vehicle rolls forward: a
-    car's tyres make lateral force only while they roll. A vehicle at rest (speed 0) gets no
-    lateral command (its longitudinal one has the whole friction budget, so it can drive off)
-    and has no lateral velocity; one that stops within the step moves sideways until the stop,
-    and its lateral velocity ends with the forward motion. The reported accelerations are the
-    means over the step (the changes of the velocities divided by dt).
+    car's tyres make lateral force on command only while they roll. A vehicle at rest (speed
+    0) gets no lateral command (its longitudinal one has the whole friction budget). A lateral
+    velocity left when the vehicle stops (within a step, or at rest from the start) slides out
+    against the tyres' friction, mu g, so the vehicle stops sideways too. The reported
+    accelerations are the means over the step (the velocity changes over dt; the commanded
+    ones while the vehicle rolls the whole step), all inside the friction circle.
+
+    Not modelled: the lateral acceleration a low speed allows (v^2 over the smallest turning
+    radius). With a lateral command at mu g or more, lateral priority leaves a rolling vehicle
+    no longitudinal budget, so one that has just driven off crawls and moves sideways.
     """
     vx = state.vx_mps
     rolls = vx > 0.0
@@ -149,13 +154,21 @@ def point_mass_step(
     x = state.x_m + vx * t_move + 0.5 * ax * t_move * t_move
     vx_new = np.maximum(vx + ax * t_move, 0.0)
     ax_eff = np.where(t_move < dt_s, -vx / dt_s, ax)
-    # Time of the step during which the vehicle rolls forward [s].
+    # The command acts for the part of the step during which the vehicle rolls forward [s].
     t_roll = np.where(rolls, t_move, 0.0)
     vy0 = state.vy_mps
-    y = state.y_m + vy0 * t_roll + 0.5 * ay * t_roll * t_roll
-    whole = t_roll >= dt_s
-    vy = np.where(whole, vy0 + ay * dt_s, 0.0)
-    ay_eff = np.where(whole, ay, (vy - vy0) / dt_s)
+    vy_r = vy0 + ay * t_roll
+    y_r = state.y_m + vy0 * t_roll + 0.5 * ay * t_roll * t_roll
+    # At rest at the end of the step: what lateral velocity is left slides out at mu g.
+    stopped = vx_new <= 0.0
+    mu_g = as_float(mu) * G_MPS2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_slide = np.where(stopped, np.fmin(dt_s - t_roll, np.abs(vy_r) / mu_g), 0.0)
+    sign = np.sign(vy_r)
+    y = y_r + vy_r * t_slide - 0.5 * sign * mu_g * t_slide * t_slide
+    slid_out = stopped & (t_slide * mu_g >= np.abs(vy_r))
+    vy = np.where(slid_out, 0.0, vy_r - sign * mu_g * t_slide)
+    ay_eff = np.where(stopped, (vy - vy0) / dt_s, ay)
     return PointMassState(
         x, y, vx_new, vy, np.asarray(ax_eff, dtype=np.float64), np.asarray(ay_eff, dtype=np.float64)
     )

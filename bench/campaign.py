@@ -47,7 +47,10 @@ def _serial_parts(data: Path, start_unix_s: float, wall_s: float) -> tuple[float
     """Seconds from the command's start to its first run's start, and from its last run's end
     to the command's end (the store's UTC times of the runs' last attempts)."""
     with closing(sqlite3.connect(data / DB_FILENAME)) as db:
-        rows = db.execute("SELECT started_at, finished_at FROM runs").fetchall()
+        rows = db.execute(
+            "SELECT started_at, finished_at FROM runs"
+            " WHERE started_at IS NOT NULL AND finished_at IS NOT NULL"
+        ).fetchall()
     starts = [datetime.fromisoformat(a).timestamp() for a, _ in rows]
     ends = [datetime.fromisoformat(b).timestamp() for _, b in rows]
     return min(starts) - start_unix_s, start_unix_s + wall_s - max(ends)

@@ -396,7 +396,10 @@ class EndPreload:
         modules: tuple[str, ...] = END_MODULES,
     ) -> None:
         if cores is None:
-            cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
+            if hasattr(os, "sched_getaffinity"):  # the cores this process may run on
+                cores = len(os.sched_getaffinity(0))
+            else:
+                cores = os.cpu_count() or 1
         self.modules = modules
         self._spare_core = workers is None or cores > workers
         self._workers = workers

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from assist.constants import G_MPS2
 from assist.vehicle import (
@@ -80,42 +81,55 @@ def test_braking_vehicles_stop_and_stay_stopped():
     np.testing.assert_allclose(pm.x_m[0], 25.0 / 12.0, rtol=1e-12)
 
 
+def _inside_friction_circle(pm: PointMassState, mu: float) -> bool:
+    return bool(np.all(np.hypot(pm.ax_mps2, pm.ay_mps2) <= mu * G_MPS2 * (1.0 + 1e-12)))
+
+
 def test_a_point_mass_moves_sideways_only_while_it_rolls():
-    """Tyres make lateral force only while rolling: a standing point mass given a lateral
-    command stays where it is, and one that brakes to a stop moves sideways until the stop."""
-    zero = PointMassState(*(np.zeros(2) for _ in range(6)))
-    standing = zero._replace(vy_mps=np.array([0.0, 0.5]))  # at rest, one with a lateral drift
+    """Tyres make lateral force on command only while rolling: a standing point mass given a
+    lateral command stays where it is, and a lateral drift at rest slides out at mu g."""
+    mu = 0.8
+    standing = PointMassState(*(np.zeros(2) for _ in range(6)))._replace(
+        vy_mps=np.array([0.0, 0.5])  # at rest, one with a lateral drift of 0.5 m/s
+    )
     for _ in range(50):
-        standing = point_mass_step(standing, np.array([0.0, -3.0]), 4.0, 0.8, 0.01)
-    np.testing.assert_array_equal(standing.y_m, 0.0)
-    np.testing.assert_array_equal(standing.vy_mps, 0.0)
+        prev = standing
+        standing = point_mass_step(standing, np.array([0.0, -3.0]), 4.0, mu, 0.01)
+        assert _inside_friction_circle(standing, mu)
+        np.testing.assert_allclose(standing.ay_mps2, (standing.vy_mps - prev.vy_mps) / 0.01)
     np.testing.assert_array_equal(standing.x_m, 0.0)
-    # Braking from 1 m/s at 6 m/s^2 while commanding 2 m/s^2 to the left (inside mu g).
-    pm = zero._replace(vx_mps=np.array([1.0, 1.0]))
-    ys, vys = [], []
+    np.testing.assert_array_equal(standing.vy_mps, 0.0)
+    assert standing.y_m[0] == 0.0
+    np.testing.assert_allclose(standing.y_m[1], 0.5**2 / (2 * mu * G_MPS2), rtol=1e-12)
+
+
+@pytest.mark.parametrize("vx0", [1.0, 0.06])  # 0.06 m/s: stops at the end of the first step
+def test_a_point_mass_braking_to_a_stop_moves_sideways_until_it_stops(vx0: float):
+    """Braking at 6 m/s^2 while commanding 2 m/s^2 to the left (mu 1): the command acts until
+    the stop, then the lateral velocity left slides out at mu g; every reported acceleration
+    is the velocity change over its step, inside the friction circle."""
+    pm = PointMassState(*(np.zeros(1) for _ in range(6)))._replace(vx_mps=np.array([vx0]))
+    ys = []
     for _ in range(100):
         prev = pm
         pm = point_mass_step(pm, -6.0, 2.0, 1.0, 0.01)
         ys.append(pm.y_m[0])
-        vys.append(pm.vy_mps[0])
-        # The reported accelerations are the velocity changes over the step.
+        assert _inside_friction_circle(pm, 1.0)
         np.testing.assert_allclose(pm.ay_mps2, (pm.vy_mps - prev.vy_mps) / 0.01, atol=1e-9)
         np.testing.assert_allclose(pm.ax_mps2, (pm.vx_mps - prev.vx_mps) / 0.01, atol=1e-9)
-    t_stop = 1.0 / 6.0
-    np.testing.assert_allclose(pm.y_m, 0.5 * 2.0 * t_stop**2, rtol=1e-12)  # then no further
-    assert ys[20] == ys[-1] and vys[-1] == 0.0
+    t_stop = vx0 / 6.0
+    vy_stop = 2.0 * t_stop
+    expected = 0.5 * 2.0 * t_stop**2 + vy_stop**2 / (2 * G_MPS2)
+    np.testing.assert_allclose(pm.y_m, expected, rtol=1e-9)
+    assert pm.vx_mps[0] == 0.0 and pm.vy_mps[0] == 0.0 and ys[40] == ys[-1]
 
 
-def test_a_point_mass_at_rest_drives_off_whatever_its_lateral_command():
-    """At rest the longitudinal command gets the whole friction budget, even with a lateral
-    command at mu g or more (lateral priority would leave it nothing): it drives off, and
-    steers once it rolls."""
-    pm = PointMassState(*(np.zeros(1) for _ in range(6)))
-    pm = point_mass_step(pm, 2.0, 8.0, 0.8, 0.01)
-    assert pm.vx_mps[0] == 2.0 * 0.01 and pm.y_m[0] == 0.0 and pm.vy_mps[0] == 0.0
-    for _ in range(10):
-        pm = point_mass_step(pm, 2.0, 8.0, 0.8, 0.01)
-    assert pm.y_m[0] > 0.0 and pm.vx_mps[0] > 0.0  # rolling: the lateral command acts
+def test_a_point_mass_at_rest_gives_its_longitudinal_command_the_whole_budget():
+    """At rest a lateral command at mu g or more (which lateral priority would give the whole
+    budget) does not keep the vehicle from driving off."""
+    pm = point_mass_step(PointMassState(*(np.zeros(1) for _ in range(6))), 2.0, 8.0, 0.8, 0.01)
+    assert pm.ax_mps2[0] == 2.0 and pm.vx_mps[0] == 2.0 * 0.01
+    assert pm.y_m[0] == 0.0 and pm.vy_mps[0] == 0.0
 
 
 def test_front_end_geometry():
