@@ -133,30 +133,34 @@ def point_mass_step(
 
     Longitudinal motion never reverses (a braking vehicle stops and stays stopped). Lateral
     motion is integrated exactly for the constant command while the vehicle rolls forward: a
-    car's tyres make lateral force on command only while they roll. A vehicle at rest (speed
-    0) gets no lateral command (its longitudinal one has the whole friction budget). A lateral
-    velocity left when the vehicle stops (within a step, or at rest from the start) slides out
-    against the tyres' friction, mu g, so the vehicle stops sideways too. The reported
-    accelerations are the means over the step (the velocity changes over dt; the commanded
-    ones while the vehicle rolls the whole step), all inside the friction circle.
+    car's tyres make lateral force on command only while they roll. A vehicle at rest (speed 0)
+    gets no lateral command (its longitudinal one has the whole friction budget, unless it still
+    slides). A lateral velocity left when the vehicle stops (within a step, or at rest from the
+    start) slides out against the tyres' friction, mu g, so the vehicle stops sideways too (and
+    cannot drive off before that: the slide has the whole friction budget). The reported
+    accelerations are the means over the step (the velocity changes over dt; the commanded ones
+    while the vehicle rolls the whole step), all inside the friction circle.
 
     Not modelled: the lateral acceleration a low speed allows (v^2 over the smallest turning
     radius). With a lateral command at mu g or more, lateral priority leaves a rolling vehicle
     no longitudinal budget, so one that has just driven off crawls and moves sideways.
     """
     vx = state.vx_mps
+    vy0 = state.vy_mps
     rolls = vx > 0.0
+    # At rest: no lateral command; and while still sliding sideways no grip to drive off with.
     ay_req = np.where(rolls, ay_cmd_mps2, 0.0)
-    ax, ay = saturate(ax_cmd_mps2, ay_req, mu, lateral_priority=True)
+    ax_req = np.where(rolls | (vy0 == 0.0), ax_cmd_mps2, np.minimum(ax_cmd_mps2, 0.0))
+    ax, ay = saturate(ax_req, ay_req, mu, lateral_priority=True)
     with np.errstate(divide="ignore", invalid="ignore"):
         t_stop = np.where(ax < 0.0, vx / -ax, np.inf)
     t_move = np.minimum(dt_s, t_stop)
     x = state.x_m + vx * t_move + 0.5 * ax * t_move * t_move
-    vx_new = np.maximum(vx + ax * t_move, 0.0)
+    # Stopped within the step: exactly 0 (vx + ax t_stop may round to a hair above it).
+    vx_new = np.where(t_move < dt_s, 0.0, np.maximum(vx + ax * t_move, 0.0))
     ax_eff = np.where(t_move < dt_s, -vx / dt_s, ax)
     # The command acts for the part of the step during which the vehicle rolls forward [s].
     t_roll = np.where(rolls, t_move, 0.0)
-    vy0 = state.vy_mps
     vy_r = vy0 + ay * t_roll
     y_r = state.y_m + vy0 * t_roll + 0.5 * ay * t_roll * t_roll
     # At rest at the end of the step: what lateral velocity is left slides out at mu g.
@@ -168,7 +172,11 @@ def point_mass_step(
     y = y_r + vy_r * t_slide - 0.5 * sign * mu_g * t_slide * t_slide
     slid_out = stopped & (t_slide * mu_g >= np.abs(vy_r))
     vy = np.where(slid_out, 0.0, vy_r - sign * mu_g * t_slide)
-    ay_eff = np.where(stopped, (vy - vy0) / dt_s, ay)
+    # The mean lateral acceleration over a step not rolled whole, kept inside the circle
+    # against rounding (with `saturate`'s margin).
+    limit = mu_g * (1.0 - 4.0 * np.finfo(np.float64).eps)
+    room = np.sqrt(np.maximum(limit * limit - ax_eff * ax_eff, 0.0))
+    ay_eff = np.where(t_roll >= dt_s, ay, np.clip((vy - vy0) / dt_s, -room, room))
     return PointMassState(
         x, y, vx_new, vy, np.asarray(ax_eff, dtype=np.float64), np.asarray(ay_eff, dtype=np.float64)
     )

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from assist.constants import G_MPS2
+from assist.friction import utilisation
 from assist.vehicle import (
     PointMassState,
     VehicleParams,
@@ -130,6 +131,50 @@ def test_a_point_mass_at_rest_gives_its_longitudinal_command_the_whole_budget():
     pm = point_mass_step(PointMassState(*(np.zeros(1) for _ in range(6))), 2.0, 8.0, 0.8, 0.01)
     assert pm.ax_mps2[0] == 2.0 and pm.vx_mps[0] == 2.0 * 0.01
     assert pm.y_m[0] == 0.0 and pm.vy_mps[0] == 0.0
+
+
+def test_a_point_mass_sliding_sideways_at_rest_drives_off_once_the_slide_ends():
+    """The slide has the whole friction budget: a throttle command waits until it is over."""
+    mu = 0.8
+    pm = PointMassState(*(np.zeros(1) for _ in range(6)))._replace(vy_mps=np.array([1.0]))
+    t_out = 1.0 / (mu * G_MPS2)  # the slide lasts vy / (mu g)
+    steps = 0
+    while pm.vy_mps[0] != 0.0:
+        pm = point_mass_step(pm, 2.0, 0.0, mu, 0.01)
+        steps += 1
+        assert pm.vx_mps[0] == 0.0 or pm.vy_mps[0] == 0.0
+    assert steps == int(np.ceil(t_out / 0.01))
+    np.testing.assert_allclose(pm.y_m, 1.0 / (2 * mu * G_MPS2), rtol=1e-12)
+    pm = point_mass_step(pm, 2.0, 0.0, mu, 0.01)
+    assert pm.vx_mps[0] == 2.0 * 0.01  # then it drives off
+
+
+def test_point_mass_steps_of_random_rows_keep_the_rules():
+    """Random states and commands (moving, stopping, at rest, sliding): reported accelerations
+    inside the friction circle and equal to the velocity changes; no reversing; a vehicle
+    at rest at the end of a step that stopped within it has speed exactly 0."""
+    rng = np.random.default_rng(7)
+    n = 50_000
+    mu = rng.uniform(0.1, 1.2, n)
+    st = PointMassState(
+        np.zeros(n), np.zeros(n),
+        np.where(rng.random(n) < 0.3, 0.0, rng.uniform(0.0, 2.0, n)),
+        np.where(rng.random(n) < 0.5, 0.0, rng.uniform(-1.5, 1.5, n)),
+        np.zeros(n), np.zeros(n),
+    )  # fmt: skip
+    ax_cmd, ay_cmd = rng.uniform(-12.0, 4.0, n), rng.uniform(-12.0, 12.0, n)
+    out = point_mass_step(st, ax_cmd, ay_cmd, mu, 0.01)
+    assert np.all(utilisation(out.ax_mps2, out.ay_mps2, mu) <= 1.0)
+    np.testing.assert_allclose(out.ax_mps2, (out.vx_mps - st.vx_mps) / 0.01, atol=1e-9)
+    np.testing.assert_allclose(out.ay_mps2, (out.vy_mps - st.vy_mps) / 0.01, atol=1e-9)
+    assert np.all(out.vx_mps >= 0.0) and np.all(out.x_m >= 0.0)
+    braking_to_rest = (st.vx_mps > 0.0) & (ax_cmd < 0.0) & (out.x_m < st.vx_mps * 0.01)
+    stopped = braking_to_rest & (out.vx_mps < 1e-9)
+    assert stopped.any() and np.all(out.vx_mps[stopped] == 0.0)
+    # At rest from the start: no lateral command acts, a drift only shrinks.
+    rest = st.vx_mps == 0.0
+    assert np.all(np.abs(out.vy_mps[rest]) <= np.abs(st.vy_mps[rest]))
+    assert np.all(np.sign(out.vy_mps[rest]) * np.sign(st.vy_mps[rest]) >= 0.0)
 
 
 def test_front_end_geometry():
