@@ -22,6 +22,12 @@ def utilisation(ax_mps2: ArrayLike, ay_mps2: ArrayLike, mu: ArrayLike) -> FloatA
     return np.asarray(workload(ax_mps2, ay_mps2) / as_float(mu), dtype=np.float64)
 
 
+def friction_limit(mu: ArrayLike) -> FloatArray:
+    """The friction circle's radius mu g [m/s^2], a hair inside (4 ulp), so that
+    `utilisation` of an acceleration of this magnitude is <= 1 exactly."""
+    return np.asarray(as_float(mu) * G_MPS2 * (1.0 - 4.0 * np.finfo(np.float64).eps))
+
+
 def saturate(
     ax_mps2: ArrayLike, ay_mps2: ArrayLike, mu: ArrayLike, *, lateral_priority: bool = False
 ) -> tuple[FloatArray, FloatArray]:
@@ -33,8 +39,7 @@ def saturate(
     """
     ax = as_float(ax_mps2)
     ay = as_float(ay_mps2)
-    # A hair inside the circle, so that utilisation() of the result is <= 1 exactly.
-    limit = as_float(mu) * G_MPS2 * (1.0 - 4.0 * np.finfo(np.float64).eps)
+    limit = friction_limit(mu)
     if lateral_priority:
         ay_s = np.clip(ay, -limit, limit)
         ax_room = np.sqrt(np.maximum(limit * limit - ay_s * ay_s, 0.0))

@@ -31,7 +31,7 @@ import numpy as np
 
 from assist._types import ArrayLike, FloatArray, as_float
 from assist.constants import G_MPS2
-from assist.friction import saturate
+from assist.friction import friction_limit, saturate
 
 KINEMATIC_BELOW_MPS = 2.0
 """Speed below which the bicycle model switches to kinematic steering [m/s]."""
@@ -173,8 +173,8 @@ def point_mass_step(
     slid_out = stopped & (t_slide * mu_g >= np.abs(vy_r))
     vy = np.where(slid_out, 0.0, vy_r - sign * mu_g * t_slide)
     # The mean lateral acceleration over a step not rolled whole, kept inside the circle
-    # against rounding (with `saturate`'s margin).
-    limit = mu_g * (1.0 - 4.0 * np.finfo(np.float64).eps)
+    # against rounding.
+    limit = friction_limit(mu)
     room = np.sqrt(np.maximum(limit * limit - ax_eff * ax_eff, 0.0))
     ay_eff = np.where(t_roll >= dt_s, ay, np.clip((vy - vy0) / dt_s, -room, room))
     return PointMassState(

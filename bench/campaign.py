@@ -9,10 +9,8 @@ ran after its last run ended (the statistics, the result files, the figure)."""
 from __future__ import annotations
 
 import os
-import sqlite3
 import sys
 import time
-from contextlib import closing
 from datetime import datetime
 from pathlib import Path
 from statistics import median
@@ -20,7 +18,7 @@ from typing import Any
 
 from bench.common import figure, free_port, timed_run
 from bench.reference import MU, Reference
-from service.store import DB_FILENAME
+from service.store import Store
 
 
 def _spec(ref: Reference, runs: int, path: Path) -> Path:
@@ -46,13 +44,11 @@ def _spec(ref: Reference, runs: int, path: Path) -> Path:
 def _serial_parts(data: Path, start_unix_s: float, wall_s: float) -> tuple[float, float]:
     """Seconds from the command's start to its first run's start, and from its last run's end
     to the command's end (the store's UTC times of the runs' last attempts)."""
-    with closing(sqlite3.connect(data / DB_FILENAME)) as db:
-        rows = db.execute(
-            "SELECT started_at, finished_at FROM runs"
-            " WHERE started_at IS NOT NULL AND finished_at IS NOT NULL"
-        ).fetchall()
-    starts = [datetime.fromisoformat(a).timestamp() for a, _ in rows]
-    ends = [datetime.fromisoformat(b).timestamp() for _, b in rows]
+    with Store(data) as store:
+        (campaign,), _ = store.list_campaigns(limit=1)  # the command's own data folder
+        runs, _ = store.list_runs(campaign["id"], status="done", limit=100_000)
+    starts = [datetime.fromisoformat(r["started_at"]).timestamp() for r in runs]
+    ends = [datetime.fromisoformat(r["finished_at"]).timestamp() for r in runs]
     return min(starts) - start_unix_s, start_unix_s + wall_s - max(ends)
 
 

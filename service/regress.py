@@ -292,7 +292,7 @@ def provenance(
     (the runs of the campaigns this process creates record them, see `service.assist_config`).
     ``platform`` is this process's.
     """
-    from service.versions import code_versions
+    from service.versions import assist_record, code_versions
 
     if workers:
         reports = list(workers.values())
@@ -300,7 +300,7 @@ def provenance(
         for k in PRODUCER_KEYS:
             values = [r.get(k, "unknown") for r in reports]
             versions[k] = values[0] if all(v == values[0] for v in values) else "mixed"
-        versions["assist"] = code_versions()["assist"]  # what the submitted runs carried
+        versions["assist"] = assist_record()  # what the submitted runs carried
         versions["workers"] = len(reports)
     elif service is None:
         versions = code_versions()

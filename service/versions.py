@@ -34,16 +34,20 @@ def _git(*args: str) -> str | None:
     return out.stdout.strip()
 
 
-def code_versions() -> dict[str, Any]:
-    """fleetsafe, SUMO and libsumo versions, commit and whether the tree is dirty, Python, and
-    the FLEETSAFE_ASSIST_* settings of this process (what the runs of the campaigns it creates
-    record and use)."""
+def assist_record() -> Any:
+    """The FLEETSAFE_ASSIST_* settings of this process as a provenance record holds them (what
+    the runs of the campaigns it creates record and use), or "invalid: why"."""
     from service.assist_config import AssistSettingsError, load_assist_settings
 
     try:
-        assist: Any = load_assist_settings().model_dump()
+        return load_assist_settings().model_dump()
     except AssistSettingsError as exc:
-        assist = f"invalid: {exc}"
+        return f"invalid: {exc}"
+
+
+def code_versions() -> dict[str, Any]:
+    """fleetsafe, SUMO and libsumo versions, commit and whether the tree is dirty, Python, and
+    this process's assist settings (`assist_record`)."""
     status = _git("status", "--porcelain", "--untracked-files=no")
     return {
         "fleetsafe": dist_version("fleetsafe"),
@@ -52,5 +56,5 @@ def code_versions() -> dict[str, Any]:
         "commit": _git("rev-parse", "HEAD") or "unknown",
         "dirty": bool(status) if status is not None else None,
         "python": platform.python_version(),
-        "assist": assist,
+        "assist": assist_record(),
     }
