@@ -35,8 +35,12 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from assist.avoidance import AvoidanceParams
 from assist.threat import ThreatParams
-from service.assist_values import ActivationFactor, AssistValues, LateralMargin
-from service.traffic import TRAFFIC_LATERAL_MARGIN_M
+from service.assist_values import (
+    TRAFFIC_LATERAL_MARGIN_M,
+    ActivationFactor,
+    AssistValues,
+    LateralMargin,
+)
 
 _EXPERIMENTS = AvoidanceParams.experiments()
 
@@ -55,7 +59,7 @@ class AssistSettings(BaseSettings):
     activation_factor: ActivationFactor = _EXPERIMENTS.activation_factor
     """Activation level as a fraction of mu g [-] (default: the report's experiments)."""
     lateral_margin_m: LateralMargin = TRAFFIC_LATERAL_MARGIN_M
-    """LACA clearance beyond w/2 [m] (default: `service.traffic.TRAFFIC_LATERAL_MARGIN_M`)."""
+    """LACA clearance beyond w/2 [m] (default: `service.assist_values.TRAFFIC_LATERAL_MARGIN_M`)."""
 
 
 def _problems(exc: ValidationError) -> list[str]:

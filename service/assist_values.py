@@ -17,6 +17,14 @@ ActivationFactor = Annotated[float, Field(ge=0.1, le=2.0)]
 LateralMargin = Annotated[float, Field(ge=0.0, le=2.0)]
 """LACA clearance beyond w/2 in traffic runs [m]; accepted 0 to 2."""
 
+TRAFFIC_LATERAL_MARGIN_M = 0.3
+"""LACA clearance beyond w/2 in traffic runs [m] (the default of `service.traffic.RunConfig`
+and of ``FLEETSAFE_ASSIST_LATERAL_MARGIN_M``). The report's formula (margin 0) brings the
+front-end centres exactly w/2 apart as the ego's front passes the leader's rear: a graze, and
+with the yawed bicycle-model body the rear quarter then clips the leader (in study 1 at 50 km/h
+every intervention ended in a side-swipe). 0.3 m is room for the body's yaw at avoidance
+speeds; RunConfig(threat=ThreatParams()) restores the report's formula."""
+
 
 class AssistValues(BaseModel):
     """What the assist does in one run (see `service.assist_config` for each field)."""

@@ -9,6 +9,7 @@ identical results on either, because each run is deterministic in its spec.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import logging
@@ -34,7 +35,7 @@ from pydantic import (
 
 from service.assist_values import AssistValues
 from service.run_process import RunFailed as RunFailed  # re-exported: run_in_child raises it
-from service.run_process import RunHandle, close_idle
+from service.run_process import RunHandle, close_idle, prestart
 
 log = logging.getLogger("fleetsafe.campaign")
 
@@ -557,6 +558,11 @@ class Executor(Protocol):
     def workers(self) -> int: ...
 
 
+PRESTART_WAIT_S = 10.0
+"""Longest wait [s] of `LocalExecutor.prestart`'s threads for one another (starting a child
+takes milliseconds)."""
+
+
 class LocalExecutor:
     """A pool of worker threads, each running one child process at a time (default)."""
 
@@ -571,6 +577,27 @@ class LocalExecutor:
     @property
     def workers(self) -> int:
         return self._workers
+
+    def prestart(self, runs: int) -> None:
+        """Start the warm run processes of as many worker threads as ``runs`` will use (at most
+        `workers`) now, one per thread: each loads what a run needs while this process goes
+        on, so that the first runs start warm. The runs' results do not depend on it."""
+        n = min(runs, self._workers)
+        if n <= 0:
+            return
+        # Every task waits for the others, so that each starts the child of a thread of its
+        # own (a pool thread that is done with its task would take the next one).
+        together = threading.Barrier(n)
+
+        def start() -> None:
+            try:
+                prestart()
+            finally:
+                with contextlib.suppress(threading.BrokenBarrierError):
+                    together.wait(PRESTART_WAIT_S)
+
+        for _ in range(n):
+            self._pool.submit(start)
 
     def submit(self, spec: dict[str, Any], campaign: str = "local") -> Future[dict[str, Any]]:
         key = run_key(spec, campaign)

@@ -438,7 +438,13 @@ class EndPreload:
 def _cmd_campaign_run(args: argparse.Namespace) -> int:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
-    from service.campaign import CampaignError, DaskExecutor, LocalExecutor, load_campaign_file
+    from service.campaign import (
+        CampaignError,
+        DaskExecutor,
+        LocalExecutor,
+        expand,
+        load_campaign_file,
+    )
     from service.runner import CampaignRunner, submit_campaign
     from service.settings import SettingsError, check_dask_address, load_settings
     from service.store import Store, StoreError
@@ -470,6 +476,8 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
         print(f"fleetsafe campaign run: error: --dask {args.dask}: cannot reach the Dask "
               f"scheduler: {exc}", file=sys.stderr)  # fmt: skip
         return EXIT_BAD_INPUT
+    if isinstance(executor, LocalExecutor):
+        executor.prestart(len(expand(spec)))  # warm while the campaign is set up
     hub = endpoint_owner()  # this process owns the Zenoh endpoint; workers publish through it
     cid = submit_campaign(store, spec)
     runner = CampaignRunner(

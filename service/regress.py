@@ -358,7 +358,7 @@ def run_local(
 
     ``producers``: filled with the Dask workers' `code_versions` by address once the runs are
     done (with ``dask``; see `provenance`)."""
-    from service.campaign import CampaignSpec, DaskExecutor, LocalExecutor
+    from service.campaign import CampaignSpec, DaskExecutor, LocalExecutor, expand
     from service.runner import CampaignRunner, submit_campaign
     from service.stats import campaign_statistics, results_json
     from service.store import Store, StoreError
@@ -377,6 +377,10 @@ def run_local(
     except Exception as exc:
         store.close()
         raise RegressError(f"--dask {dask}: cannot reach the Dask scheduler: {exc}") from None
+    if isinstance(executor, LocalExecutor):  # warm while the cases are set up
+        executor.prestart(
+            sum(len(expand(CampaignSpec.model_validate(loaded.specs[c.name]))) for c in cases)
+        )
     from service.settings import SettingsError, load_settings
 
     try:

@@ -12,10 +12,14 @@ alone in a fresh one and compares every value).
 A child is replaced (the next run starts a fresh one) when:
 - its run failed, timed out or was cancelled (the child has ended: nothing of a failed
   simulation is left for the next run);
-- the parent's environment changed since it started (``FLEETSAFE_*`` settings are read in
-  the child);
+- the parent's ``FLEETSAFE_*`` settings changed since it started (the child reads them;
+  other variables that change in the parent, as libraries set their own, do not count:
+  `settings_of`);
 - it has run `runs_per_process` runs (``FLEETSAFE_RUNS_PER_PROCESS``, default
   `RUNS_PER_PROCESS`; 1: a fresh process for every run).
+
+An executor may start its threads' children ahead of their first runs (`prestart`): they
+load what a run needs while the executor's process does its own start.
 
 Every child dies with the thread that started it (``PR_SET_PDEATHSIG``, see `service.worker`)
 and ends when its stdin closes; `close_idle` ends the idle ones now (an executor's shutdown).
@@ -76,6 +80,13 @@ def child_environment() -> dict[str, str]:
     return env
 
 
+def settings_of(env: dict[str, str]) -> dict[str, str]:
+    """The part of an environment that a child's runs read: the ``FLEETSAFE_*`` settings.
+    (Libraries the parent imports set variables of their own in it, polars' allocator
+    settings for one; a child keeps what it started with.)"""
+    return {k: v for k, v in env.items() if k.startswith("FLEETSAFE_")}
+
+
 class RunHandle:
     """One job in a warm child, for whoever may stop it (a cancel): `kill` ends the child only
     while this job is the one it runs, never a later job of the same child."""
@@ -96,7 +107,7 @@ class RunHandle:
 class RunProcess:
     """One warm child: runs one job at a time, in the order they are sent."""
 
-    def __init__(self, env: dict[str, str]) -> None:
+    def __init__(self, env: dict[str, str], *, warm: bool = False) -> None:
         self.env = env
         self.runs = 0
         """Runs it has finished."""
@@ -109,7 +120,7 @@ class RunProcess:
         self._killed = 0  # the token of a job whose child `kill_job` ended
         self._stderr: collections.deque[str] = collections.deque(maxlen=_STDERR_LINES)
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "service.worker", "--serve"],
+            [sys.executable, "-m", "service.worker", "--serve", *(["--warm"] if warm else [])],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -211,8 +222,12 @@ class RunProcess:
             self.proc.kill()
 
     def close(self) -> None:
-        """End the child: its stdin closed (it exits between runs), killed if it lingers."""
+        """End the child: its stdin closed (it exits between runs), killed if it lingers. One
+        that has taken no job yet is killed at once (it may still be warming up, and has
+        nothing to finish)."""
         self.closed = True
+        if self.runs == 0 and self._job == 0 and self.proc.poll() is None:
+            self.proc.kill()
         try:
             if self.proc.stdin is not None:
                 self.proc.stdin.close()
@@ -239,20 +254,32 @@ def _retire(rp: RunProcess) -> None:
     rp.close()
 
 
-def _take(env: dict[str, str], limit: int) -> RunProcess:
-    """This thread's warm child for a run under ``env``, started or replaced as needed."""
+def _take(env: dict[str, str], limit: int, *, warm: bool = False) -> RunProcess:
+    """This thread's warm child for a run under ``env``, started or replaced as needed
+    (``warm``: a child started here loads what a run needs before its first job)."""
     rp: RunProcess | None = getattr(_local, "proc", None)
     if rp is not None:
         with _lock:
-            if rp.alive() and rp.env == env and rp.runs < limit:
+            if rp.alive() and settings_of(rp.env) == settings_of(env) and rp.runs < limit:
                 rp.busy = True
                 return rp
         _retire(rp)
-    rp = _local.proc = RunProcess(env)
+    rp = _local.proc = RunProcess(env, warm=warm)
     with _lock:
         rp.busy = True
         _every.add(rp)
     return rp
+
+
+def prestart() -> None:
+    """Start this thread's warm child now, ahead of its first run, if it has none that a run
+    could take: the child loads what a run needs while it waits (``service.worker --warm``),
+    so that the thread's first run starts warm. An executor calls it on each of its threads
+    when it is created."""
+    env = child_environment()
+    rp = _take(env, runs_per_process(env), warm=True)
+    with _lock:
+        rp.busy = False
 
 
 def run_job(

@@ -47,10 +47,12 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, ParamSpec, TypeVar, cast
+from typing import TYPE_CHECKING, Any, ParamSpec, TypeVar, cast
 
 import numpy as np
-import pandas as pd
+
+if TYPE_CHECKING:  # pandas is imported where a table is built: opening a store does not need it
+    import pandas as pd
 
 __all__ = [
     "CAMPAIGN_STATUSES",
@@ -886,6 +888,8 @@ class Store:
             "ORDER BY id",
             (campaign_id,),
         ).fetchall()
+        import pandas as pd
+
         records = []
         for rid, key, spec, summary in rows:
             base = {"run_id": rid, "key": key, **_flatten(_loads(spec) or {})}
@@ -910,6 +914,8 @@ class Store:
             (campaign_id,),
         ).fetchall()
         records = [_merge_record(runs[rid], _loads(data) or {}) for rid, data in events]
+        import pandas as pd
+
         if not records:
             return pd.DataFrame({"run_id": pd.Series(dtype="int64"), "key": pd.Series(dtype=str)})
         return pd.DataFrame.from_records(records)

@@ -69,6 +69,7 @@ from assist.vehicle import (
     steer_for_lateral_accel,
     steering_wheel_gain,
 )
+from service.assist_values import TRAFFIC_LATERAL_MARGIN_M as TRAFFIC_LATERAL_MARGIN_M
 from service.compiled import (  # assist's functions, compiled: the same values to the bit
     avoidance_step,
     bicycle_step,
@@ -116,12 +117,6 @@ MONITOR_BATCH_ROWS = 2048
 """Monitoring (ODCA and TTC of every equipped vehicle) is computed over several steps at once,
 up to this many (ego, leader) rows: numpy's per-call cost dominates at a few hundred rows, and
 the run's statistics (a maximum and a histogram) do not depend on the grouping."""
-TRAFFIC_LATERAL_MARGIN_M = 0.3
-"""LACA clearance beyond w/2 in traffic runs [m]. The report's formula (margin 0) brings the
-front-end centres exactly w/2 apart as the ego's front passes the leader's rear: a graze, and
-with the yawed bicycle-model body the rear quarter then clips the leader (in study 1 at 50 km/h
-every intervention ended in a side-swipe). 0.3 m is room for the body's yaw at avoidance
-speeds; RunConfig(threat=ThreatParams()) restores the report's formula."""
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,8 @@ interpreter's start, the imports, numba's and the native reader's caches and the
 tables (~2 s a run of the reference). Whatever else would write to stdout (SUMO's C++
 included) goes to stderr. A run that fails ends the process with its reason on stderr and
 exit code 1, so that nothing of a failed simulation is left for the next run; so does the end
-of stdin.
+of stdin. With ``--warm`` (a process started ahead of its first run, `service.run_process.prestart`)
+it loads what a run needs (`warm_up`) before it reads the first job.
 
 The process dies with the thread that started it (Linux: ``PR_SET_PDEATHSIG``; that thread
 waits in `service.campaign.run_in_child` until the run ends, and a run whose parent is already
@@ -178,10 +179,32 @@ def _fail(exc: Exception) -> int:
     return 1
 
 
-def serve() -> int:
-    """The warm run process: one job per stdin line, one JSON result per stdout line."""
+def warm_up() -> None:
+    """What a run loads on its first call, loaded now: the run's modules, libsumo, the native
+    reader and every compiled kernel (from numba's cache, or compiled; ~2-4 s). For a process
+    started ahead of its first run (``--warm``), while it waits. A failure here is only
+    reported: the run that needs the part fails with its own error."""
+    try:
+        import service.run_output
+        import service.telemetry
+        import service.traffic  # noqa: F401  (with it the scenario, the assist, numpy, pandas)
+        from service import compiled, native_read
+        from service.sumo_adapter import _backend
+
+        _backend(False)  # libsumo
+        native_read.load()
+        compiled.warm()
+    except Exception as exc:
+        print(f"warm-up: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+
+
+def serve(*, warm: bool = False) -> int:
+    """The warm run process: one job per stdin line, one JSON result per stdout line
+    (``warm``: `warm_up` first, before reading the first job)."""
     answers = os.fdopen(os.dup(1), "w", encoding="utf-8")
     os.dup2(2, 1)  # the rest of this process's stdout, C++ included, goes to stderr
+    if warm:
+        warm_up()
     for line in sys.stdin:
         if not line.strip():
             continue
@@ -197,10 +220,10 @@ def serve() -> int:
 def main(argv: list[str] | None = None) -> int:
     die_with_parent()
     args = sys.argv[1:] if argv is None else argv
-    if args != ["--serve"]:
-        print("usage: python -m service.worker --serve", file=sys.stderr)
+    if args not in (["--serve"], ["--serve", "--warm"]):
+        print("usage: python -m service.worker --serve [--warm]", file=sys.stderr)
         return 2
-    return serve()
+    return serve(warm=args[1:] == ["--warm"])
 
 
 if __name__ == "__main__":

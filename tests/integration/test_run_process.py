@@ -175,3 +175,84 @@ def test_a_stop_before_the_start_holds_when_the_warm_child_had_died_unseen(monke
     stop_run("early-attempt")
     with pytest.raises(RunFailed, match=r"signal 9|stopped before it started"):
         run_in_child(spec(duration_s=66.0), attempt="early-attempt")  # in a fresh child
+
+
+def _wait_until_loaded(pid: int, timeout_s: float = 60.0) -> None:
+    """Wait until the child ``pid`` has libsumo and the compiled kernels' runtime mapped."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        paths = {m.path for m in psutil.Process(pid).memory_maps()}
+        if any("_libsumo" in p for p in paths) and any("llvmlite" in p for p in paths):
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"child {pid} did not load libsumo and numba within {timeout_s} s")
+
+
+def test_a_prestarted_child_loads_ahead_and_takes_the_threads_first_run(monkeypatch):
+    from service.run_process import prestart
+
+    prestart()
+    (pid,) = warm_processes()
+    _wait_until_loaded(pid)  # before any job was sent to it
+    prestart()  # this thread has a child a run can take: no second one
+    assert warm_processes() == [pid]
+    target = spec(duration_s=65.0)
+    assert run_pid(target) == pid
+    ahead = run_in_child(target)
+    monkeypatch.setenv("FLEETSAFE_RUNS_PER_PROCESS", "1")
+    fresh = run_in_child(target)  # a child that loads on its run's demand
+    assert without_wall_time(ahead) == without_wall_time(fresh)
+    assert ahead["summary"]["vehicle_km"] > 0
+
+
+def test_a_variable_a_library_sets_keeps_the_child_and_a_setting_does_not(monkeypatch):
+    short = spec(duration_s=65.0)
+    a = run_pid(short)
+    monkeypatch.setenv("_RJEM_MALLOC_CONF", "dirty_decay_ms:500")  # as importing polars does
+    b = run_pid(short)
+    monkeypatch.setenv("FLEETSAFE_ASSIST_ACTIVATION_FACTOR", "0.9")  # read by the child
+    c = run_pid(short)
+    assert a == b and c != b
+
+
+def test_a_child_that_took_no_job_is_ended_at_once():
+    from service.run_process import prestart
+
+    prestart()
+    (pid,) = warm_processes()
+    t0 = time.monotonic()
+    assert close_idle() == 1  # still loading: not waited for
+    assert time.monotonic() - t0 < 0.75
+    assert not psutil.pid_exists(pid) and warm_processes() == []
+
+
+def _children(n: int, timeout_s: float = 10.0) -> list[int]:
+    """This process's warm children once there are ``n`` (the pool starts them)."""
+    t0 = time.monotonic()
+    while len(pids := warm_processes()) < n and time.monotonic() - t0 < timeout_s:
+        time.sleep(0.01)
+    time.sleep(0.2)  # and no more come
+    pids = warm_processes()
+    assert len(pids) == n, pids
+    return pids
+
+
+def test_an_executor_prestarts_one_child_per_thread_its_runs_use():
+    from concurrent.futures import wait
+
+    from service.campaign import LocalExecutor
+
+    ex = LocalExecutor(2)
+    try:
+        ex.prestart(1)
+        (one,) = _children(1)
+        ex.prestart(8)  # as many as the pool has threads: one more, on the other thread
+        pids = _children(2)
+        assert one in pids
+        futures = [ex.submit(spec(duration_s=65.0, seed=s)) for s in (1, 2, 3)]
+        wait(futures)
+        assert all(f.result()["summary"]["vehicle_km"] > 0 for f in futures)
+        assert sorted(warm_processes()) == sorted(pids)  # the runs took the prestarted ones
+    finally:
+        ex.shutdown()
+    assert warm_processes() == []

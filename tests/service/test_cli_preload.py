@@ -57,3 +57,36 @@ def test_the_end_modules_exist() -> None:
     import importlib.util
 
     assert all(importlib.util.find_spec(m) is not None for m in END_MODULES)
+
+
+def test_setting_up_a_campaign_does_not_import_the_simulation(tmp_path: Path) -> None:
+    # What `campaign run` and `regress` do before their first run (the spec, the store, the
+    # executor, the Zenoh endpoint, the campaign's creation with the submitter's assist
+    # settings) leaves pandas, numba and the run loop to the run processes and to `EndPreload`.
+    import os
+    import subprocess
+
+    code = (
+        "import sys\n"
+        "from pathlib import Path\n"
+        "import service.cli\n"
+        "from service.campaign import CampaignSpec, LocalExecutor\n"
+        "from service.runner import submit_campaign\n"
+        "from service.store import Store\n"
+        "from service.telemetry import endpoint_owner\n"
+        "store = Store(Path(sys.argv[1]))\n"
+        "spec = CampaignSpec(name='t', scenario='motorway-hazards', penetration_rates=[0.5],\n"
+        "                    mu=[0.8], variants=['guided'], seeds=2)\n"
+        "ex = LocalExecutor(1)\n"
+        "hub = endpoint_owner()\n"
+        "submit_campaign(store, spec)\n"
+        "hub.close(); ex.shutdown(); store.close()\n"
+        "print(' '.join(m for m in ('pandas', 'numba', 'polars', 'libsumo', 'service.traffic')\n"
+        "               if m in sys.modules))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(tmp_path)],
+        capture_output=True, text=True, timeout=120, check=True,
+        env={**os.environ, "FLEETSAFE_TELEMETRY": "off"},
+    )  # fmt: skip
+    assert out.stdout.split() == []
