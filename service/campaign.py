@@ -19,7 +19,7 @@ import time
 import tomllib
 import uuid
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor, wait
 from pathlib import Path
 from typing import Annotated, Any, Literal, Protocol
 
@@ -35,7 +35,7 @@ from pydantic import (
 
 from service.assist_values import AssistValues
 from service.run_process import RunFailed as RunFailed  # re-exported: run_in_child raises it
-from service.run_process import RunHandle, close_idle, prestart
+from service.run_process import RunHandle, close_idle, close_own, prestart
 
 log = logging.getLogger("fleetsafe.campaign")
 
@@ -570,6 +570,8 @@ class LocalExecutor:
         self._workers = workers or max(1, os.cpu_count() or 1)
         self._pool = ThreadPoolExecutor(self._workers, thread_name_prefix="fleetsafe-run")
         self._procs: dict[str, RunHandle] = {}
+        self._barriers: list[threading.Barrier] = []
+        self._prestarts: list[Future[None]] = []
         self._lock = threading.Lock()
         self._closed = False
         """Set by `shutdown`: a run whose child starts after it is killed at once."""
@@ -581,23 +583,30 @@ class LocalExecutor:
     def prestart(self, runs: int) -> None:
         """Start the warm run processes of as many worker threads as ``runs`` will use (at most
         `workers`) now, one per thread: each loads what a run needs while this process goes
-        on, so that the first runs start warm. The runs' results do not depend on it."""
+        on, so that the first runs start warm. The runs' results do not depend on it. Call
+        it before the first `submit` (its tasks wait for one another on the pool's threads,
+        and runs submitted meanwhile wait behind them)."""
         n = min(runs, self._workers)
-        if n <= 0:
+        if n <= 0 or self._closed:
             return
         # Every task waits for the others, so that each starts the child of a thread of its
         # own (a pool thread that is done with its task would take the next one).
         together = threading.Barrier(n)
 
         def start() -> None:
+            if self._closed:
+                return
             try:
                 prestart()
             finally:
                 with contextlib.suppress(threading.BrokenBarrierError):
                     together.wait(PRESTART_WAIT_S)
+                if self._closed:  # shut down while it started: its child goes too
+                    close_own()
 
-        for _ in range(n):
-            self._pool.submit(start)
+        with self._lock:
+            self._barriers.append(together)
+            self._prestarts.extend(self._pool.submit(start) for _ in range(n))
 
     def submit(self, spec: dict[str, Any], campaign: str = "local") -> Future[dict[str, Any]]:
         key = run_key(spec, campaign)
@@ -633,9 +642,13 @@ class LocalExecutor:
         with self._lock:
             self._closed = True
             handles = list(self._procs.values())
+            barriers, prestarts = list(self._barriers), list(self._prestarts)
         for handle in handles:
             handle.kill()
         self._pool.shutdown(wait=False, cancel_futures=True)
+        for together in barriers:
+            together.abort()  # a prestart task cancelled in the queue cannot fill it
+        wait(prestarts, timeout=PRESTART_WAIT_S)  # children of prestarts end with their task
         close_idle()  # the warm run processes waiting for a next run
 
 

@@ -360,7 +360,6 @@ def run_local(
     done (with ``dask``; see `provenance`)."""
     from service.campaign import CampaignSpec, DaskExecutor, LocalExecutor, expand
     from service.runner import CampaignRunner, submit_campaign
-    from service.stats import campaign_statistics, results_json
     from service.store import Store, StoreError
     from service.telemetry import endpoint_owner
 
@@ -412,6 +411,8 @@ def run_local(
             if finished == total:
                 break
             time.sleep(0.25)
+        from service.stats import campaign_statistics, results_json  # pandas, statsmodels
+
         results = []
         for c in cases:
             cid = ids[c.name]

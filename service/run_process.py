@@ -18,8 +18,9 @@ A child is replaced (the next run starts a fresh one) when:
 - it has run `runs_per_process` runs (``FLEETSAFE_RUNS_PER_PROCESS``, default
   `RUNS_PER_PROCESS`; 1: a fresh process for every run).
 
-An executor may start its threads' children ahead of their first runs (`prestart`): they
-load what a run needs while the executor's process does its own start.
+A thread may start its child ahead of its first run (`prestart`; the service does so for
+every local worker at its start, `campaign run` and `regress` for as many as their runs will
+use): the child loads what a run needs while the parent does its own start.
 
 Every child dies with the thread that started it (``PR_SET_PDEATHSIG``, see `service.worker`)
 and ends when its stdin closes; `close_idle` ends the idle ones now (an executor's shutdown).
@@ -81,10 +82,13 @@ def child_environment() -> dict[str, str]:
 
 
 def settings_of(env: dict[str, str]) -> dict[str, str]:
-    """The part of an environment that a child's runs read: the ``FLEETSAFE_*`` settings.
-    (Libraries the parent imports set variables of their own in it, polars' allocator
-    settings for one; a child keeps what it started with.)"""
-    return {k: v for k, v in env.items() if k.startswith("FLEETSAFE_")}
+    """The part of an environment whose change replaces a warm child: the ``FLEETSAFE_*``
+    settings its runs read (any case, as pydantic-settings reads them). The packages the
+    parent imports set variables of their own as they load (polars its allocator's
+    ``_RJEM_MALLOC_CONF``, sumolib ``SUMO_HOME`` and ``PROJ_LIB``), the values a child
+    sets for itself, so a change of any other variable is not a reason: a child keeps the
+    environment it started with."""
+    return {k.upper(): v for k, v in env.items() if k.upper().startswith("FLEETSAFE_")}
 
 
 class RunHandle:
@@ -274,12 +278,23 @@ def _take(env: dict[str, str], limit: int, *, warm: bool = False) -> RunProcess:
 def prestart() -> None:
     """Start this thread's warm child now, ahead of its first run, if it has none that a run
     could take: the child loads what a run needs while it waits (``service.worker --warm``),
-    so that the thread's first run starts warm. An executor calls it on each of its threads
-    when it is created."""
+    so that the thread's first run starts warm (`service.campaign.LocalExecutor.prestart`
+    calls it on the threads that its runs will use)."""
     env = child_environment()
     rp = _take(env, runs_per_process(env), warm=True)
     with _lock:
         rp.busy = False
+
+
+def close_own() -> None:
+    """End this thread's warm child if it has one that runs nothing."""
+    rp: RunProcess | None = getattr(_local, "proc", None)
+    if rp is None:
+        return
+    with _lock:
+        if rp.busy:
+            return
+    _retire(rp)
 
 
 def run_job(

@@ -183,7 +183,8 @@ def warm_up() -> None:
     """What a run loads on its first call, loaded now: the run's modules, libsumo, the native
     reader and every compiled kernel (from numba's cache, or compiled; ~2-4 s). For a process
     started ahead of its first run (``--warm``), while it waits. A failure here is only
-    reported: the run that needs the part fails with its own error."""
+    printed on stderr: the run that needs the part fails with its own error (and the
+    parent shows the child's last stderr lines with it)."""
     try:
         import service.run_output
         import service.telemetry

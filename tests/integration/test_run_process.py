@@ -178,14 +178,20 @@ def test_a_stop_before_the_start_holds_when_the_warm_child_had_died_unseen(monke
 
 
 def _wait_until_loaded(pid: int, timeout_s: float = 60.0) -> None:
-    """Wait until the child ``pid`` has libsumo and the compiled kernels' runtime mapped."""
+    """Wait until the child ``pid`` has libsumo and the native reader mapped and has stopped
+    using CPU time (it waits for a job on its stdin)."""
+    child = psutil.Process(pid)
     t0 = time.monotonic()
+    last = -1.0
     while time.monotonic() - t0 < timeout_s:
-        paths = {m.path for m in psutil.Process(pid).memory_maps()}
-        if any("_libsumo" in p for p in paths) and any("llvmlite" in p for p in paths):
+        paths = {m.path for m in child.memory_maps()}
+        cpu = sum(child.cpu_times()[:2])
+        loaded = any("_libsumo" in p for p in paths) and any("native_read" in p for p in paths)
+        if loaded and cpu == last:
             return
-        time.sleep(0.05)
-    raise AssertionError(f"child {pid} did not load libsumo and numba within {timeout_s} s")
+        last = cpu
+        time.sleep(0.5)
+    raise AssertionError(f"child {pid} did not load and go idle within {timeout_s} s")
 
 
 def test_a_prestarted_child_loads_ahead_and_takes_the_threads_first_run(monkeypatch):
@@ -197,8 +203,9 @@ def test_a_prestarted_child_loads_ahead_and_takes_the_threads_first_run(monkeypa
     prestart()  # this thread has a child a run can take: no second one
     assert warm_processes() == [pid]
     target = spec(duration_s=65.0)
-    assert run_pid(target) == pid
-    ahead = run_in_child(target)
+    seen: list[int] = []
+    ahead = run_in_child(target, on_start=lambda proc: seen.append(proc.pid))
+    assert seen == [pid]  # the thread's first run, in the child that loaded ahead
     monkeypatch.setenv("FLEETSAFE_RUNS_PER_PROCESS", "1")
     fresh = run_in_child(target)  # a child that loads on its run's demand
     assert without_wall_time(ahead) == without_wall_time(fresh)
@@ -256,3 +263,21 @@ def test_an_executor_prestarts_one_child_per_thread_its_runs_use():
     finally:
         ex.shutdown()
     assert warm_processes() == []
+
+
+def test_a_shutdown_right_after_prestart_leaves_no_child():
+    from service.campaign import LocalExecutor
+
+    def workers_alive() -> list[int]:
+        return [
+            p.pid for p in psutil.Process().children()
+            if p.is_running() and p.status() != psutil.STATUS_ZOMBIE
+            and "service.worker" in " ".join(p.cmdline())
+        ]  # fmt: skip
+
+    for _ in range(3):
+        ex = LocalExecutor(2)
+        ex.prestart(2)
+        ex.shutdown()  # while the children are starting
+    time.sleep(1.0)
+    assert workers_alive() == [] and warm_processes() == []

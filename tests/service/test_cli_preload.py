@@ -59,34 +59,49 @@ def test_the_end_modules_exist() -> None:
     assert all(importlib.util.find_spec(m) is not None for m in END_MODULES)
 
 
-def test_setting_up_a_campaign_does_not_import_the_simulation(tmp_path: Path) -> None:
+_SET_UP = """
+import os, sys
+from pathlib import Path
+import service.runner
+
+class Stop:  # the runner, stopped where the runs would start: what is loaded by then
+    def __init__(self, **kw):
+        pass
+
+    def start(self):
+        names = ("pandas", "numba", "polars", "libsumo", "statsmodels", "service.traffic")
+        print(" ".join(m for m in names if m in sys.modules), flush=True)
+        os._exit(0)
+
+service.runner.CampaignRunner = Stop
+data, which = Path(sys.argv[1]), sys.argv[2]
+if which == "campaign run":
+    spec = data / "c.toml"
+    spec.write_text('name = "t"\\nscenario = "motorway-hazards"\\npenetration_rates = [0.5]\\n'
+                    'mu = [0.8]\\nvariants = ["guided"]\\nseeds = 2\\n')
+    from service.cli import main
+    main(["campaign", "run", str(spec), "--workers", "1", "--data", str(data / "d"), "--json"])
+else:
+    from service.regress import load_suite, run_local
+    loaded = load_suite(Path("regression/nightly.toml"))
+    run_local(loaded, list(loaded.suite.cases[:1]), workers=1, data_dir=data / "d")
+print("the runner was not started", flush=True)
+"""
+
+
+@pytest.mark.parametrize("command", ["campaign run", "regress"])
+def test_setting_up_a_campaign_does_not_import_the_simulation(tmp_path: Path, command: str) -> None:
     # What `campaign run` and `regress` do before their first run (the spec, the store, the
-    # executor, the Zenoh endpoint, the campaign's creation with the submitter's assist
-    # settings) leaves pandas, numba and the run loop to the run processes and to `EndPreload`.
+    # executor and its prestarted run process, the Zenoh endpoint, the campaign's creation
+    # with the submitter's assist settings) leaves pandas, numba, the statistics and the run
+    # loop to the run processes and to the end.
     import os
     import subprocess
 
-    code = (
-        "import sys\n"
-        "from pathlib import Path\n"
-        "import service.cli\n"
-        "from service.campaign import CampaignSpec, LocalExecutor\n"
-        "from service.runner import submit_campaign\n"
-        "from service.store import Store\n"
-        "from service.telemetry import endpoint_owner\n"
-        "store = Store(Path(sys.argv[1]))\n"
-        "spec = CampaignSpec(name='t', scenario='motorway-hazards', penetration_rates=[0.5],\n"
-        "                    mu=[0.8], variants=['guided'], seeds=2)\n"
-        "ex = LocalExecutor(1)\n"
-        "hub = endpoint_owner()\n"
-        "submit_campaign(store, spec)\n"
-        "hub.close(); ex.shutdown(); store.close()\n"
-        "print(' '.join(m for m in ('pandas', 'numba', 'polars', 'libsumo', 'service.traffic')\n"
-        "               if m in sys.modules))\n"
-    )
     out = subprocess.run(
-        [sys.executable, "-c", code, str(tmp_path)],
-        capture_output=True, text=True, timeout=120, check=True,
-        env={**os.environ, "FLEETSAFE_TELEMETRY": "off"},
+        [sys.executable, "-c", _SET_UP, str(tmp_path), command],
+        capture_output=True, text=True, timeout=120,
+        env={**os.environ, "FLEETSAFE_TELEMETRY": "off"}, cwd=Path(__file__).parents[2],
     )  # fmt: skip
-    assert out.stdout.split() == []
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == [], out.stdout
