@@ -221,9 +221,8 @@ class State:
                 if settings.dask_address
                 else LocalExecutor(settings.workers)
             )
-            if isinstance(self.executor, LocalExecutor):
-                # Every worker's run process loads now, so that the first campaign runs warm.
-                self.executor.prestart(self.executor.workers)
+            # Every local worker's run process loads now, so that the first campaign runs warm.
+            self.executor.prestart(self.executor.workers)
             self.runner = CampaignRunner(
                 store=self.store,
                 executor=self.executor,

@@ -728,6 +728,10 @@ class DaskExecutor:
             self._refresh_workers()
         return self._workers
 
+    def prestart(self, runs: int) -> None:
+        """Nothing to start here: each Dask worker thread starts its run process on its
+        first run (see `run_in_child`)."""
+
     def submit(self, spec: dict[str, Any], campaign: str = "local") -> Future[dict[str, Any]]:
         fut: Future[dict[str, Any]] = Future()
         key = run_key(spec, campaign)

@@ -476,8 +476,7 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
         print(f"fleetsafe campaign run: error: --dask {args.dask}: cannot reach the Dask "
               f"scheduler: {exc}", file=sys.stderr)  # fmt: skip
         return EXIT_BAD_INPUT
-    if isinstance(executor, LocalExecutor):
-        executor.prestart(len(expand(spec)))  # warm while the campaign is set up
+    executor.prestart(len(expand(spec)))  # warm while the campaign is set up
     hub = endpoint_owner()  # this process owns the Zenoh endpoint; workers publish through it
     cid = submit_campaign(store, spec)
     runner = CampaignRunner(

@@ -376,10 +376,9 @@ def run_local(
     except Exception as exc:
         store.close()
         raise RegressError(f"--dask {dask}: cannot reach the Dask scheduler: {exc}") from None
-    if isinstance(executor, LocalExecutor):  # warm while the cases are set up
-        executor.prestart(
-            sum(len(expand(CampaignSpec.model_validate(loaded.specs[c.name]))) for c in cases)
-        )
+    executor.prestart(  # warm while the cases are set up
+        sum(len(expand(CampaignSpec.model_validate(loaded.specs[c.name]))) for c in cases)
+    )
     from service.settings import SettingsError, load_settings
 
     try:
