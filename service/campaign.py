@@ -598,6 +598,8 @@ class LocalExecutor:
                 return
             try:
                 prestart()
+            except Exception as exc:  # the runs start their own child, and fail with its error
+                log.warning("could not prestart a warm run process: %s", exc)
             finally:
                 with contextlib.suppress(threading.BrokenBarrierError):
                     together.wait(PRESTART_WAIT_S)

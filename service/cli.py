@@ -467,7 +467,7 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
     except StoreError as exc:
         print(f"fleetsafe campaign run: error: {exc}", file=sys.stderr)
         return EXIT_DATA_DIR
-    from service.telemetry import endpoint_owner
+    from service.telemetry import Hub, NullHub, endpoint_owner
 
     try:
         executor = DaskExecutor(args.dask) if args.dask else LocalExecutor(workers)
@@ -476,19 +476,21 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
         print(f"fleetsafe campaign run: error: --dask {args.dask}: cannot reach the Dask "
               f"scheduler: {exc}", file=sys.stderr)  # fmt: skip
         return EXIT_BAD_INPUT
-    executor.prestart(len(expand(spec)))  # warm while the campaign is set up
-    hub = endpoint_owner()  # this process owns the Zenoh endpoint; workers publish through it
-    cid = submit_campaign(store, spec)
-    runner = CampaignRunner(
-        store=store,
-        executor=executor,
-        max_attempts=max_attempts,
-        on_progress=hub.progress,
-        campaigns=[cid],  # other campaigns queued in this store are not this command's
-    )
-    runner.start()
+    hub: Hub | NullHub | None = None
+    runner: CampaignRunner | None = None
     preload = EndPreload(None if args.dask else workers)
-    try:
+    try:  # whatever fails from here on, the prestarted run processes end with the executor
+        executor.prestart(len(expand(spec)))  # warm while the campaign is set up
+        hub = owner = endpoint_owner()  # the Zenoh endpoint; workers publish through it
+        cid = submit_campaign(store, spec)
+        runner = CampaignRunner(
+            store=store,
+            executor=executor,
+            max_attempts=max_attempts,
+            on_progress=owner.progress,
+            campaigns=[cid],  # other campaigns queued in this store are not this command's
+        )
+        runner.start()
         with Progress(
             "[progress.description]{task.description}",
             BarColumn(),
@@ -507,9 +509,11 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
 
             record = runner.wait(cid, progress=show)
     finally:
-        runner.stop()
+        if runner is not None:
+            runner.stop()
         executor.shutdown()
-        hub.close()
+        if hub is not None:
+            hub.close()
     preload.join()
     from service.stats import campaign_statistics, results_json
 

@@ -376,31 +376,32 @@ def run_local(
     except Exception as exc:
         store.close()
         raise RegressError(f"--dask {dask}: cannot reach the Dask scheduler: {exc}") from None
-    executor.prestart(  # warm while the cases are set up
-        sum(len(expand(CampaignSpec.model_validate(loaded.specs[c.name]))) for c in cases)
-    )
     from service.settings import SettingsError, load_settings
+    from service.telemetry import Hub, NullHub
 
-    try:
-        max_attempts = load_settings().max_attempts  # FLEETSAFE_MAX_ATTEMPTS
-    except SettingsError as exc:
-        executor.shutdown()
-        store.close()
-        raise RegressError(str(exc)) from None
-    hub = endpoint_owner()
-    ids = {
-        c.name: submit_campaign(store, CampaignSpec.model_validate(loaded.specs[c.name]))
-        for c in cases
-    }
-    runner = CampaignRunner(
-        store=store,
-        executor=executor,
-        max_attempts=max_attempts,
-        on_progress=hub.progress,
-        campaigns=list(ids.values()),  # not the other campaigns of a shared --data store
-    )
-    runner.start()
-    try:
+    hub: Hub | NullHub | None = None
+    runner: CampaignRunner | None = None
+    try:  # whatever fails from here on, the prestarted run processes end with the executor
+        executor.prestart(  # warm while the cases are set up
+            sum(len(expand(CampaignSpec.model_validate(loaded.specs[c.name]))) for c in cases)
+        )
+        try:
+            max_attempts = load_settings().max_attempts  # FLEETSAFE_MAX_ATTEMPTS
+        except SettingsError as exc:
+            raise RegressError(str(exc)) from None
+        hub = owner = endpoint_owner()
+        ids = {
+            c.name: submit_campaign(store, CampaignSpec.model_validate(loaded.specs[c.name]))
+            for c in cases
+        }
+        runner = CampaignRunner(
+            store=store,
+            executor=executor,
+            max_attempts=max_attempts,
+            on_progress=owner.progress,
+            campaigns=list(ids.values()),  # not the other campaigns of a shared --data store
+        )
+        runner.start()
         while True:
             counts = [store.get_campaign(cid)["counts"] for cid in ids.values()]  # type: ignore[index]
             total = sum(c["total"] for c in counts)
@@ -428,9 +429,11 @@ def run_local(
             producers.update(executor.worker_versions())
         return results
     finally:
-        runner.stop()
+        if runner is not None:
+            runner.stop()
         executor.shutdown()
-        hub.close()
+        if hub is not None:
+            hub.close()
         store.close()
         if tmp is not None:
             tmp.cleanup()

@@ -265,19 +265,55 @@ def test_an_executor_prestarts_one_child_per_thread_its_runs_use():
     assert warm_processes() == []
 
 
+def workers_alive() -> list[int]:
+    """This process's live `service.worker` children."""
+    return [
+        p.pid for p in psutil.Process().children()
+        if p.is_running() and p.status() != psutil.STATUS_ZOMBIE
+        and "service.worker" in " ".join(p.cmdline())
+    ]  # fmt: skip
+
+
 def test_a_shutdown_right_after_prestart_leaves_no_child():
     from service.campaign import LocalExecutor
-
-    def workers_alive() -> list[int]:
-        return [
-            p.pid for p in psutil.Process().children()
-            if p.is_running() and p.status() != psutil.STATUS_ZOMBIE
-            and "service.worker" in " ".join(p.cmdline())
-        ]  # fmt: skip
 
     for _ in range(3):
         ex = LocalExecutor(2)
         ex.prestart(2)
         ex.shutdown()  # while the children are starting
     time.sleep(1.0)
+    assert workers_alive() == [] and warm_processes() == []
+
+
+@pytest.mark.parametrize("command", ["campaign run", "regress"])
+def test_a_set_up_that_fails_after_the_prestart_ends_the_children(monkeypatch, tmp_path, command):
+    # The campaign's creation fails once the executor has started its run processes: the
+    # command's error comes out, and no child is left loading or waiting for a run.
+    from pathlib import Path
+
+    import service.runner
+
+    def fail(*a, **k):
+        time.sleep(0.3)  # the child is on its way
+        raise RuntimeError("the campaign could not be stored")
+
+    monkeypatch.setattr(service.runner, "submit_campaign", fail)
+    with pytest.raises(RuntimeError, match="could not be stored"):
+        if command == "campaign run":
+            from service.cli import main
+
+            spec_file = tmp_path / "c.toml"
+            spec_file.write_text(
+                'name = "t"\nscenario = "motorway-hazards"\npenetration_rates = [0.5]\n'
+                'mu = [0.8]\nvariants = ["guided"]\nseeds = 2\n'
+            )
+            main(["campaign", "run", str(spec_file), "--workers", "2", "--json",
+                  "--data", str(tmp_path / "d")])  # fmt: skip
+        else:
+            from service.regress import load_suite, run_local
+
+            root = Path(__file__).parents[2]
+            loaded = load_suite(root / "regression" / "nightly.toml")
+            run_local(loaded, list(loaded.suite.cases[:1]), workers=2, data_dir=tmp_path / "d")
+    time.sleep(0.5)
     assert workers_alive() == [] and warm_processes() == []
