@@ -545,6 +545,112 @@ def _footprints_kernel(
         out[i] = ok
 
 
+def contact_candidates(
+    x_m: FloatArray,
+    y_m: FloatArray,
+    hx: FloatArray,
+    hy: FloatArray,
+    length_m: FloatArray,
+    ego_row: np.ndarray,
+    ego_length_m: FloatArray,
+    skip: np.ndarray,
+) -> tuple[FloatArray, FloatArray, np.ndarray, np.ndarray]:
+    """`service.event_geometry.contact_candidates` compiled (one pass over the vehicles per
+    controlled vehicle, no (K, N) arrays): the same centres to the last bit, the same pairs in
+    the same order (a pair at the search's edge may differ in the distance's last bit; no
+    overlap lies there: see `CONTACT_SEARCH_MARGIN_M`)."""
+    veh = [np.ascontiguousarray(a, dtype=np.float64) for a in (x_m, y_m, hx, hy, length_m)]
+    rows = np.ascontiguousarray(ego_row, dtype=np.int64)
+    ego_len = np.ascontiguousarray(ego_length_m, dtype=np.float64)
+    n, k = veh[0].size, rows.size
+    cxy = np.empty((2, n))
+    pairs = np.empty((2, k * n), dtype=np.int64)
+    m = _kernels()["contacts"](
+        *veh, rows, ego_len, np.ascontiguousarray(skip, dtype=np.bool_),
+        float(event_geometry.CONTACT_SEARCH_MARGIN_M), cxy, pairs,
+    )  # fmt: skip
+    return cxy[0], cxy[1], pairs[0, :m], pairs[1, :m]
+
+
+def _contacts_kernel(
+    x: Any,
+    y: Any,
+    hx: Any,
+    hy: Any,
+    length: Any,
+    rows: Any,
+    ego_len: Any,
+    skip: Any,
+    margin: float,
+    cxy: Any,
+    pairs: Any,
+) -> int:  # pragma: no cover - runs compiled
+    n = x.size
+    for j in range(n):
+        cxy[0, j] = x[j] - 0.5 * length[j] * hx[j]
+        cxy[1, j] = y[j] - 0.5 * length[j] * hy[j]
+    m = 0
+    for i in range(rows.size):
+        a = rows[i]
+        ax, ay, la = cxy[0, a], cxy[1, a], ego_len[i]
+        for j in range(n):
+            if j == a or skip[j]:
+                continue
+            if math.hypot(ax - cxy[0, j], ay - cxy[1, j]) < 0.5 * (la + length[j]) + margin:
+                pairs[0, m] = i
+                pairs[1, m] = j
+                m += 1
+    return m
+
+
+def world_placement(
+    x_cg_m: FloatArray,
+    y_cg_m: FloatArray,
+    psi_rad: FloatArray,
+    cg_to_front_m: float,
+    o_x_m: FloatArray,
+    o_y_m: FloatArray,
+    u_x: FloatArray,
+    u_y: FloatArray,
+    x_now_m: FloatArray,
+    y_now_m: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """`service.event_geometry.world_placement` compiled: same arguments ((K,) arrays), same
+    values to the last bit."""
+    cols = [
+        np.ascontiguousarray(a, dtype=np.float64)
+        for a in (x_cg_m, y_cg_m, psi_rad, o_x_m, o_y_m, u_x, u_y, x_now_m, y_now_m)
+    ]
+    out = np.empty((5, cols[0].size))
+    _kernels()["placement"](*cols, float(cg_to_front_m), out)
+    return out[0], out[1], out[2], out[3], out[4]
+
+
+def _placement_kernel(
+    xcg: Any,
+    ycg: Any,
+    psi: Any,
+    ox: Any,
+    oy: Any,
+    ux: Any,
+    uy: Any,
+    x_now: Any,
+    y_now: Any,
+    dcg: float,
+    out: Any,
+) -> None:  # pragma: no cover - runs compiled
+    for i in range(xcg.size):
+        c, s = math.cos(psi[i]), math.sin(psi[i])
+        xf = xcg[i] + dcg * c
+        yf = ycg[i] + dcg * s
+        out[0, i] = ox[i] + xf * ux[i] - yf * uy[i]
+        out[1, i] = oy[i] + xf * uy[i] + yf * ux[i]
+        out[2, i] = c * ux[i] - s * uy[i]
+        out[3, i] = c * uy[i] + s * ux[i]
+        d_now = -(x_now[i] - ox[i]) * uy[i] + (y_now[i] - oy[i]) * ux[i]
+        out[4, i] = yf - d_now
+
+
 def _monitor_kernel(
     gap: Any,
     vf: Any,
@@ -1341,6 +1447,8 @@ def _kernels() -> dict[str, Any]:
         "path_sides": jit(_path_sides_kernel),
         "monitor": jit(_monitor_kernel),
         "footprints": jit(_footprints_kernel),
+        "contacts": jit(_contacts_kernel),
+        "placement": jit(_placement_kernel),
     }
     # The control step calls the threat and avoidance kernels (compiled first).
     _threat_k, _avoid_k = kernels["threat"], kernels["avoidance"]
@@ -1386,6 +1494,8 @@ def warm() -> None:
     _warm_control()
     monitor_indices(one, one, one, one, one, _DEFAULT_THREAT, np.zeros(201, dtype=np.int64))
     footprints_overlap(one, one, one, one, one, one, one, one, one, one)
+    contact_candidates(one, one, one, one, one, np.arange(1), one[:1], np.zeros(2, np.bool_))
+    world_placement(one, one, one, 1.0, one, one, one, one, one, one)
     from service import row_encoder
 
     row_encoder.warm()  # the telemetry's row writer

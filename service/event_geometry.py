@@ -216,3 +216,70 @@ def sides_blocked(
     left = (near & (lat > SIDE_MIN_OFFSET_M) & (lat < band)).any(axis=1)
     right = (near & (lat < -SIDE_MIN_OFFSET_M) & (lat > -band)).any(axis=1)
     return np.asarray(left), np.asarray(right)
+
+
+CONTACT_SEARCH_MARGIN_M = 2.0
+"""Beyond half the two lengths [m], how far apart two footprint centres may be and still be
+tested for overlap: more than two half diagonals exceed half the two lengths for any road
+vehicle (a half diagonal exceeds half the length by at most width^2 / (4 length), ~0.2 m for
+a car, ~0.15 m for a truck), so no overlap is missed."""
+
+
+def contact_candidates(
+    x_m: FloatArray,
+    y_m: FloatArray,
+    hx: FloatArray,
+    hy: FloatArray,
+    length_m: FloatArray,
+    ego_row: np.ndarray,
+    ego_length_m: FloatArray,
+    skip: np.ndarray,
+) -> tuple[FloatArray, FloatArray, np.ndarray, np.ndarray]:
+    """Footprint centres (cx, cy) [m] of every vehicle (N,) (front-bumper centre ``(x_m,
+    y_m)`` moved half the length back along the heading ``(hx, hy)``) and the pairs whose
+    footprints may overlap: ``(ki, nj)``, controlled vehicle ``ki`` (its row ``ego_row[ki]``)
+    and vehicle row ``nj``, whose centres are less than half the two lengths plus
+    `CONTACT_SEARCH_MARGIN_M` apart, in row-major order (by ``ki``, then ``nj``). A vehicle is
+    no candidate of its own, nor are the rows ``skip`` flags (bool (N,)).
+
+    The numpy definition; `service.compiled.contact_candidates` is the same, compiled."""
+    cx = x_m - 0.5 * length_m * hx
+    cy = y_m - 0.5 * length_m * hy
+    k = len(ego_row)
+    near = (
+        np.hypot(cx[ego_row][:, None] - cx[None, :], cy[ego_row][:, None] - cy[None, :])
+        < 0.5 * (ego_length_m[:, None] + length_m[None, :]) + CONTACT_SEARCH_MARGIN_M
+    )
+    near[np.arange(k), ego_row] = False
+    near[:, skip] = False
+    ki, nj = np.nonzero(near)
+    return cx, cy, ki, nj
+
+
+def world_placement(
+    x_cg_m: FloatArray,
+    y_cg_m: FloatArray,
+    psi_rad: FloatArray,
+    cg_to_front_m: float,
+    o_x_m: FloatArray,
+    o_y_m: FloatArray,
+    u_x: FloatArray,
+    u_y: FloatArray,
+    x_now_m: FloatArray,
+    y_now_m: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Where a controlled vehicle goes in the network: its model state in its road frame
+    (centre of gravity ``(x_cg_m, y_cg_m)`` [m], heading ``psi_rad`` [rad] from the frame's
+    axis) as the front-end centre (x, y) [m] and the unit heading (hx, hy) in network
+    coordinates, and how far the front moves to the left of the frame's axis [m] from where
+    SUMO has it now (``(x_now_m, y_now_m)``, network coordinates).
+
+    The numpy definition; `service.compiled.world_placement` is the same, compiled."""
+    xf = x_cg_m + cg_to_front_m * np.cos(psi_rad)
+    yf = y_cg_m + cg_to_front_m * np.sin(psi_rad)
+    x = o_x_m + xf * u_x - yf * u_y
+    y = o_y_m + xf * u_y + yf * u_x
+    hx = np.cos(psi_rad) * u_x - np.sin(psi_rad) * u_y
+    hy = np.cos(psi_rad) * u_y + np.sin(psi_rad) * u_x
+    d_now = -(x_now_m - o_x_m) * u_y + (y_now_m - o_y_m) * u_x
+    return x, y, hx, hy, yf - d_now

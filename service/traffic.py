@@ -75,6 +75,7 @@ from service.compiled import (  # assist's functions, compiled: the same values 
     bicycle_step,
     bicycle_step_rows,
     compute_threat,
+    contact_candidates,
     contact_time,
     control_commands,
     control_measures,
@@ -83,6 +84,7 @@ from service.compiled import (  # assist's functions, compiled: the same values 
     footprints_overlap,
     monitor_indices,
     path_and_sides,
+    world_placement,
 )
 from service.event_geometry import PathAndSides, leader_geometry, sides_blocked
 from service.native_read import ALL_ACCEL, NO_ACCEL, PAIRS_ACCEL
@@ -1420,17 +1422,16 @@ class TrafficRun:
     def _place(self, arr: VehicleArrays, me: np.ndarray, st: BicycleState) -> None:
         """Put every controlled vehicle where the model says, on the lane its position is in."""
         c, veh = self.ctl, self.cfg.vehicle
-        xf, yf = front_position(st, veh)
-        ux, uy = c["u_x"], c["u_y"]
-        x = c["o_x"] + xf * ux - yf * uy
-        y = c["o_y"] + xf * uy + yf * ux
-        hx = np.cos(st.psi_rad) * ux - np.sin(st.psi_rad) * uy
-        hy = np.cos(st.psi_rad) * uy + np.sin(st.psi_rad) * ux
+        # The front-end centre and heading in the network, and the front's move to the left
+        # (compiled: `service.event_geometry.world_placement`).
+        x, y, hx, hy, d_move = world_placement(
+            st.x_cg_m, st.y_cg_m, st.psi_rad, veh.cg_to_front_m, c["o_x"], c["o_y"],
+            c["u_x"], c["u_y"], arr.x_m[me], arr.y_m[me],
+        )  # fmt: skip
         angle = np.degrees(np.arctan2(hx, hy)) % 360.0
         # Lateral position relative to the current lane centre after this step.
-        d_now = -(arr.x_m[me] - c["o_x"]) * uy + (arr.y_m[me] - c["o_y"]) * ux
         lat_now = np.array([self.sim.lateral_offset(vid) for vid in c.vid])
-        lat_next = lat_now + (yf - d_now)
+        lat_next = lat_now + d_move
         shift = np.rint(lat_next / c["lane_w"]).astype(np.int64).tolist()
         x_l, y_l, angle_l, v_l = x.tolist(), y.tolist(), angle.tolist(), st.vx_mps.tolist()
         failed: list[int] = []
@@ -1466,23 +1467,21 @@ class TrafficRun:
         c = self.ctl
         me = np.array([index[v] for v in c.vid])
         hx, hy = arr.heading()
-        cx = arr.x_m - 0.5 * arr.length_m * hx
-        cy = arr.y_m - 0.5 * arr.length_m * hy
-        psi = np.arctan2(hy, hx)
-        near = (
-            np.hypot(cx[me][:, None] - cx[None, :], cy[me][:, None] - cy[None, :])
-            < 0.5 * (c["length"][:, None] + arr.length_m[None, :]) + 2.0
+        skip = np.zeros(arr.n, dtype=np.bool_)
+        skip[removed_rows] = True
+        # Footprint centres, and the pairs close enough to test (compiled).
+        cx, cy, ki, nj = contact_candidates(
+            arr.x_m, arr.y_m, hx, hy, arr.length_m, me, c["length"], skip
         )
-        near[np.arange(len(c)), me] = False
-        if removed_rows:
-            near[:, removed_rows] = False
-        ki, nj = np.nonzero(near)
         if ki.size == 0:
             return
         a = me[ki]
+        both = np.concatenate([a, nj])  # headings of the tested rows only
+        psi = np.arctan2(hy[both], hx[both])
+        m = a.size
         hit = footprints_overlap(
-            cx[a], cy[a], psi[a], arr.length_m[a], arr.width_m[a],
-            cx[nj], cy[nj], psi[nj], arr.length_m[nj], arr.width_m[nj],
+            cx[a], cy[a], psi[:m], arr.length_m[a], arr.width_m[a],
+            cx[nj], cy[nj], psi[m:], arr.length_m[nj], arr.width_m[nj],
         )  # fmt: skip
         if not hit.any():
             return

@@ -379,3 +379,68 @@ def test_compiled_footprint_overlap_equals_the_numpy_form():
         misses += int((~got).sum())
         touching += int(edge.sum())
     assert hits > 500 and misses > 500 and touching > 200
+
+
+def test_compiled_contact_candidates_equal_the_numpy_form():
+    """The collision check's search for pairs to test, compiled, against
+    `service.event_geometry.contact_candidates`: the same centres to the bit, the same pairs in
+    the same order, with rows left out; and no overlapping pair of the scene is missed."""
+    from assist.geometry import footprints_overlap as overlap
+    from service import compiled
+    from service import event_geometry as numpy_form
+
+    rng = np.random.default_rng(5)
+    found = skipped = 0
+    for _ in range(800):
+        x, y, hx, hy, length, width, *_, me = _event_scene(rng)
+        x = x * rng.uniform(0.02, 1.0)  # some scenes dense enough to touch
+        skip = rng.random(x.size) < 0.1
+        args = (x, y, hx, hy, length, me, length[me], skip)
+        cx, cy, ki, nj = numpy_form.contact_candidates(*args)
+        got = compiled.contact_candidates(*args)
+        assert _same_bits(cx, got[0]) and _same_bits(cy, got[1])
+        np.testing.assert_array_equal(ki, got[2])
+        np.testing.assert_array_equal(nj, got[3])
+        assert not skip[nj].any() and not (me[ki] == nj).any()
+        # Every overlapping pair (of a controlled vehicle with a vehicle not left out) is one.
+        psi = np.arctan2(hy, hx)
+        a, b = np.meshgrid(me, np.arange(x.size), indexing="ij")
+        a, b = a.ravel(), b.ravel()
+        hit = overlap(cx[a], cy[a], psi[a], length[a], width[a],
+                      cx[b], cy[b], psi[b], length[b], width[b])  # fmt: skip
+        hit &= (a != b) & ~skip[b]
+        pairs = set(zip(me[ki].tolist(), nj.tolist(), strict=True))
+        assert set(zip(a[hit].tolist(), b[hit].tolist(), strict=True)) <= pairs
+        found += int(hit.sum())
+        skipped += int(skip.sum())
+    assert found > 100 and skipped > 100, (found, skipped)
+
+
+def test_compiled_world_placement_equals_the_numpy_form_bit_for_bit():
+    """Where a controlled vehicle is put in the network (front-end centre, heading, the
+    front's lateral move), compiled, against `service.event_geometry.world_placement`; and
+    what it means: the front is the model's front, mapped through the road frame."""
+    from service import compiled
+    from service import event_geometry as numpy_form
+
+    rng = np.random.default_rng(9)
+    for _ in range(300):
+        k = int(rng.integers(1, 9))
+        xcg, ycg = rng.uniform(-50.0, 400.0, k), rng.normal(0.0, 4.0, k)
+        psi = rng.normal(0.0, 0.3, k)
+        th = rng.uniform(-np.pi, np.pi, k)
+        ux, uy = np.cos(th), np.sin(th)
+        ox, oy = rng.normal(0.0, 1e3, k), rng.normal(0.0, 1e3, k)
+        x_now, y_now = ox + rng.normal(0.0, 300.0, k), oy + rng.normal(0.0, 300.0, k)
+        args = (xcg, ycg, psi, 2.1, ox, oy, ux, uy, x_now, y_now)
+        want = numpy_form.world_placement(*args)
+        got = compiled.world_placement(*args)
+        for u, v in zip(want, got, strict=True):
+            assert u.shape == v.shape == (k,) and _same_bits(u, v), (u, v)
+        x, y, hx, hy, d_move = got
+        xf, yf = xcg + 2.1 * np.cos(psi), ycg + 2.1 * np.sin(psi)
+        np.testing.assert_allclose((x - ox) * ux + (y - oy) * uy, xf, atol=1e-9)
+        np.testing.assert_allclose(np.hypot(hx, hy), 1.0)
+        np.testing.assert_allclose(np.arctan2(hy, hx), np.angle(np.exp(1j * (th + psi))))
+        d_now = -(x_now - ox) * uy + (y_now - oy) * ux
+        np.testing.assert_allclose(d_now + d_move, yf, atol=1e-9)
