@@ -651,6 +651,133 @@ def _placement_kernel(
         out[4, i] = yf - d_now
 
 
+def hazard_paths(
+    state: BicycleState,
+    hazard: np.ndarray,
+    path: tuple[FloatArray, ...],
+    t_next_s: float,
+    dt_s: float,
+    cg_to_front_m: float,
+    stopped_mps: float,
+) -> tuple[BicycleState, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """`service.traffic.TrafficRun._script_hazard_lateral_py` compiled: the hazard vehicles'
+    state on their scripted sideways paths. ``path``: the event table's ``lat_amp``,
+    ``lat_period``, ``brake_at``, ``duration``, ``d_start``, ``w_k``, ``w_x0``, ``w_out``
+    columns. Returns the new state (every row: the others' unchanged), ``r_path`` and the new
+    ``w_k``, ``w_x0``, ``w_out``; the same values to the last bit (numpy takes the arctangent
+    of the paths' slopes between the two kernels)."""
+    st = np.array(state, dtype=np.float64)  # (8, k): the state's fields in their order
+    cols = np.array(path, dtype=np.float64)  # (8, k)
+    k = st.shape[1]
+    haz = np.ascontiguousarray(hazard, dtype=np.bool_)
+    work = np.empty((_HP_ROWS, k))
+    flags = np.zeros((2, k), dtype=np.bool_)  # on the weave, stopped on it
+    ker = _kernels()
+    times = (float(t_next_s), float(dt_s), float(cg_to_front_m), float(stopped_mps))
+    ker["paths_a"](st, haz, cols, *times, work, flags)
+    psi_path = np.arctan(work[_HP_SLOPE])
+    out = np.empty((9, k))
+    ker["paths_b"](st, haz, cols, work, flags, psi_path, float(cg_to_front_m), out)
+    new = BicycleState(out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7])
+    return new, out[8], work[_HP_WK], work[_HP_WX0], work[_HP_WOUT]
+
+
+(_HP_XF, _HP_YF, _HP_WK, _HP_WX0, _HP_WOUT, _HP_SLOPE, _HP_CURL, _HP_ENV, _HP_SN) = range(9)
+_HP_ROWS = 9
+"""Rows of `hazard_paths`' work array (its columns' rows of ``path``: 0 ``lat_amp``, 1
+``lat_period``, 2 ``brake_at``, 3 ``duration``, 4 ``d_start``, 5 ``w_k``, 6 ``w_x0``, 7
+``w_out``; the state's: `BicycleState`'s fields)."""
+
+
+def _paths_a_kernel(
+    st: Any,
+    hazard: Any,
+    cols: Any,
+    t_next: float,
+    dt: float,
+    dcg: float,
+    stopped: float,
+    work: Any,
+    flags: Any,
+) -> None:  # pragma: no cover - runs compiled
+    for i in range(st.shape[1]):
+        psi, v = st[2, i], st[3, i]
+        xf = st[0, i] + dcg * math.cos(psi)
+        yf = st[1, i] + dcg * math.sin(psi)
+        amp = cols[0, i]
+        wk, wx0, wout = cols[5, i], cols[6, i], cols[7, i]
+        slope = curl = env = sn = 0.0
+        since = t_next - cols[2, i]
+        if hazard[i] and amp != 0.0:  # a weave
+            if since > 0.0 and wx0 != wx0:  # its origin, once
+                t_b = _min(since, dt)
+                v_b = _max(v - st[6, i] * t_b, stopped)
+                wk = 2.0 * math.pi / (v_b * cols[1, i])
+                back = 0.5 * (v + v_b) * t_b + v_b * (since - t_b)
+                wx0 = xf - back
+            begun = wx0 == wx0
+            kk = wk if begun else 1.0
+            u = xf - wx0 if begun else 0.0
+            if begun and since >= cols[3, i] and math.isinf(wout):
+                wout = u
+            u_r = math.pi / kk
+            g_in, g_in1, g_in2 = _ramp3((u) / u_r, u_r)
+            g_out, g_out1, g_out2 = _ramp3((u - wout) / u_r, u_r)
+            env = g_in * (1.0 - g_out)
+            env1 = g_in1 * (1.0 - g_out) - g_in * g_out1
+            env2 = g_in2 * (1.0 - g_out) - 2.0 * g_in1 * g_out1 - g_in * g_out2
+            flags[0, i] = begun and v > stopped and u < wout + u_r
+            flags[1, i] = v <= stopped
+            sn, cs = math.sin(kk * u), math.cos(kk * u)
+            slope = amp * (env1 * sn + env * kk * cs)
+            curl = amp * (env2 * sn + 2.0 * env1 * kk * cs - env * kk * kk * sn)
+        work[_HP_XF, i], work[_HP_YF, i] = xf, yf
+        work[_HP_WK, i], work[_HP_WX0, i], work[_HP_WOUT, i] = wk, wx0, wout
+        work[_HP_SLOPE, i], work[_HP_CURL, i] = slope, curl
+        work[_HP_ENV, i], work[_HP_SN, i] = env, sn
+
+
+def _paths_b_kernel(
+    st: Any,
+    hazard: Any,
+    cols: Any,
+    work: Any,
+    flags: Any,
+    psi_path: Any,
+    dcg: float,
+    out: Any,
+) -> None:  # pragma: no cover - runs compiled
+    for i in range(st.shape[1]):
+        out[8, i] = 0.0  # r_path
+        if not hazard[i]:
+            for f in range(8):
+                out[f, i] = st[f, i]
+            continue
+        v, yf = st[3, i], work[_HP_YF, i]
+        p, d_ref, lat = 0.0, yf, 0.0  # straight: its lateral position, along the road
+        if flags[0, i]:  # on the weave
+            p = psi_path[i]
+            slope = work[_HP_SLOPE, i]
+            rate = work[_HP_CURL, i] * v * math.cos(p) / (1.0 + slope * slope)
+            d_ref = cols[4, i] + cols[0, i] * work[_HP_ENV, i] * work[_HP_SN, i]
+            lat = v * rate
+            out[8, i] = rate
+        elif cols[0, i] != 0.0 and flags[1, i]:  # stopped: the heading it has
+            p = st[2, i]
+        out[0, i] = work[_HP_XF, i] - dcg * math.cos(p)
+        out[1, i] = d_ref - dcg * math.sin(p)
+        out[2, i], out[3, i] = p, v
+        out[4, i], out[5, i], out[6, i], out[7, i] = 0.0, 0.0, st[6, i], lat
+
+
+def _ramp3_py(q: float, scale: float) -> tuple[float, float, float]:  # pragma: no cover
+    q = _clip(q, 0.0, 1.0)
+    g = q * q * q * (10.0 + q * (6.0 * q - 15.0))
+    g1 = 30.0 * q * q * (1.0 - q) * (1.0 - q) / scale
+    g2 = 60.0 * q * (1.0 - q) * (1.0 - 2.0 * q) / (scale * scale)
+    return g, g1, g2
+
+
 def _monitor_kernel(
     gap: Any,
     vf: Any,
@@ -1408,6 +1535,7 @@ def _inside_lateral_py(
 _max: Callable[[float, float], float] = _max_py
 _min: Callable[[float, float], float] = _min_py
 _clip: Callable[[float, float, float], float] = _clip_py
+_ramp3: Callable[[float, float], tuple[float, float, float]] = _ramp3_py
 _inside_lateral: Callable[[float, float, float], tuple[float, float]] = _inside_lateral_py
 _stop_time: Callable[[float, float], float] = _stop_time_py
 _segment_root: Callable[[float, float, float], float] = _segment_root_py
@@ -1423,7 +1551,7 @@ def _kernels() -> dict[str, Any]:
     """Compile the kernels (numba imported here, on first use)."""
     global _max, _min, _clip, _inside_lateral, _stop_time, _segment_root, _contact_one
     global _advance, _dca_one
-    global _threat_k, _avoid_k, _wheel_gain
+    global _threat_k, _avoid_k, _wheel_gain, _ramp3
     import numba
 
     # No fastmath: IEEE operations in the written order (no contraction into FMA, no
@@ -1437,6 +1565,7 @@ def _kernels() -> dict[str, Any]:
     _contact_one = numba.njit(cache=True, error_model="numpy")(_contact_one_py)
     _dca_one = numba.njit(cache=True, error_model="numpy")(_dca_one_py)
     _wheel_gain = inline(_wheel_gain_py)
+    _ramp3 = inline(_ramp3_py)
     jit = numba.njit(cache=True, error_model="numpy", nogil=True)
     kernels = {
         "bicycle": jit(_bicycle_substeps),
@@ -1449,6 +1578,8 @@ def _kernels() -> dict[str, Any]:
         "footprints": jit(_footprints_kernel),
         "contacts": jit(_contacts_kernel),
         "placement": jit(_placement_kernel),
+        "paths_a": jit(_paths_a_kernel),
+        "paths_b": jit(_paths_b_kernel),
     }
     # The control step calls the threat and avoidance kernels (compiled first).
     _threat_k, _avoid_k = kernels["threat"], kernels["avoidance"]
@@ -1496,6 +1627,7 @@ def warm() -> None:
     footprints_overlap(one, one, one, one, one, one, one, one, one, one)
     contact_candidates(one, one, one, one, one, np.arange(1), one[:1], np.zeros(2, np.bool_))
     world_placement(one, one, one, 1.0, one, one, one, one, one, one)
+    hazard_paths(BicycleState(*(one for _ in range(8))), one > 0, (one,) * 8, 1.0, 0.1, 1.0, 0.1)
     from service import row_encoder
 
     row_encoder.warm()  # the telemetry's row writer

@@ -82,6 +82,7 @@ from service.compiled import (  # assist's functions, compiled: the same values 
     control_params,
     dca,
     footprints_overlap,
+    hazard_paths,
     monitor_indices,
     path_and_sides,
     world_placement,
@@ -1298,6 +1299,24 @@ class TrafficRun:
         self._place(arr, me, new)
 
     def _script_hazard_lateral(
+        self, st: BicycleState, t_next: float, hazard: np.ndarray
+    ) -> BicycleState:
+        """`_script_hazard_lateral_py` compiled (with `compiled_control`): the same values."""
+        if not self.compiled_control:
+            return self._script_hazard_lateral_py(st, t_next, hazard)
+        c = self.ctl
+        if not hazard.any():
+            c["r_path"] = np.zeros(len(c))
+            return st
+        path = ("lat_amp", "lat_period", "brake_at", "duration", "d_start", "w_k", "w_x0",
+                "w_out")  # fmt: skip
+        new, c["r_path"], c["w_k"], c["w_x0"], c["w_out"] = hazard_paths(
+            st, hazard, tuple(c[name] for name in path), t_next, self.dt,
+            self.cfg.vehicle.cg_to_front_m, STOPPED_MPS,
+        )  # fmt: skip
+        return new
+
+    def _script_hazard_lateral_py(
         self, st: BicycleState, t_next: float, hazard: np.ndarray
     ) -> BicycleState:
         """Hazard vehicles follow their scripted sideways path exactly (kinematically).

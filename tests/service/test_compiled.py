@@ -444,3 +444,67 @@ def test_compiled_world_placement_equals_the_numpy_form_bit_for_bit():
         np.testing.assert_allclose(np.arctan2(hy, hx), np.angle(np.exp(1j * (th + psi))))
         d_now = -(x_now - ox) * uy + (y_now - oy) * ux
         np.testing.assert_allclose(d_now + d_move, yf, atol=1e-9)
+
+
+def test_compiled_hazard_paths_equal_the_numpy_definition_bit_for_bit():
+    """The hazard vehicles' scripted sideways paths, compiled (`service.compiled.
+    hazard_paths`), against `TrafficRun._script_hazard_lateral_py` on random event tables:
+    straight and weaving hazard vehicles, responders (unchanged), a weave's origin found at
+    this step or earlier, its amplitude ramping in, out and both at once, stopped on it."""
+    from types import SimpleNamespace
+
+    from assist.vehicle import VehicleParams
+    from service.traffic import STOPPED_MPS, TrafficRun, _Table
+
+    rng = np.random.default_rng(21)
+    veh, dt = VehicleParams(), 0.1
+    seen = {"origin": 0, "ramp_in_and_out": 0, "stopped": 0, "straight": 0, "other": 0}
+    for _ in range(400):
+        k = int(rng.integers(1, 8))
+        t_next = 10.0
+        period = rng.uniform(1.0, 4.0, k)
+        w_k = 2 * np.pi / (rng.uniform(5.0, 30.0, k) * period)
+        u_r = np.pi / w_k
+        xcg = rng.uniform(0.0, 300.0, k)
+        xf = xcg + veh.cg_to_front_m  # about: the heading is small
+        u = rng.uniform(-0.2, 3.0, k) * u_r
+        found = rng.random(k) < 0.7
+        w_x0 = np.where(found, xf - u, np.nan)
+        w_out = np.where(rng.random(k) < 0.5, rng.uniform(-0.5, 1.0, k) * u, np.inf)
+        vx = np.where(rng.random(k) < 0.15, rng.uniform(0.0, STOPPED_MPS, k),
+                      rng.uniform(0.0, 35.0, k))  # fmt: skip
+        st = BicycleState(
+            xcg, rng.normal(0.0, 2.0, k), rng.normal(0.0, 0.05, k), vx, rng.normal(0.0, 0.3, k),
+            rng.normal(0.0, 0.1, k), rng.uniform(-8.0, 1.0, k), rng.normal(0.0, 2.0, k),
+        )  # fmt: skip
+        amp = np.where(rng.random(k) < 0.75, rng.normal(0.0, 1.0, k), 0.0)
+        hazard = rng.random(k) < 0.7
+        cols = {
+            "lat_amp": amp, "lat_period": period, "brake_at": t_next - rng.uniform(-0.5, 5, k),
+            "duration": rng.uniform(0.0, 6.0, k), "d_start": rng.normal(0.0, 2.0, k),
+            "w_k": np.where(found, w_k, 0.0), "w_x0": w_x0, "w_out": w_out,
+            "r_path": np.full(k, 9.0),
+        }  # fmt: skip
+        outs = []
+        for compiled in (True, False):
+            table = _Table()
+            table.append([f"v{i}" for i in range(k)], {n: a.copy() for n, a in cols.items()})
+            run = SimpleNamespace(ctl=table, cfg=SimpleNamespace(vehicle=veh), dt=dt,
+                                  compiled_control=compiled)  # fmt: skip
+            run._script_hazard_lateral_py = TrafficRun._script_hazard_lateral_py.__get__(run)
+            new = TrafficRun._script_hazard_lateral(run, st, t_next, hazard)
+            outs.append((new, {n: table[n] for n in ("r_path", "w_k", "w_x0", "w_out")}))
+        (a, ca), (b, cb) = outs
+        for name, u_, v_ in zip(BicycleState._fields, a, b, strict=True):
+            assert _same_bits(np.asarray(u_, float), np.asarray(v_, float)), name
+        for name in ca:
+            assert _same_bits(ca[name], cb[name]), name
+        weave = hazard & (amp != 0.0)
+        since = t_next - cols["brake_at"]
+        seen["origin"] += int((weave & ~found & (since > 0)).sum())
+        both = weave & found & (u > 0) & (u < u_r) & (u - w_out > 0) & (u - w_out < u_r)
+        seen["ramp_in_and_out"] += int(both.sum())
+        seen["stopped"] += int((weave & (vx <= STOPPED_MPS)).sum())
+        seen["straight"] += int((hazard & (amp == 0.0)).sum())
+        seen["other"] += int((~hazard).sum())
+    assert min(seen.values()) > 30, seen
