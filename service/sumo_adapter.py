@@ -202,12 +202,13 @@ class VehicleArrays:
         """Acceleration [m/s^2] of the vehicles in ``rows`` (0 where SUMO has none yet)."""
         rows = np.asarray(rows, dtype=np.int64)
         known = self._accel_known  # None: all of them
-        if known is not None and not known[rows].all():
-            want = np.zeros(known.size, dtype=np.bool_)
-            want[rows] = True
-            missing = np.flatnonzero(want & ~known)  # sorted, each row once
-            self._accel[missing] = self._reader_now().accel(missing)
-            known[missing] = True
+        if known is not None:
+            missing = rows[~known[rows]]
+            if missing.size:
+                if missing.size > 1:
+                    missing = np.unique(missing)  # sorted, each row once
+                self._accel[missing] = self._reader_now().accel(missing)
+                known[missing] = True
         return self._accel[rows]
 
     def accel_read(self) -> np.ndarray:

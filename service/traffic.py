@@ -326,11 +326,16 @@ class TrafficRun:
         self.ttc_hist = np.zeros(201, dtype=np.int64)  # 0.05 s bins over [0, 10) s, + overflow
         self.step_count = 0
         self._removed_now: set[str] = set()
+        """Vehicles taken off the road this step (collided): still rows of its arrays, never
+        a hazard vehicle or a responder."""
         self._av_lead: dict[str, str | None] = {}
         """Controlled vehicle -> the obstacle its automatic intervention is against (latched
         at the intervention's start; see `_latched_obstacles`)."""
-        """Vehicles taken off the road this step (collided): still rows of its arrays, never
-        a hazard vehicle or a responder."""
+        self._ctl_lanes: (
+            tuple[VehicleArrays, np.ndarray, list[tuple[str, int]], list[int]] | None
+        ) = None
+        """The controlled vehicles' (edge, lane index) and lane counts, as `_free_sides`
+        found them for these arrays and rows (`_place` of the same step takes them)."""
         # The step of each scheduled hazard: the first whose time (k dt, SUMO's clock after
         # step k) is at or past it; a time of 0 is the first step's.
         self._scheduled: collections.Counter[int] = collections.Counter(
@@ -1419,8 +1424,10 @@ class TrafficRun:
         bounds) are also set for the edge it is on now: past an on-ramp's end its right bound
         is the lane that goes on, not the one that ended."""
         where = [self.sim.edge_and_lane(arr.ids[j], arr.lane_of(j)) for j in me.tolist()]
+        counts = [self.sim.lane_count(edge) for edge, _ in where]
+        self._ctl_lanes = (arr, me, where, counts)  # for `_place`, later in the step
         lane_idx = np.array([lane for _, lane in where], dtype=np.int64)
-        n_lanes = np.array([self.sim.lane_count(edge) for edge, _ in where], dtype=np.int64)
+        n_lanes = np.array(counts, dtype=np.int64)
         rank = n_lanes - 1 - lane_idx  # lanes left of the current one
         c = self.ctl
         on_edge = np.array([bool(e) and not e.startswith(":") for e, _ in where], np.bool_)
@@ -1453,11 +1460,18 @@ class TrafficRun:
         lat_next = lat_now + d_move
         shift = np.rint(lat_next / c["lane_w"]).astype(np.int64).tolist()
         x_l, y_l, angle_l, v_l = x.tolist(), y.tolist(), angle.tolist(), st.vx_mps.tolist()
+        known = self._ctl_lanes
+        if known is not None and known[0] is arr and known[1] is me:  # `_free_sides`'
+            where, counts = known[2], known[3]
+        else:
+            where = [self.sim.edge_and_lane(vid, arr.lane_of(j))
+                     for vid, j in zip(c.vid, me.tolist(), strict=True)]  # fmt: skip
+            counts = [self.sim.lane_count(edge) for edge, _ in where]
+        self._ctl_lanes = None
         failed: list[int] = []
-        for i, (vid, j) in enumerate(zip(c.vid, me.tolist(), strict=True)):
-            edge, lane_now = self.sim.edge_and_lane(vid, arr.lane_of(j))
-            n = self.sim.lane_count(edge)
-            lane = min(max(lane_now + shift[i], 0), n - 1)
+        for i, vid in enumerate(c.vid):
+            edge, lane_now = where[i]
+            lane = min(max(lane_now + shift[i], 0), counts[i] - 1)
             ok = self.sim.place(
                 vid,
                 edge_id=edge,
@@ -1595,16 +1609,24 @@ class TrafficRun:
         c = self.ctl
         if not len(c):
             return
-        stopped = c["b_vx_mps"] < STOPPED_MPS
-        done = np.zeros(len(c), dtype=np.bool_)
-        for ev in {int(e) for e in c["event"]}:
-            m = c["event"] == ev
-            age = t - c["t_start"][m][0]
-            hazard_over = t >= c["brake_at"][m][0]
-            still = bool(stopped[m].all()) and hazard_over
-            if age >= c["timeout"][m][0] or still:
-                done |= m
-        if done.any():
+        # An event ends at its timeout, or once its hazard has braked and all its vehicles
+        # stand still (each event's times from its first row; a few rows: Python floats).
+        event = c["event"].tolist()
+        first: dict[int, tuple[float, float, float]] = {}
+        moving: set[int] = set()
+        for e, t0, b, tmo, v in zip(
+            event, c["t_start"].tolist(), c["brake_at"].tolist(), c["timeout"].tolist(),
+            c["b_vx_mps"].tolist(), strict=True,
+        ):  # fmt: skip
+            first.setdefault(int(e), (t0, b, tmo))
+            if not v < STOPPED_MPS:
+                moving.add(int(e))
+        over = {
+            e for e, (t0, b, tmo) in first.items()
+            if t - t0 >= tmo or (e not in moving and t >= b)
+        }  # fmt: skip
+        done = np.array([int(e) in over for e in event], dtype=np.bool_)
+        if over:
             for i in np.flatnonzero(done):
                 self._finish_row(int(i), outcome_if_none="avoided")
                 self.sim.release(c.vid[int(i)])
