@@ -34,6 +34,7 @@ from pydantic import (
 )
 
 from service.assist_values import AssistValues
+from service.cores import usable_cores
 from service.run_process import RunFailed as RunFailed  # re-exported: run_in_child raises it
 from service.run_process import RunHandle, close_idle, close_own, prestart
 
@@ -567,7 +568,7 @@ class LocalExecutor:
     """A pool of worker threads, each running one child process at a time (default)."""
 
     def __init__(self, workers: int | None = None) -> None:
-        self._workers = workers or max(1, os.cpu_count() or 1)
+        self._workers = workers or usable_cores()
         self._pool = ThreadPoolExecutor(self._workers, thread_name_prefix="fleetsafe-run")
         self._procs: dict[str, RunHandle] = {}
         self._barriers: list[threading.Barrier] = []

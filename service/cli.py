@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from assist.constants import DEFAULT_CAP_MPS2, DEFAULT_DELAY_S
+from service.cores import usable_cores
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -270,7 +271,7 @@ def _cmd_paper_fit_drivers(args: argparse.Namespace) -> int:
                 drivers=args.drivers,
                 seed=args.seed,
                 step_length_s=args.step,
-                workers=args.workers or max(1, os.cpu_count() or 1),
+                workers=args.workers or usable_cores(),
                 on_run=lambda done, total: progress.update(task, completed=done, total=total),
             )
         fit = fit_reaction_times(grid)
@@ -395,11 +396,8 @@ class EndPreload:
         cores: int | None = None,
         modules: tuple[str, ...] = END_MODULES,
     ) -> None:
-        if cores is None:
-            if hasattr(os, "sched_getaffinity"):  # the cores this process may run on
-                cores = len(os.sched_getaffinity(0))
-            else:
-                cores = os.cpu_count() or 1
+        if cores is None:  # the cores this process may keep busy (affinity, cgroup quota)
+            cores = usable_cores()
         self.modules = modules
         self._spare_core = workers is None or cores > workers
         self._workers = workers
@@ -621,7 +619,6 @@ def _cmd_keys(args: argparse.Namespace) -> int:
 
 def _client_call(args: argparse.Namespace, method: str, path: str, **kw: object) -> object:
     """One HTTP call to a running service; prints problem details and exits 2 on 4xx."""
-    import os
 
     import httpx
 

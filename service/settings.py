@@ -12,6 +12,8 @@ from pydantic import BaseModel, Field, ValidationError, field_validator
 from pydantic_core import PydanticCustomError
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from service.cores import usable_cores
+
 
 class SettingsError(ValueError):
     """Invalid settings; the message names the environment variable and the accepted range."""
@@ -95,8 +97,9 @@ class Settings(BaseSettings):
     create`, an admin key is created at first start and printed once."""
     reads_need_key: bool = False
     """Reads (GET) also need an API key (scope read or higher)."""
-    workers: Annotated[int, Field(ge=1, le=256)] = max(1, os.cpu_count() or 1)
-    """Local worker processes running simulations in parallel."""
+    workers: Annotated[int, Field(ge=1, le=256)] = Field(default_factory=usable_cores)
+    """Local worker processes running simulations in parallel (default: the cores this process
+    may use, `service.cores.usable_cores`: its affinity, at most its cgroup CPU quota)."""
     dask_address: str | None = None
     """Dask scheduler (tcp://HOST:8786, `DASK_ADDRESS_FORM`); unset or empty: the local pool.
     Its form is checked here; `api.app.create_app` checks that a scheduler answers there."""

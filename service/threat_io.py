@@ -22,6 +22,7 @@ import polars as pl
 
 from assist.constants import G_MPS2
 from assist.threat import ThreatParams, compute_threat
+from service.cores import usable_cores
 
 REQUIRED_COLUMNS = ("xr", "yr", "vf", "vp", "af", "ap", "vry", "ary", "apy", "wf", "wp")
 OUTPUT_COLUMNS = ("dca", "odca", "pdca", "laca_right", "laca_left", "ttc", "thw")
@@ -133,7 +134,7 @@ def read_pairs(path: Path, default_mu: float) -> tuple[pl.DataFrame, dict[str, n
 
 
 def _threads() -> int:
-    return max(1, min(4, os.cpu_count() or 1))
+    return min(4, usable_cores())
 
 
 def _chunks(n: int, rows_per_chunk: int) -> list[slice]:
