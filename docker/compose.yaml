@@ -39,7 +39,8 @@ services:
   worker:
     <<: *fleetsafe-image
     # One thread per worker: each run is one SUMO process (libsumo holds one simulation).
-    command: ["dask", "worker", "tcp://scheduler:8786", "--nthreads", "1", "--no-dashboard"]
+    command: ["dask", "worker", "tcp://scheduler:8786", "--nthreads", "1", "--no-dashboard",
+              "--preload", "service.dask_preload"]
     environment:
       # The runs' worker processes publish telemetry through the router.
       FLEETSAFE_TELEMETRY: "on"

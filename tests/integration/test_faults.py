@@ -405,3 +405,32 @@ def test_the_zenoh_router_going_away_and_coming_back(tmp_path):
     assert ends and all(d["schema"] == "fleetsafe.telemetry/1" for d in ends)
     progress = [d["counts"] for k, d in after if k.endswith("/progress")]
     assert progress and progress[-1]["done"] == 4
+
+
+def test_a_dask_worker_with_the_preload_starts_its_run_processes_before_its_first_run(
+    tmp_path, monkeypatch, dask_cluster
+):
+    # `--preload service.dask_preload`: each task thread's warm run process starts with the
+    # worker, and the runs then execute in those (no process started for them).
+    monkeypatch.setenv("FLEETSAFE_TELEMETRY", "off")
+    cluster = dask_cluster(
+        ["--nthreads", "2", "--no-nanny", "--preload", "service.dask_preload"], n_workers=1
+    )
+    worker = psutil.Process(cluster.workers[0].pid)
+
+    def run_processes() -> set[int]:
+        return {
+            p.pid for p in worker.children()
+            if p.is_running() and p.status() != psutil.STATUS_ZOMBIE
+            and "service.worker" in " ".join(p.cmdline())
+        }  # fmt: skip
+
+    deadline = time.monotonic() + 30
+    while len(before := run_processes()) < 2 and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert len(before) == 2, before  # one per thread, before any run was submitted
+    spec = {"name": "dask-preload", "scenario": "motorway-hazards", "penetration_rates": [0.5],
+            "mu": [0.8], "variants": ["guided"], "seeds": 2, "duration_s": 65.0}  # fmt: skip
+    record, (_rows, runs) = _in_process(tmp_path / "d", spec, DaskExecutor(cluster.address))
+    assert record["counts"]["done"] == 2 and all(r["summary"]["vehicle_km"] > 0 for r in runs)
+    assert run_processes() == before

@@ -1,0 +1,45 @@
+"""`dask worker --preload service.dask_preload`: the worker's task threads start their warm
+run processes when the worker starts, so that its first runs start warm.
+
+Each thread of a Dask worker that runs runs keeps a child process for them
+(`service.run_process`); without this the first run on each thread starts it (~2-5 s of
+imports, numba's cache and the native reader before the simulation). Here one task per
+thread of the worker's default executor starts that thread's child (`run_process.prestart`:
+it loads what a run needs while it waits), the tasks waiting for one another so that each
+thread gets one. The runs' results do not depend on it; a failure is logged, and the runs
+start their children as they would without it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import threading
+from typing import Any
+
+from service.run_process import prestart
+
+log = logging.getLogger("fleetsafe.dask_preload")
+
+WAIT_S = 10.0
+"""Longest wait [s] of the threads for one another (starting a child takes milliseconds)."""
+
+
+def dask_setup(worker: Any) -> None:
+    """Dask's preload hook: prestart a warm run process on every task thread of ``worker``."""
+    n = int(worker.state.nthreads)
+    together = threading.Barrier(n)
+
+    def start() -> None:
+        try:
+            prestart()
+        except Exception as exc:
+            log.warning("could not prestart a warm run process: %s", exc)
+        finally:
+            with contextlib.suppress(threading.BrokenBarrierError):
+                together.wait(WAIT_S)
+
+    pool = worker.executors["default"]
+    for _ in range(n):
+        pool.submit(start)
+    log.info("prestarting %d warm run process(es)", n)
