@@ -51,6 +51,12 @@ Zenoh before it (events travel at a higher priority, so a subscriber to ``**`` m
 before a step's batch, held or not), and the ``latest/**`` queryable answers each step at
 once. Each vehicle key has a publisher of its own (a put on the session instead, which
 resolves the key's route each time, cost a run at every vehicle every step ~3 us more a put).
+While no subscriber matches any of a run's keys (Zenoh's matching status of a publisher on the
+run's prefix ``fleetsafe/<campaign>/<run>/**``, which is never put to), a step is neither
+written nor put (`RunTelemetry.unheard_steps` counts them): the latest samples keep the step's
+columns and are written when ``latest/**`` asks for them, the same bytes as when they were
+published. A campaign nobody watches so pays for building the rows only; the run events are
+put as always. A subscriber that comes gets the steps from the next one on.
 `RunTelemetry.wants_step` tells the run engine when it need not build ``v``;
 `needs_threat` when the other vehicles' indices matter, and `select` which rows to build
 (``step(..., selected=True)``).
@@ -82,7 +88,7 @@ from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import TYPE_CHECKING, Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal, NamedTuple
 from urllib.parse import quote, unquote
 
 import numpy as np
@@ -485,6 +491,36 @@ class _RateLimitedLog:
 
 
 # --------------------------------------------------------------------------- run telemetry
+class _Unencoded(NamedTuple):
+    """A sample kept unencoded while nobody listened: the step's columns ``v``, its row (a
+    vehicle's sample) or rows (the step's selection: its batch), its time [s], index and
+    number of vehicles."""
+
+    v: Mapping[str, Any]
+    rows: Any  # int | np.ndarray
+    t_s: float
+    step_index: int
+    n: int
+
+
+def _matching(pub: Any, *, unknown: bool) -> bool:
+    """Whether a subscriber matches publisher ``pub``'s key (``unknown`` where there is no
+    publisher or Zenoh cannot tell)."""
+    if pub is None:
+        return unknown
+    try:
+        status = pub.matching_status  # a MatchingStatus (the stub says bool)
+        return bool(getattr(status, "matching", status))
+    except Exception:
+        return unknown
+
+
+def _when(t_s: float, step_index: int) -> str:
+    """A sample's ``"time_s":...,"step_index":...,`` text."""
+    t_tok = _ENC(round(float(t_s), 6)) if math.isfinite(t_s) else "null"
+    return f'"time_s":{t_tok},"step_index":{int(step_index)},'
+
+
 class RunTelemetry:
     """One run's telemetry: a session (client to the endpoint by default), the publishers, the
     ``latest/**`` queryable and the ``alive`` liveliness token. Never raises on publishing."""
@@ -514,6 +550,9 @@ class RunTelemetry:
         self._session: zenoh.Session | None = None
         self._token: zenoh.LivelinessToken | None = None
         self._step_pub: zenoh.Publisher | None = None
+        self._probe: zenoh.Publisher | None = None
+        """A publisher on the run's whole prefix (``<prefix>/**``), never put to: its matching
+        status says whether any subscriber matches any of the run's keys (`heard`)."""
         self._event_pubs: dict[str, zenoh.Publisher] = {}
         self._vehicle_pubs: dict[str, zenoh.Publisher] = {}
         self._held: list[tuple[str | None, str]] = []
@@ -523,15 +562,18 @@ class RunTelemetry:
         self._held_since = 0.0
         self._chunks: dict[str, str] = {}
         self._tokens: dict[str | None, str] = {None: "null"}
-        self._latest: dict[str, str] = {}
-        self._latest_step: str | None = None
+        self._latest: dict[str, str | _Unencoded] = {}
+        self._latest_step: str | _Unencoded | None = None
         self._last_t_s: float | None = None
         self._fail = _RateLimitedLog()
         self._no_session = _RateLimitedLog(logging.INFO)
         self.published_steps = 0
         self.published_samples = 0
-        """Counters of what step() handed to Zenoh (whether or not a subscriber listened;
-        held steps count once they are sent: see `flush`)."""
+        """Counters of what step() handed to Zenoh (held steps count once they are sent: see
+        `flush`)."""
+        self.unheard_steps = 0
+        """Steps with something to publish that no subscriber would have received (nothing
+        encoded or put: see `step`)."""
         self._serve_thread: threading.Thread | None = None
         self._thread = threading.Thread(
             target=self._connect_loop, name=f"fleetsafe-telemetry-{self.run}", daemon=True
@@ -591,6 +633,7 @@ class RunTelemetry:
     def _declare(self, session: zenoh.Session) -> None:
         z = self._z
         json_enc = z.Encoding.APPLICATION_JSON
+        self._probe = session.declare_publisher(f"{self._prefix}/**")
         self._step_pub = session.declare_publisher(
             f"{self._prefix}/step",
             encoding=json_enc,
@@ -639,7 +682,6 @@ class RunTelemetry:
         wanted = query.key_expr
         text = str(wanted)
         with self._lock:
-            step = self._latest_step
             exact = "*" not in text and "$" not in text
             if exact:
                 chunk = text.rsplit("/", 1)[-1]
@@ -648,6 +690,11 @@ class RunTelemetry:
                 items = [(vid, payload)] if payload is not None else []
             else:
                 items = list(self._latest.items())
+            items = self._encoded(items)  # what was kept unencoded, written now
+            step = self._latest_step
+            if isinstance(step, _Unencoded):
+                when = _when(step.t_s, step.step_index)
+                step = self._latest_step = self._batch(step.v, step.rows, when, step.n)
         step_k = f"{self._prefix}/latest/step"
         if step is not None and wanted.intersects(step_k):
             query.reply(step_k, step, encoding=json_enc)
@@ -721,6 +768,35 @@ class RunTelemetry:
                 cols.append(next(floats))  # FLOAT_FIELDS are in VEHICLE_FIELDS' order
         return [_ROW_TEMPLATE % t for t in zip(*cols, strict=True)]
 
+    def _batch(self, v: Mapping[str, Any], idx: np.ndarray, when: str, n: int) -> str:
+        rows = self._rows(v, idx) if idx.size else []
+        return self._step_head + when + f'"n_vehicles":{n},"vehicles":[' + ",".join(rows) + "]}"
+
+    def _encoded(self, items: list[tuple[str, str | _Unencoded]]) -> list[tuple[str, str]]:
+        """``items`` (vehicle, sample) with the samples kept unencoded (`step` while nobody
+        listened) written, those of one step in one call, and kept written (under the lock)."""
+        lazy: dict[int, list[tuple[int, str, _Unencoded]]] = {}
+        out: list[tuple[str, str]] = []
+        for k, (vid, p) in enumerate(items):
+            if isinstance(p, _Unencoded):
+                lazy.setdefault(id(p.v), []).append((k, vid, p))
+            out.append((vid, p if isinstance(p, str) else ""))
+        for group in lazy.values():
+            group.sort(key=lambda e: int(e[2].rows))
+            first = group[0][2]
+            rows = self._rows(first.v, np.array([int(e[2].rows) for e in group], np.int64))
+            head = self._threat_head + _when(first.t_s, first.step_index)
+            for (k, vid, _), row in zip(group, rows, strict=True):
+                sample = head + row[1:]
+                self._latest[vid] = sample
+                out[k] = (vid, sample)
+        return out
+
+    def heard(self) -> bool:
+        """Whether a subscriber somewhere matches one of this run's keys (Zenoh's matching
+        status of a publisher on the run's prefix; True where it cannot be told)."""
+        return _matching(self._probe, unknown=True)
+
     # ------------------------------------------------------------ API
     def wants_step(self, step_index: int, any_intervening: bool = False) -> bool:
         """Whether `step` would publish anything at ``step_index`` (a k-th step, or a vehicle in
@@ -729,14 +805,7 @@ class RunTelemetry:
 
     def matched(self) -> bool:
         """Whether a subscriber somewhere matches this run's batch key (diagnostics, tests)."""
-        pub = self._step_pub
-        if self._session is None or pub is None:
-            return False
-        try:
-            status = pub.matching_status  # a MatchingStatus (the stub says bool)
-            return bool(getattr(status, "matching", status))
-        except Exception:
-            return False
+        return self._session is not None and _matching(self._step_pub, unknown=False)
 
     def needs_threat(self, step_index: int) -> bool:
         """Whether the policy looks at the threat indices of every vehicle at ``step_index``
@@ -775,7 +844,9 @@ class RunTelemetry:
         wait for those of the next published steps (see the module docstring; `flush`).
         ``present``: the ids of every vehicle of the step (default those of ``v``): past
         `_MAX_VEHICLE_PUBLISHERS` declared publishers, those of the vehicles gone are
-        undeclared (not those of vehicles that are there, but not published this step)."""
+        undeclared (not those of vehicles that are there, but not published this step).
+        While nobody listens (`heard`) nothing is written or put, and ``v`` is kept for the
+        ``latest/**`` answers: its arrays must not change after the call."""
         if self._closed:
             return
         self._last_t_s = float(t_s)
@@ -792,20 +863,29 @@ class RunTelemetry:
             idx = np.flatnonzero(sel)
         if idx.size == 0 and not self.policy.periodic(step_index):
             return
-        t_tok = _ENC(round(float(t_s), 6)) if math.isfinite(t_s) else "null"
-        when = f'"time_s":{t_tok},"step_index":{int(step_index)},'
         if not isinstance(v, StepColumns):
             v = dict(v, intervening=intervening)
+        ii = idx.tolist()
+        vids = list(v["vehicle"]) if selected else _take(v["vehicle"], ii)
+        if self._session is None or self._step_pub is None or not self.heard():
+            # Nobody would receive it: nothing is written or put. The latest samples keep the
+            # step's columns, written if ``latest/**`` is asked for them.
+            if self._held:
+                self.flush()  # what was held for a subscriber that has gone
+            self.unheard_steps += 1
+            t, k = float(t_s), int(step_index)
+            with self._lock:
+                self._latest.update(zip(vids, (_Unencoded(v, j, t, k, n) for j in ii), strict=True))
+                self._latest_step = _Unencoded(v, idx, t, k, n)
+            return
+        when = _when(t_s, step_index)
         rows = self._rows(v, idx) if idx.size else []
-        vids = list(v["vehicle"]) if selected else _take(v["vehicle"], idx.tolist())
         threat_head = self._threat_head + when
         samples = [threat_head + r[1:] for r in rows]
         batch = self._step_head + when + f'"n_vehicles":{n},"vehicles":[' + ",".join(rows) + "]}"
         with self._lock:
             self._latest.update(zip(vids, samples, strict=True))
             self._latest_step = batch
-        if self._session is None or self._step_pub is None:
-            return
         held = self._held
         if not held:
             self._held_since = time.monotonic()

@@ -411,6 +411,81 @@ def test_latest_queryable_and_liveliness_token(
     tokens.undeclare()
 
 
+def _latest_answers(client: zenoh.Session, run: str) -> dict[str, str]:
+    return {
+        str(r.ok.key_expr): r.ok.payload.to_string()
+        for r in client.get(f"fleetsafe/local/{tm.escape_chunk(run)}/latest/**", timeout=5.0)
+        if r.ok is not None
+    }
+
+
+def test_with_no_subscriber_nothing_is_written_or_put_and_latest_answers_the_same(
+    hub: tm.Hub, client: zenoh.Session, port: int
+) -> None:
+    """While no subscriber matches any of a run's keys, its steps are neither encoded nor put
+    (`unheard_steps`); latest/** still answers each vehicle's latest sample and the latest
+    batch, the same bytes as when a subscriber listened. A subscriber that comes gets the
+    next steps."""
+    steps = [(0.1 * k, 5 * (k // 2) + k % 2, special_fleet(k)) for k in range(6)]
+
+    def run_steps(tel: tm.RunTelemetry) -> None:
+        for t, k, v in steps:
+            tel.step(t, k, v, hold=True)
+        tel.flush()
+
+    quiet = tm.RunTelemetry(campaign=None, run="q", settings=settings(port))
+    try:
+        assert quiet.wait_connected(10.0) and not quiet.heard()
+        run_steps(quiet)
+        assert quiet.published_steps == quiet.published_samples == 0
+        assert quiet.unheard_steps == len(steps)
+        wait_for(lambda: len(_latest_answers(client, "q")) > 0, 10.0, "the queryable")
+        unheard = _latest_answers(client, "q")
+        assert _latest_answers(client, "q") == unheard  # written once, kept
+    finally:
+        quiet.close()
+    sub = client.declare_subscriber("fleetsafe/local/q/**", zenoh.handlers.RingChannel(1 << 10))
+    got: list[tuple[str, str]] = []
+    loud = tm.RunTelemetry(campaign=None, run="q", settings=settings(port))
+    try:
+        assert loud.wait_connected(10.0)
+        wait_for(loud.heard, 10.0, "the subscriber")
+        run_steps(loud)
+        assert loud.unheard_steps == 0 and loud.published_steps == len(steps)
+        heard = _latest_answers(client, "q")
+        wait_for(lambda: drain(sub, got) == 0 and len(got) >= loud.published_samples, 10.0,
+                 "the samples")  # fmt: skip
+    finally:
+        loud.close()
+        sub.undeclare()
+    assert unheard == heard and len(heard) == 1 + len(SELECTED_PERIODIC)
+    last = {k.replace("/vehicle/", "/latest/vehicle/").removesuffix("/threat"): p
+            for k, p in got if "/vehicle/" in k}  # fmt: skip
+    assert {k: p for k, p in heard.items() if "/vehicle/" in k} == last
+
+
+def test_a_subscriber_that_comes_mid_run_gets_the_next_steps(
+    hub: tm.Hub, client: zenoh.Session, port: int
+) -> None:
+    tel = tm.RunTelemetry(campaign=None, run="late", settings=settings(port, everything=True))
+    try:
+        assert tel.wait_connected(10.0)
+        tel.step(0.0, 0, special_fleet(0))
+        assert tel.unheard_steps == 1 and tel.published_steps == 0
+        sub = client.declare_subscriber("fleetsafe/local/late/step", zenoh.handlers.RingChannel(64))
+        wait_for(tel.heard, 10.0, "the subscriber")
+        tel.step(0.1, 1, special_fleet(1))
+        got: list[tuple[str, str]] = []
+        wait_for(lambda: drain(sub, got) >= 0 and len(got) == 1, 10.0, "the step")
+        assert json.loads(got[0][1])["step_index"] == 1 and tel.published_steps == 1
+        sub.undeclare()
+        wait_for(lambda: not tel.heard(), 10.0, "the subscriber to go")
+        tel.step(0.2, 2, special_fleet(2))
+        assert tel.unheard_steps == 2
+    finally:
+        tel.close()
+
+
 def test_held_steps_go_out_together_in_order_before_an_event(
     hub: tm.Hub, client: zenoh.Session, port: int
 ) -> None:
@@ -470,15 +545,17 @@ def test_held_steps_go_out_together_in_order_before_an_event(
 
 
 def test_past_the_publisher_cap_only_the_vehicles_gone_are_undeclared(
-    hub: tm.Hub, port: int, monkeypatch: pytest.MonkeyPatch
+    hub: tm.Hub, client: zenoh.Session, port: int, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """A long run declares more per-vehicle publishers than `_MAX_VEHICLE_PUBLISHERS`: those
     of vehicles that left are undeclared, not those of vehicles still there but not published
     at that step (they would be declared again at their next sample)."""
     monkeypatch.setattr(tm, "_MAX_VEHICLE_PUBLISHERS", 4)
+    sub = client.declare_subscriber("fleetsafe/**", zenoh.handlers.RingChannel(1 << 10))
     tel = tm.RunTelemetry(campaign=None, run="cap", settings=settings(port, everything=True))
     try:
         assert tel.wait_connected(10.0)
+        wait_for(tel.heard, 10.0, "the subscriber")
         first = fleet(10)
         tel.step(0.0, 0, first)  # every vehicle published: 10 publishers
         assert len(tel._vehicle_pubs) == 10
@@ -489,6 +566,7 @@ def test_past_the_publisher_cap_only_the_vehicles_gone_are_undeclared(
         assert set(tel._vehicle_pubs) == {*stay, new}
     finally:
         tel.close()
+        sub.undeclare()
 
 
 def test_policy_select_is_vectorised_and_follows_the_rules(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -805,7 +883,7 @@ conf = zenoh.Config()
 conf.insert_json5("mode", '"client"')
 conf.insert_json5("connect/endpoints", '["tcp/127.0.0.1:%d"]')
 with zenoh.open(conf) as session:
-    sub = session.declare_subscriber("fleetsafe/**", lambda sample: time.sleep(0.05))
+    sub = session.declare_subscriber("fleetsafe/**", lambda sample: time.sleep(%g))
     print("ready", flush=True)
     time.sleep(120)
 """
@@ -837,28 +915,35 @@ def test_a_slow_subscriber_does_not_slow_the_run():
             proc.kill()
             proc.wait(10)
 
+    def timed_with(delay_s: float) -> float:
+        nonlocal slow
+        slow = subprocess.Popen(
+            [sys.executable, "-c", SLOW_SUBSCRIBER % (port, delay_s)], cwd=ROOT,
+            env=clean_env(), stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+        )  # fmt: skip
+        assert slow.stdout is not None and slow.stdout.readline().strip() == "ready"
+        try:
+            return timed()
+        finally:
+            stop(slow)
+            slow = None
+
     alone: list[float] = []
     with_slow: list[float] = []
     try:
         # The fastest of three each, in alternating pairs: on 2 cores a single run's wall
-        # time scatters by ~0.4 s, and the machine's speed drifts within a minute.
+        # time scatters by ~0.4 s, and the machine's speed drifts within a minute. "Alone":
+        # with a subscriber that keeps up (with none at all the run writes and puts nothing).
         for _ in range(3):
-            alone.append(timed())
-            slow = subprocess.Popen(
-                [sys.executable, "-c", SLOW_SUBSCRIBER % port], cwd=ROOT, env=clean_env(),
-                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-            )  # fmt: skip
-            assert slow.stdout is not None and slow.stdout.readline().strip() == "ready"
-            with_slow.append(timed())
-            stop(slow)
-            slow = None
+            alone.append(timed_with(0.0))
+            with_slow.append(timed_with(0.05))
     finally:
         stop(slow)
         hub.close()
     # Within each pair (run back to back, so the machine's drift cancels): the median pair's
-    # run with the slow subscriber within 15 % + 0.3 s of the one alone. The fastest of each
-    # three compared across pairs failed on one lucky run alone (alone 1.59, 2.16, 1.05 s;
-    # with it 1.68, 1.94, 1.72 s: pair differences -0.15, -0.54, +0.51 s over 1.15x).
+    # run with the slow subscriber within 15 % + 0.3 s of the one with a subscriber that keeps
+    # up. The fastest of each three compared across pairs failed on one lucky run alone (alone
+    # 1.59, 2.16, 1.05 s; with it 1.68, 1.94, 1.72 s: pair differences -0.15, -0.54, +0.51 s).
     excess = sorted(w - 1.15 * a for a, w in zip(alone, with_slow, strict=True))
     assert excess[1] < 0.3, (alone, with_slow)
 
@@ -871,7 +956,7 @@ def test_a_frozen_subscriber_stalls_no_run_and_starves_no_other_subscriber(
     # wait for room there (a run would stall up to Zenoh's 5 s before the router drops it,
     # and the router would hold back everyone else's samples meanwhile).
     frozen = subprocess.Popen(
-        [sys.executable, "-c", SLOW_SUBSCRIBER % port], cwd=ROOT, env=clean_env(),
+        [sys.executable, "-c", SLOW_SUBSCRIBER % (port, 0.05)], cwd=ROOT, env=clean_env(),
         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
     )  # fmt: skip
     healthy = None
