@@ -771,7 +771,7 @@ def _paths_b_kernel(
 
 
 def _ramp3_py(q: float, scale: float) -> tuple[float, float, float]:  # pragma: no cover
-    q = _clip(q, 0.0, 1.0)
+    q = 0.0 if q < 0.0 else (1.0 if q > 1.0 else q)  # np.clip: q itself unless outside
     g = q * q * q * (10.0 + q * (6.0 * q - 15.0))
     g1 = 30.0 * q * q * (1.0 - q) * (1.0 - q) / scale
     g2 = 60.0 * q * (1.0 - q) * (1.0 - 2.0 * q) / (scale * scale)

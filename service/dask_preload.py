@@ -27,7 +27,14 @@ WAIT_S = 10.0
 
 def dask_setup(worker: Any) -> None:
     """Dask's preload hook: prestart a warm run process on every task thread of ``worker``."""
-    n = int(worker.state.nthreads)
+    pool = worker.executors["default"]
+    if pool is worker.executors.get("offload"):  # runs go to no thread of their own here
+        return
+    # One per thread the pool may start (`dask worker`: --nthreads; a smaller pool would
+    # leave the barrier waiting for tasks that queue behind it).
+    n = min(int(worker.state.nthreads), int(getattr(pool, "_max_workers", worker.state.nthreads)))
+    if n < 1:
+        return
     together = threading.Barrier(n)
 
     def start() -> None:
@@ -39,7 +46,6 @@ def dask_setup(worker: Any) -> None:
             with contextlib.suppress(threading.BrokenBarrierError):
                 together.wait(WAIT_S)
 
-    pool = worker.executors["default"]
     for _ in range(n):
         pool.submit(start)
     log.info("prestarting %d warm run process(es)", n)

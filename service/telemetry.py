@@ -491,6 +491,12 @@ class _RateLimitedLog:
 
 
 # --------------------------------------------------------------------------- run telemetry
+_WRITE_GONE_EVERY = 50
+"""Every this many unheard steps, the kept samples of the vehicles gone are written
+(`RunTelemetry._write_gone`): at most the vehicles present, each with one step's columns,
+hold columns in memory."""
+
+
 class _Unencoded(NamedTuple):
     """A sample kept unencoded while nobody listened: the step's columns ``v``, its row (a
     vehicle's sample) or rows (the step's selection: its batch), its time [s], index and
@@ -687,14 +693,18 @@ class RunTelemetry:
                 chunk = text.rsplit("/", 1)[-1]
                 vid = unescape_chunk(chunk)
                 payload = self._latest.get(vid)
-                items = [(vid, payload)] if payload is not None else []
+                kept = [(vid, payload)] if payload is not None else []
             else:
-                items = list(self._latest.items())
-            items = self._encoded(items)  # what was kept unencoded, written now
+                kept = list(self._latest.items())
             step = self._latest_step
-            if isinstance(step, _Unencoded):
-                when = _when(step.t_s, step.step_index)
-                step = self._latest_step = self._batch(step.v, step.rows, when, step.n)
+        # What was kept unencoded is written now, outside the lock (the run goes on).
+        items = self._encoded(kept)
+        if isinstance(step, _Unencoded):
+            lazy_step = step
+            step = self._batch(step.v, step.rows, _when(step.t_s, step.step_index), step.n)
+            with self._lock:
+                if self._latest_step is lazy_step:
+                    self._latest_step = step
         step_k = f"{self._prefix}/latest/step"
         if step is not None and wanted.intersects(step_k):
             query.reply(step_k, step, encoding=json_enc)
@@ -774,23 +784,41 @@ class RunTelemetry:
 
     def _encoded(self, items: list[tuple[str, str | _Unencoded]]) -> list[tuple[str, str]]:
         """``items`` (vehicle, sample) with the samples kept unencoded (`step` while nobody
-        listened) written, those of one step in one call, and kept written (under the lock)."""
-        lazy: dict[int, list[tuple[int, str, _Unencoded]]] = {}
+        listened) written, those of one step in one call; each is kept written in `_latest`
+        unless a newer sample replaced it meanwhile. Called without the lock."""
+        lazy: dict[tuple[int, int, float], list[tuple[int, str, _Unencoded]]] = {}
         out: list[tuple[str, str]] = []
         for k, (vid, p) in enumerate(items):
-            if isinstance(p, _Unencoded):
-                lazy.setdefault(id(p.v), []).append((k, vid, p))
+            if isinstance(p, _Unencoded):  # grouped by step (one columns object may be two)
+                lazy.setdefault((id(p.v), p.step_index, p.t_s), []).append((k, vid, p))
             out.append((vid, p if isinstance(p, str) else ""))
+        written: list[tuple[str, _Unencoded, str]] = []
         for group in lazy.values():
             group.sort(key=lambda e: int(e[2].rows))
             first = group[0][2]
             rows = self._rows(first.v, np.array([int(e[2].rows) for e in group], np.int64))
             head = self._threat_head + _when(first.t_s, first.step_index)
-            for (k, vid, _), row in zip(group, rows, strict=True):
-                sample = head + row[1:]
-                self._latest[vid] = sample
-                out[k] = (vid, sample)
+            for (k, vid, p), row in zip(group, rows, strict=True):
+                out[k] = (vid, head + row[1:])
+                written.append((vid, p, out[k][1]))
+        if written:
+            with self._lock:
+                latest = self._latest
+                for vid, p, sample in written:
+                    if latest.get(vid) is p:
+                        latest[vid] = sample
         return out
+
+    def _write_gone(self, present: set[str]) -> None:
+        """Write the kept samples of the vehicles that are gone: an unencoded sample keeps its
+        step's columns in memory, and a vehicle that left never replaces its last one."""
+        with self._lock:
+            gone = [
+                (vid, p) for vid, p in self._latest.items()
+                if isinstance(p, _Unencoded) and vid not in present
+            ]  # fmt: skip
+        if gone:
+            self._encoded(gone)
 
     def heard(self) -> bool:
         """Whether a subscriber somewhere matches one of this run's keys (Zenoh's matching
@@ -877,6 +905,8 @@ class RunTelemetry:
             with self._lock:
                 self._latest.update(zip(vids, (_Unencoded(v, j, t, k, n) for j in ii), strict=True))
                 self._latest_step = _Unencoded(v, idx, t, k, n)
+            if self.unheard_steps % _WRITE_GONE_EVERY == 0:
+                self._write_gone(set(v["vehicle"] if present is None else present))
             return
         when = _when(t_s, step_index)
         rows = self._rows(v, idx) if idx.size else []

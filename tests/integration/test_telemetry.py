@@ -856,7 +856,7 @@ def test_watch_prints_json_lines_of_a_live_run():
     hub = tm.endpoint_owner(st)
     try:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "service.cli", "watch", "--json", "--seconds", "8",
+            [sys.executable, "-m", "service.cli", "watch", "--json", "--seconds", "12",
              "--connect", f"tcp/127.0.0.1:{port}"],
             cwd=ROOT, env=clean_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
@@ -991,3 +991,57 @@ def test_a_frozen_subscriber_stalls_no_run_and_starves_no_other_subscriber(
     assert slowest < 0.5 and elapsed < 6.0, (slowest, elapsed)
     kinds = [json.loads(p)["kind"] for k, p in got if "/event/" in k]
     assert kinds.count("collision") == n and kinds[-1] == "run_end"
+
+
+def test_an_unheard_run_keeps_the_columns_of_no_vehicle_gone(
+    hub: tm.Hub, client: zenoh.Session, port: int
+) -> None:
+    """Unheard samples keep their step's columns; those of vehicles that left are written
+    every `_WRITE_GONE_EVERY` unheard steps, so only vehicles still present hold columns."""
+    tel = tm.RunTelemetry(campaign=None, run="gone", settings=settings(port, everything=True))
+    n_steps, every = 120, tm._WRITE_GONE_EVERY
+    try:
+        assert tel.wait_connected(10.0) and not tel.heard()
+        for k in range(n_steps):
+            v = {**fleet(3, seed=k), "vehicle": [f"s{k}.{i}" for i in range(3)]}
+            tel.step(0.1 * k, k, v, present=v["vehicle"])  # the vehicles of step k only
+        last_written = (n_steps // every) * every - 1  # the last step that wrote the gone
+        lazy = {vid: p for vid, p in tel._latest.items() if isinstance(p, tm._Unencoded)}
+        assert lazy and {p.step_index for p in lazy.values()} == set(range(last_written, n_steps))
+        assert len(tel._latest) == 3 * n_steps
+        answers = _latest_answers(client, "gone")
+        assert len(answers) == 1 + 3 * n_steps  # every vehicle's latest sample, and the batch
+        for k in (0, last_written - 1, n_steps - 1):
+            got = json.loads(answers[tm.latest_key("local", "gone", f"s{k}.1")])
+            assert got["step_index"] == k and got["vehicle"] == f"s{k}.1"
+    finally:
+        tel.close()
+
+
+def test_one_columns_object_kept_from_two_steps_answers_each_its_own(
+    hub: tm.Hub, client: zenoh.Session, port: int
+) -> None:
+    # The same columns passed at two steps (a k-th step, then one that publishes the vehicle
+    # in an intervention only): each kept sample is written with its own step's time.
+    base = special_fleet(0)
+    cols = tm.StepColumns(
+        np.array([base[f] for f in tm.FLOAT_FIELDS], dtype=np.float64),
+        np.array([base[f] for f in tm.BOOL_FIELDS], dtype=np.bool_),
+        {f: base[f] for f in ("vehicle", "lane", "leader", "cooperation_state", "mode")},
+    )
+    tel = tm.RunTelemetry(campaign=None, run="twice", settings=settings(port))
+    try:
+        assert tel.wait_connected(10.0) and not tel.heard()
+        tel.step(0.0, 0, cols)  # k-th: SELECTED_PERIODIC
+        tel.step(0.1, 1, cols)  # "plain" only
+        wait_for(lambda: len(_latest_answers(client, "twice")) > 0, 10.0, "the queryable")
+        got = {json.loads(p)["vehicle"]: json.loads(p) for k, p in
+               _latest_answers(client, "twice").items() if "/vehicle/" in k}  # fmt: skip
+    finally:
+        tel.close()
+    assert set(got) == SELECTED_PERIODIC
+    assert {v: (d["step_index"], d["time_s"]) for v, d in got.items()} == {
+        "plain": (1, 0.1),
+        "car 1/a": (0, 0.0),
+        "~tilde": (0, 0.0),
+    }

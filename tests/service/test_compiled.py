@@ -508,3 +508,14 @@ def test_compiled_hazard_paths_equal_the_numpy_definition_bit_for_bit():
         seen["straight"] += int((hazard & (amp == 0.0)).sum())
         seen["other"] += int((~hazard).sum())
     assert min(seen.values()) > 30, seen
+
+
+def test_the_compiled_ramp_clips_as_numpy_does_signed_zeros_included():
+    from service.compiled import _ramp3_py
+    from service.traffic import _ramp
+
+    for q in (-0.0, 0.0, -1e-300, -3.0, 0.25, 1.0, 1.5, float("nan"), float("-inf")):
+        want = _ramp(np.array([q]), np.array([2.0]))
+        got = _ramp3_py(q, 2.0)
+        for u, v in zip(want, got, strict=True):
+            assert _same_bits(u, np.array([v])), (q, u, v)
