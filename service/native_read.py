@@ -23,6 +23,7 @@ with the same results, and a warning says why once.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import functools
 import hashlib
@@ -31,6 +32,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+import time
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -115,6 +117,7 @@ def build(directory: Path | None = None) -> Path:
     cxx = _compiler()
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
+        _remove_stale_builds(out_dir)
         fd, tmp_name = tempfile.mkstemp(prefix=".native_read-", suffix=".so", dir=out_dir)
         os.close(fd)
     except OSError as exc:
@@ -136,6 +139,17 @@ def build(directory: Path | None = None) -> Path:
         raise NativeUnavailable(f"compiling {SOURCE.name} failed: {tail}")
     os.replace(tmp, target)  # atomic: concurrent builders each write their own file
     return target
+
+
+def _remove_stale_builds(out_dir: Path) -> None:
+    """Remove the temporary files of builds that ended without their rename (a process killed
+    while it compiled): those older than twice the compile's time limit, so that no build
+    still running loses its file."""
+    cutoff = time.time() - 2.0 * _COMPILE_TIMEOUT_S
+    for stale in out_dir.glob(".native_read-*.so"):
+        with contextlib.suppress(OSError):
+            if stale.stat().st_mtime < cutoff:
+                stale.unlink()
 
 
 _P = ctypes.c_void_p

@@ -1500,7 +1500,7 @@ class TrafficRun:
         c = self.ctl
         me = np.array([index[v] for v in c.vid])
         hx, hy = arr.heading()
-        skip = np.zeros(arr.n, dtype=np.bool_)
+        skip = np.zeros(len(arr.ids), dtype=np.bool_)
         skip[removed_rows] = True
         # Footprint centres, and the pairs close enough to test (compiled).
         cx, cy, ki, nj = contact_candidates(

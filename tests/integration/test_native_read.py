@@ -8,6 +8,7 @@ import contextlib
 import itertools
 import logging
 import os
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -48,8 +49,18 @@ def _sim(tmp_path: Path, scenario=None) -> SumoSim:
 
 
 def test_the_reader_builds_here_and_is_cached(tmp_path: Path) -> None:
-    first = native_read.build(tmp_path / "cache")
-    assert first.is_file() and first.parent == tmp_path / "cache"
+    # Left by builders that were killed (one long ago, one that may still be compiling).
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    old, recent = cache / ".native_read-killed.so", cache / ".native_read-running.so"
+    for f in (old, recent):
+        f.write_bytes(b"partial")
+    past = time.time() - 3 * 3600
+    os.utime(old, (past, past))
+    first = native_read.build(cache)
+    assert first.is_file() and first.parent == cache
+    assert not old.exists() and recent.exists()  # the stale one removed, the other kept
+    recent.unlink()
     mtime = first.stat().st_mtime_ns
     again = native_read.build(tmp_path / "cache")
     assert again == first and again.stat().st_mtime_ns == mtime  # not compiled a second time
