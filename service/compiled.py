@@ -771,7 +771,7 @@ def _paths_b_kernel(
 
 
 def _ramp3_py(q: float, scale: float) -> tuple[float, float, float]:  # pragma: no cover
-    q = 0.0 if q < 0.0 else (1.0 if q > 1.0 else q)  # np.clip: q itself unless outside
+    q = 0.0 if q < 0.0 else (1.0 if q > 1.0 else q)  # np.clip with scalar bounds: q itself
     g = q * q * q * (10.0 + q * (6.0 * q - 15.0))
     g1 = 30.0 * q * q * (1.0 - q) * (1.0 - q) / scale
     g2 = 60.0 * q * (1.0 - q) * (1.0 - 2.0 * q) / (scale * scale)
@@ -1519,6 +1519,8 @@ def _min_py(a: float, b: float) -> float:  # pragma: no cover - runs compiled
 
 
 def _clip_py(a: float, lo: float, hi: float) -> float:  # pragma: no cover - runs compiled
+    # np.clip with array bounds (a signed zero at a zero bound of the other sign takes the
+    # bound's; with scalar bounds numpy keeps ``a``'s, see `_ramp3_py`).
     return _min(_max(a, lo), hi)
 
 

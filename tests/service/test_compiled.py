@@ -519,3 +519,16 @@ def test_the_compiled_ramp_clips_as_numpy_does_signed_zeros_included():
         got = _ramp3_py(q, 2.0)
         for u, v in zip(want, got, strict=True):
             assert _same_bits(u, np.array([v])), (q, u, v)
+
+
+def test_the_kernels_clip_is_numpys_with_array_bounds():
+    # numpy's clip takes a signed zero at a zero bound differently with scalar bounds (it keeps
+    # the value's sign) and with array bounds (the kernels' `_clip`, whose numpy forms clip
+    # with arrays or with bounds that are not zero; the ramp's scalar form is tested above).
+    from service.compiled import _clip_py
+
+    vals = (-0.0, 0.0, -1.0, 1.0, 2.0, float("nan"), float("inf"), float("-inf"), 1e-300)
+    for a in vals:
+        for lo, hi in ((0.0, 1.0), (-0.0, 0.0), (-1.0, -0.0), (-2.0, 2.0), (0.0, 0.0)):
+            want = np.clip(np.full(9, a), np.full(9, lo), np.full(9, hi))[:1]
+            assert _same_bits(want, np.array([_clip_py(a, lo, hi)])), (a, lo, hi)
