@@ -9,7 +9,6 @@ identical results on either, because each run is deterministic in its spec.
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import json
 import logging
@@ -35,8 +34,8 @@ from pydantic import (
 
 from service.assist_values import AssistValues
 from service.cores import usable_cores
+from service.run_process import PRESTART_WAIT_S, RunHandle, close_idle, prestart_threads
 from service.run_process import RunFailed as RunFailed  # re-exported: run_in_child raises it
-from service.run_process import RunHandle, close_idle, close_own, prestart
 
 log = logging.getLogger("fleetsafe.campaign")
 
@@ -559,11 +558,6 @@ class Executor(Protocol):
     def workers(self) -> int: ...
 
 
-PRESTART_WAIT_S = 10.0
-"""Longest wait [s] of `LocalExecutor.prestart`'s threads for one another (starting a child
-takes milliseconds)."""
-
-
 class LocalExecutor:
     """A pool of worker threads, each running one child process at a time (default)."""
 
@@ -590,26 +584,10 @@ class LocalExecutor:
         n = min(runs, self._workers)
         if n <= 0 or self._closed:
             return
-        # Every task waits for the others, so that each starts the child of a thread of its
-        # own (a pool thread that is done with its task would take the next one).
-        together = threading.Barrier(n)
-
-        def start() -> None:
-            if self._closed:
-                return
-            try:
-                prestart()
-            except Exception as exc:  # the runs start their own child, and fail with its error
-                log.warning("could not prestart a warm run process: %s", exc)
-            finally:
-                with contextlib.suppress(threading.BrokenBarrierError):
-                    together.wait(PRESTART_WAIT_S)
-                if self._closed:  # shut down while it started: its child goes too
-                    close_own()
-
         with self._lock:
+            together, tasks = prestart_threads(self._pool, n, closed=lambda: self._closed)
             self._barriers.append(together)
-            self._prestarts.extend(self._pool.submit(start) for _ in range(n))
+            self._prestarts.extend(tasks)
 
     def submit(self, spec: dict[str, Any], campaign: str = "local") -> Future[dict[str, Any]]:
         key = run_key(spec, campaign)

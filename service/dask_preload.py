@@ -12,17 +12,12 @@ start their children as they would without it.
 
 from __future__ import annotations
 
-import contextlib
 import logging
-import threading
 from typing import Any
 
-from service.run_process import prestart
+from service.run_process import prestart_threads
 
 log = logging.getLogger("fleetsafe.dask_preload")
-
-WAIT_S = 10.0
-"""Longest wait [s] of the threads for one another (starting a child takes milliseconds)."""
 
 
 def dask_setup(worker: Any) -> None:
@@ -35,17 +30,5 @@ def dask_setup(worker: Any) -> None:
     n = min(int(worker.state.nthreads), int(getattr(pool, "_max_workers", worker.state.nthreads)))
     if n < 1:
         return
-    together = threading.Barrier(n)
-
-    def start() -> None:
-        try:
-            prestart()
-        except Exception as exc:
-            log.warning("could not prestart a warm run process: %s", exc)
-        finally:
-            with contextlib.suppress(threading.BrokenBarrierError):
-                together.wait(WAIT_S)
-
-    for _ in range(n):
-        pool.submit(start)
+    prestart_threads(pool, n)
     log.info("prestarting %d warm run process(es)", n)

@@ -29,13 +29,16 @@ and ends when its stdin closes; `close_idle` ends the idle ones now (an executor
 from __future__ import annotations
 
 import collections
+import contextlib
 import itertools
 import json
+import logging
 import os
 import subprocess
 import sys
 import threading
 from collections.abc import Callable
+from concurrent.futures import Executor, Future
 from pathlib import Path
 from typing import Any
 
@@ -284,6 +287,40 @@ def prestart() -> None:
     rp = _take(env, runs_per_process(env), warm=True)
     with _lock:
         rp.busy = False
+
+
+PRESTART_WAIT_S = 10.0
+"""Longest wait [s] of `prestart_threads`' tasks for one another (starting a child takes
+milliseconds)."""
+
+log = logging.getLogger("fleetsafe.run_process")
+
+
+def prestart_threads(
+    pool: Executor, n: int, *, closed: Callable[[], bool] = lambda: False
+) -> tuple[threading.Barrier, list[Future[None]]]:
+    """`prestart` on ``n`` threads of ``pool`` (a local executor's, a Dask worker's), one
+    child per thread: ``n`` tasks that wait for one another (a pool thread done with its task
+    would take the next one). A failure is logged; the runs then start their own children and
+    fail with their errors. ``closed``: the owner shut down (no child is started, and one
+    started meanwhile ends with its task). Returns the barrier (abort it to release the tasks)
+    and the tasks."""
+    together = threading.Barrier(n)
+
+    def start() -> None:
+        if closed():
+            return
+        try:
+            prestart()
+        except Exception as exc:
+            log.warning("could not prestart a warm run process: %s", exc)
+        finally:
+            with contextlib.suppress(threading.BrokenBarrierError):
+                together.wait(PRESTART_WAIT_S)
+            if closed():
+                close_own()
+
+    return together, [pool.submit(start) for _ in range(n)]
 
 
 def close_own() -> None:

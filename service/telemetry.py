@@ -701,7 +701,8 @@ class RunTelemetry:
         items = self._encoded(kept)
         if isinstance(step, _Unencoded):
             lazy_step = step
-            step = self._batch(step.v, step.rows, _when(step.t_s, step.step_index), step.n)
+            rows = self._rows(step.v, step.rows) if step.rows.size else []
+            step = self._batch(_when(step.t_s, step.step_index), step.n, rows)
             with self._lock:
                 if self._latest_step is lazy_step:
                     self._latest_step = step
@@ -778,8 +779,8 @@ class RunTelemetry:
                 cols.append(next(floats))  # FLOAT_FIELDS are in VEHICLE_FIELDS' order
         return [_ROW_TEMPLATE % t for t in zip(*cols, strict=True)]
 
-    def _batch(self, v: Mapping[str, Any], idx: np.ndarray, when: str, n: int) -> str:
-        rows = self._rows(v, idx) if idx.size else []
+    def _batch(self, when: str, n: int, rows: list[str]) -> str:
+        """A step's batch sample of its written vehicle ``rows``."""
         return self._step_head + when + f'"n_vehicles":{n},"vehicles":[' + ",".join(rows) + "]}"
 
     def _encoded(self, items: list[tuple[str, str | _Unencoded]]) -> list[tuple[str, str]]:
@@ -912,7 +913,7 @@ class RunTelemetry:
         rows = self._rows(v, idx) if idx.size else []
         threat_head = self._threat_head + when
         samples = [threat_head + r[1:] for r in rows]
-        batch = self._step_head + when + f'"n_vehicles":{n},"vehicles":[' + ",".join(rows) + "]}"
+        batch = self._batch(when, n, rows)
         with self._lock:
             self._latest.update(zip(vids, samples, strict=True))
             self._latest_step = batch

@@ -6,7 +6,7 @@ import logging
 
 import pytest
 
-import service.campaign
+import service.run_process
 from service.campaign import LocalExecutor
 
 
@@ -16,8 +16,8 @@ def test_a_prestart_that_fails_is_logged_and_the_executor_still_runs_and_shuts_d
     def no_child() -> None:
         raise OSError("cannot start the worker process: no memory")
 
-    monkeypatch.setattr(service.campaign, "prestart", no_child)
-    caplog.set_level(logging.WARNING, logger="fleetsafe.campaign")
+    monkeypatch.setattr(service.run_process, "prestart", no_child)
+    caplog.set_level(logging.WARNING, logger="fleetsafe.run_process")
     ex = LocalExecutor(2)
     try:
         ex.prestart(2)
