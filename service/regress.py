@@ -403,6 +403,7 @@ def run_local(
         )
         runner.start()
         while True:
+            seen = runner.run_ends()  # before the read: an end after it wakes the wait below
             counts = [store.get_campaign(cid)["counts"] for cid in ids.values()]  # type: ignore[index]
             total = sum(c["total"] for c in counts)
             finished = sum(c["done"] + c["failed"] for c in counts)
@@ -410,7 +411,7 @@ def run_local(
                 progress(finished, total)
             if finished == total:
                 break
-            time.sleep(0.25)
+            runner.wait_run_end(seen, 0.25)
         from service.stats import campaign_statistics, results_json  # pandas, statsmodels
 
         results = []

@@ -124,6 +124,7 @@ class CampaignRunner:
         self._step_error: str | None = None
         self._commit_error: str | None = None
         self._idle = threading.Condition(threading.Lock())
+        self._ends = 0  # under _idle: run ends committed (or given up), for `wait`
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._wake = threading.Event()
@@ -375,6 +376,7 @@ class CampaignRunner:
                     if kept is None:
                         self._inflight.pop(run["id"], None)
             with self._idle:
+                self._ends += 1
                 self._idle.notify_all()
         self._wake.set()
 
@@ -513,6 +515,7 @@ class CampaignRunner:
                     self._uncommitted.pop(c.run["id"], None)
                     self._inflight.pop(c.run["id"], None)
                 with self._idle:
+                    self._ends += 1
                     self._idle.notify_all()
             return True
         finally:
@@ -543,6 +546,19 @@ class CampaignRunner:
             if cid in cancelled:
                 self.executor.cancel(spec, cid)
 
+    def run_ends(self) -> int:
+        """How many runs' ends this runner has committed so far (for `wait_run_end`)."""
+        with self._idle:
+            return self._ends
+
+    def wait_run_end(self, seen: int, timeout_s: float) -> int:
+        """Wait up to ``timeout_s`` [s] for a run's end committed after ``seen`` (a count
+        `run_ends` gave before the caller read the store); return the count now."""
+        with self._idle:
+            if self._ends == seen:
+                self._idle.wait(timeout_s)
+            return self._ends
+
     def wait(
         self,
         campaign_id: str,
@@ -550,9 +566,14 @@ class CampaignRunner:
         progress: Callable[[dict[str, Any]], None] | None = None,
         timeout_s: float | None = None,
     ) -> dict[str, Any]:
-        """Block until the campaign has no queued or running runs; return its record."""
+        """Block until the campaign has no queued or running runs; return its record.
+
+        The store is read again as soon as one of this runner's runs has ended (its result
+        committed), else every ``poll_s`` (runs another process ends, a cancel): the last
+        run's end is seen at once, not up to a poll interval later."""
         t0 = time.monotonic()
         while True:
+            seen = self.run_ends()
             c = self.store.get_campaign(campaign_id)
             if c is None:
                 raise KeyError(campaign_id)
@@ -563,4 +584,4 @@ class CampaignRunner:
                 return c
             if timeout_s is not None and time.monotonic() - t0 > timeout_s:
                 raise TimeoutError(f"campaign {campaign_id} not finished after {timeout_s:g} s")
-            time.sleep(0.2)
+            self.wait_run_end(seen, self.poll_s)

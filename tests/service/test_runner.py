@@ -266,3 +266,48 @@ def test_a_campaigns_runs_keep_the_assist_settings_it_was_created_with(tmp_path,
         }  # fmt: skip
     stored, _ = store.list_runs(cid)
     assert all(r["spec"]["assist"]["activation_factor"] == 0.8 for r in stored)
+
+
+def test_wait_sees_a_runs_end_at_once_and_reads_the_store_only_every_poll_between(tmp_path):
+    # `campaign run` waits on its runner: the last run's end must reach it when it is
+    # committed, not up to a poll interval later; between ends it reads every poll_s only.
+    ex = FakeExecutor(hold=True)  # the test ends the runs
+    store = Store(tmp_path)
+    runner = CampaignRunner(store=store, executor=ex, poll_s=5.0)
+    cid = submit_campaign(store, parse_campaign(SPEC))  # 4 runs, 2 at a time
+    reads: list[float] = []
+    real_get = store.get_campaign
+
+    def counted_get(campaign_id):
+        reads.append(time.monotonic())
+        return real_get(campaign_id)
+
+    store.get_campaign = counted_get  # type: ignore[method-assign]
+    returned: list[tuple[float, dict]] = []
+    waiter = threading.Thread(
+        target=lambda: returned.append((time.monotonic(), runner.wait(cid, timeout_s=30))),
+        daemon=True,
+    )
+    runner.start()
+    result = {"summary": {"hazards": 1, "collisions": 0}, "events": []}
+    try:
+        waiter.start()
+        for batch in (0, 2):
+            wait_until(lambda b=batch: len(ex.pending) == b + 2, "the next two launches")
+            n_reads, t_quiet = len(reads), time.monotonic()
+            time.sleep(1.0)  # nothing ends: no read in between (poll_s is 5 s)
+            assert len(reads) == n_reads, f"{len(reads) - n_reads} reads while nothing ended"
+            t_end = time.monotonic()
+            for fut in ex.pending[batch : batch + 2]:
+                fut.set_result(result)
+            assert t_end - t_quiet >= 1.0
+        waiter.join(10)
+        assert not waiter.is_alive()
+    finally:
+        for fut in ex.pending:  # whatever the assertions left running ends
+            if not fut.done():
+                fut.set_result(result)
+        runner.stop()
+    t_returned, record = returned[0]
+    assert record["counts"]["done"] == 4
+    assert t_returned - t_end < 0.5, f"wait returned {t_returned - t_end:.2f} s after the end"
