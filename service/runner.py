@@ -124,7 +124,7 @@ class CampaignRunner:
         self._step_error: str | None = None
         self._commit_error: str | None = None
         self._idle = threading.Condition(threading.Lock())
-        self._ends = 0  # under _idle: run ends committed (or given up), for `wait`
+        self._ends = 0  # under _idle: bumped after each run end handled here (`run_ends`)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._wake = threading.Event()
@@ -547,7 +547,8 @@ class CampaignRunner:
                 self.executor.cancel(spec, cid)
 
     def run_ends(self) -> int:
-        """How many runs' ends this runner has committed so far (for `wait_run_end`)."""
+        """A counter bumped after each run end this runner handles (committed, kept to commit
+        later, or interrupted): compare it for a change only (`wait_run_end`)."""
         with self._idle:
             return self._ends
 
@@ -584,4 +585,7 @@ class CampaignRunner:
                 return c
             if timeout_s is not None and time.monotonic() - t0 > timeout_s:
                 raise TimeoutError(f"campaign {campaign_id} not finished after {timeout_s:g} s")
-            self.wait_run_end(seen, self.poll_s)
+            wait_s = max(self.poll_s, 0.01)
+            if timeout_s is not None:
+                wait_s = min(wait_s, max(0.01, timeout_s - (time.monotonic() - t0)))
+            self.wait_run_end(seen, wait_s)

@@ -275,32 +275,46 @@ def test_wait_sees_a_runs_end_at_once_and_reads_the_store_only_every_poll_betwee
     store = Store(tmp_path)
     runner = CampaignRunner(store=store, executor=ex, poll_s=5.0)
     cid = submit_campaign(store, parse_campaign(SPEC))  # 4 runs, 2 at a time
-    reads: list[float] = []
+    reads: list[float] = []  # the waiting thread's reads of the store (not the dispatcher's)
     real_get = store.get_campaign
 
     def counted_get(campaign_id):
-        reads.append(time.monotonic())
+        if threading.current_thread().name == "waiter":
+            reads.append(time.monotonic())
         return real_get(campaign_id)
 
     store.get_campaign = counted_get  # type: ignore[method-assign]
+    parked: dict[str, int | None] = {"seen": None}  # the count the waiter waits past, if it does
+    real_wait_end = runner.wait_run_end
+
+    def watched(seen, timeout_s):
+        parked["seen"] = seen
+        try:
+            return real_wait_end(seen, timeout_s)
+        finally:
+            parked["seen"] = None
+
+    runner.wait_run_end = watched  # type: ignore[method-assign]
     returned: list[tuple[float, dict]] = []
-    waiter = threading.Thread(
-        target=lambda: returned.append((time.monotonic(), runner.wait(cid, timeout_s=30))),
-        daemon=True,
-    )
-    runner.start()
+
+    def wait() -> None:
+        record = runner.wait(cid, timeout_s=30)
+        returned.append((time.monotonic(), record))
+
+    waiter = threading.Thread(target=wait, name="waiter", daemon=True)
     result = {"summary": {"hazards": 1, "collisions": 0}, "events": []}
+    runner.start()
     try:
         waiter.start()
         for batch in (0, 2):
             wait_until(lambda b=batch: len(ex.pending) == b + 2, "the next two launches")
-            n_reads, t_quiet = len(reads), time.monotonic()
+            wait_until(lambda: parked["seen"] == runner.run_ends(), "the waiter waiting")
+            n_reads = len(reads)
             time.sleep(1.0)  # nothing ends: no read in between (poll_s is 5 s)
             assert len(reads) == n_reads, f"{len(reads) - n_reads} reads while nothing ended"
             t_end = time.monotonic()
             for fut in ex.pending[batch : batch + 2]:
                 fut.set_result(result)
-            assert t_end - t_quiet >= 1.0
         waiter.join(10)
         assert not waiter.is_alive()
     finally:
