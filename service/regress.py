@@ -30,12 +30,13 @@ Two checks, both reported:
     comparisons by Holm's step-down method (``multipletests(method="holm")``) over all the
     run's tests of one metric (every case and group, one family per metric and ``alpha``; the
     worse-direction p-values for regressions and the better-direction ones for improvements),
-    so ``alpha`` bounds the chance that a night without a real change flags that metric
-    anywhere. A change counts when the adjusted p < ``alpha`` and it is large enough:
-    |difference| >= ``min_difference`` or the rate ratio (larger over smaller; a rise from 0 is
-    infinite) >= ``min_ratio``. ``collision_rate`` can instead use ``method =
-    "interval-overlap"``: 95 % exact Poisson intervals that do not overlap, and the same size
-    rule (not part of the correction).
+    so ``alpha`` bounds the chance that a night without a real change regresses that metric
+    anywhere (improvements are a family of their own, at the same ``alpha``). A change counts
+    when the adjusted p < ``alpha`` and it is large enough: |difference| >= ``min_difference``
+    or the rate ratio (larger over smaller; a rise from 0 is infinite) >= ``min_ratio``.
+    ``collision_rate`` can instead use ``method = "interval-overlap"``: exact Poisson
+    intervals at confidence 1 - ``alpha`` (95 % at the default) that do not overlap, and the
+    same size rule (not part of the correction).
   - distribution quantiles (``utilisation_p50/p95/max``, ``workload_p50/p95/max``,
     ``conflict_share``, ``collisions_per_million_vkm``, ``ttc_p5``...): a change counts when
     |difference| > ``tolerance`` (absolute, in the metric's unit).
@@ -131,7 +132,8 @@ class Tolerance(BaseModel):
     """Largest |current - baseline| still unchanged (quantile metrics), in the metric's unit."""
     method: Literal["exact-poisson", "interval-overlap"] = "exact-poisson"
     """collision_rate only: the exact conditional Poisson test (corrected for multiple
-    comparisons), or non-overlapping 95 % exact Poisson intervals (not corrected)."""
+    comparisons), or non-overlapping exact Poisson intervals at confidence 1 - ``alpha``
+    (95 % at the default; not corrected)."""
 
 
 def _check_metric_names(v: dict[str, Any]) -> dict[str, Any]:
@@ -880,12 +882,13 @@ def _assess_poisson(
     if metric == "collision_rate" and tol.method == "interval-overlap":
         from service.stats import poisson_rate_interval
 
-        lo_b, hi_b = poisson_rate_interval(kb, nb)
-        lo_c, hi_c = poisson_rate_interval(kc, nc)
+        level = 1.0 - tol.alpha  # the intervals' confidence: 95 % at the default alpha
+        lo_b, hi_b = poisson_rate_interval(kb, nb, level)
+        lo_c, hi_c = poisson_rate_interval(kc, nc, level)
         changed = (lo_c > hi_b or hi_c < lo_b) and sizeable
         how = (
-            f"exact Poisson 95 % [{lo_b:.3f}, {hi_b:.3f}] vs [{lo_c:.3f}, {hi_c:.3f}] ({counts}; "
-            f"not corrected for multiple comparisons){small}"
+            f"exact Poisson {100.0 * level:g} % [{lo_b:.3f}, {hi_b:.3f}] vs [{lo_c:.3f}, "
+            f"{hi_c:.3f}] ({counts}; not corrected for multiple comparisons){small}"
         )
         return _Assessment(
             _direction(diff, tol) if changed else "unchanged", how, rb, rc, None, worse, sizeable
@@ -942,10 +945,11 @@ def correct_verdicts(
     groups of a run). Holm's step-down method (statsmodels ``multipletests``) adjusts the
     worse-direction p-values (a change in the better direction counts as p = 1 there) for
     regressions and the better-direction ones for improvements, so for each metric the chance
-    that a night without a real change flags it anywhere is at most its alpha. A change counts
-    when its adjusted p < alpha and it is sizeable (min_difference or min_ratio). ``method =
-    "none"`` applies no correction (each test at alpha on its own; for comparison). Metrics
-    without a p-value (quantiles, missing, new, interval-overlap) keep their verdicts.
+    that a night without a real change regresses it anywhere is at most its alpha (and so is
+    the chance that it improves it: a family of its own). A change counts when its adjusted
+    p < alpha and it is sizeable (min_difference or min_ratio). ``method = "none"`` applies
+    no correction (each test at alpha on its own; for comparison). Metrics without a p-value
+    (quantiles, missing, new, interval-overlap) keep their verdicts.
     """
     from statsmodels.stats.multitest import multipletests
 

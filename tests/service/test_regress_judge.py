@@ -168,6 +168,17 @@ def test_interval_overlap_method() -> None:
     )
 
 
+def test_interval_overlap_uses_the_tolerances_alpha() -> None:
+    # 5/50 against 20/50: the 95 % exact intervals are apart, the 99 % ones overlap.
+    b, c = row(collisions=5, hazards=50), row(collisions=20, hazards=50)
+    v95, how95, *_ = judge_metric("collision_rate", b, c, Tolerance(method="interval-overlap"))
+    v99, how99, *_ = judge_metric(
+        "collision_rate", b, c, Tolerance(method="interval-overlap", alpha=0.01)
+    )
+    assert (v95, v99) == ("regressed", "unchanged")
+    assert "95 %" in how95 and "99 %" in how99
+
+
 def test_the_exact_check_lists_every_differing_value() -> None:
     b = [row(collisions=3, hazards=10, utilisation_p95=0.7, runs=2)]
     c = [row(collisions=4, hazards=10, utilisation_p95=0.7, runs=2)]
