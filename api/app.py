@@ -925,21 +925,29 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @app.post(
         "/campaigns/{campaign_id}/cancel",
         response_model=CampaignPublic,
-        responses=_problem_responses(*READ, 404),
+        responses=_problem_responses(*READ, 404, 409),
     )
     def cancel(
         campaign_id: CampaignId,
         state: StateDep,
         key: Annotated[KeyRecord | None, Depends(need("submit"))],
     ) -> CampaignPublic:
-        """Cancel a campaign (scope submit): queued runs never start, running ones stop."""
+        """Cancel a campaign (scope submit): queued runs never start, running ones stop. A
+        campaign already cancelled answers as it is; one that is done or failed is 409."""
         _campaign_or_404(state, campaign_id)
         if state.store.cancel_campaign(campaign_id):
             log.info(
                 "campaign cancelled",
                 extra={"campaign_id": campaign_id, "key_id": key.id if key else None},
             )
-        return _public(state, _campaign_or_404(state, campaign_id))
+        c = _campaign_or_404(state, campaign_id)
+        if c["status"] in ("done", "failed"):
+            raise HTTPException(
+                409,
+                f"campaign_id: campaign {campaign_id} is {c['status']}: only a queued or "
+                "running campaign can be cancelled",
+            )
+        return _public(state, c)
 
     @app.get(
         "/keys",

@@ -448,8 +448,8 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
     from service.store import Store, StoreError
 
     try:
-        spec = load_campaign_file(args.spec)
-        settings = load_settings()  # FLEETSAFE_MAX_ATTEMPTS, _DATA_DIR, _WORKERS, ...
+        settings = load_settings()  # FLEETSAFE_MAX_RUNS, _MAX_ATTEMPTS, _DATA_DIR, _WORKERS, ...
+        spec = load_campaign_file(args.spec, max_runs=settings.max_runs)
         max_attempts = settings.max_attempts
         data: Path = args.data or settings.data_dir
         workers: int = args.workers or settings.workers

@@ -177,3 +177,30 @@ def test_a_number_out_of_range_is_told_its_accepted_range_in_the_field_it_has(se
 def test_the_good_campaign_was_stored_with_its_grid(server):
     campaigns, runs = snapshot(server)
     assert [c[0] for c in campaigns] == [server.campaign] and len(runs) == 4
+
+
+def test_cancelling_a_finished_campaign_is_a_conflict_that_changes_nothing(tmp_path):
+    # A campaign that is done (or failed) cannot be cancelled: 409 naming its status, the store
+    # unchanged; one already cancelled answers as it is (a repeated cancel is no error).
+    from service.store import Store
+
+    env = {"FLEETSAFE_TELEMETRY": "off", "FLEETSAFE_DISPATCH": "false",
+           "FLEETSAFE_API_KEYS": f"submit:{KEY}"}  # fmt: skip
+    with ServerProcess(tmp_path / "data", env=env) as s:
+        done, other = (
+            httpx.post(f"{s.url}/campaigns", json=GOOD, headers=JSON).json()["id"] for _ in (0, 1)
+        )
+        with Store(s.data_dir) as store:  # the runs of the first finish, as workers would
+            for run in store.claim_runs(limit=10, campaign_id=done):
+                store.finish_run(run["id"], summary={"hazards": 0, "collisions": 0}, events=[])
+        assert httpx.get(f"{s.url}/campaigns/{done}", headers=JSON).json()["status"] == "done"
+        before = snapshot(s)
+        r = httpx.post(f"{s.url}/campaigns/{done}/cancel", headers=JSON)
+        assert r.status_code == 409, r.text
+        assert r.headers["content-type"].startswith("application/problem+json")
+        assert "is done" in r.json()["detail"] and r.json()["detail"].startswith("campaign_id")
+        assert snapshot(s) == before
+        first = httpx.post(f"{s.url}/campaigns/{other}/cancel", headers=JSON)
+        again = httpx.post(f"{s.url}/campaigns/{other}/cancel", headers=JSON)
+        assert (first.status_code, again.status_code) == (200, 200)
+        assert first.json()["status"] == again.json()["status"] == "cancelled"

@@ -97,3 +97,27 @@ def test_a_run_whose_child_starts_while_the_local_executor_shuts_down_is_killed(
     go_on.set()
     fut.result(10)
     assert handle.killed
+
+
+def test_campaign_run_takes_its_run_limit_from_the_settings(tmp_path, monkeypatch, capsys):
+    # FLEETSAFE_MAX_RUNS bounds `campaign run` as it bounds the API (the file used to be read
+    # with the default limit before the settings were loaded): 4 runs over a limit of 3 are
+    # refused before anything starts.
+    import service.campaign
+    from service import cli
+
+    def no_executor(*a, **k):
+        raise AssertionError("the campaign was started")
+
+    monkeypatch.setattr(service.campaign, "LocalExecutor", no_executor)
+    monkeypatch.setenv("FLEETSAFE_MAX_RUNS", "3")
+    spec = tmp_path / "c.toml"
+    spec.write_text(
+        'name = "c"\nscenario = "motorway-hazards"\npenetration_rates = [0.0, 0.5]\n'
+        'mu = [0.8]\nvariants = ["off"]\nseeds = 2\nduration_s = 65.0\n'
+    )
+    code = cli.main(["campaign", "run", str(spec), "--data", str(tmp_path / "d")])
+    err = capsys.readouterr().err
+    assert code == cli.EXIT_BAD_INPUT, err
+    assert "4 runs" in err and "limit of 3" in err, err
+    assert not (tmp_path / "d").exists()  # nothing stored
