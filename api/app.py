@@ -66,6 +66,8 @@ EXIT_DATA_DIR = 73
 """Exit code when the data directory cannot be used at start (sysexits EX_CANTCREAT)."""
 
 log = logging.getLogger("fleetsafe.api")
+MAX_REPORTED_ERRORS = 20
+"""Validation errors a 422 answer lists one by one; the rest are counted in one more entry."""
 
 Status = Literal["queued", "running", "done", "failed", "cancelled"]
 
@@ -701,6 +703,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             else:
                 field = ".".join(p for p in loc if p not in ("query", "path"))
                 errors.append({"field": field or "body", "message": str(e["msg"])})
+        if len(errors) > MAX_REPORTED_ERRORS:  # a long list of bad values: the first ones
+            more = len(errors) - MAX_REPORTED_ERRORS
+            errors = errors[:MAX_REPORTED_ERRORS]
+            errors.append({"field": "body", "message": f"and {more} more errors like these"})
         detail = "; ".join(f"{e['field']}: {e['message']}" for e in errors)
         return problem(422, "Invalid request", detail, errors=errors)
 

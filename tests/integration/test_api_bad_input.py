@@ -61,6 +61,8 @@ CASES = [
     ("repeated penetration", "POST", "/campaigns", body(penetration_rates=[0.5, 0.5]), 422,
      "penetration_rates"),
     ("mu 0", "POST", "/campaigns", body(mu=[0.0]), 422, "mu"),
+    ("over 1000 rates", "POST", "/campaigns",
+     body(penetration_rates=[i / 2000 for i in range(1001)]), 422, "penetration_rates"),
     ("mu 3", "POST", "/campaigns", body(mu=[3.0]), 422, "mu"),
     ("mu as a string", "POST", "/campaigns", body(mu=["0.8"]), 422, "mu"),
     ("mu missing", "POST", "/campaigns", without("mu"), 422, "mu"),
@@ -172,6 +174,16 @@ def test_a_number_out_of_range_is_told_its_accepted_range_in_the_field_it_has(se
         assert r.status_code == 422, r.text
         (err,) = r.json()["errors"]  # one error, in the form the value has
         assert err["field"] == field and accepted in err["message"], err
+
+
+def test_a_long_list_of_bad_values_gets_its_first_errors_and_a_count(server):
+    r = httpx.post(f"{server.url}/campaigns", content=body(mu=[2.0] * 500), headers=JSON)
+    assert r.status_code == 422, r.text[:500]
+    errors = r.json()["errors"]
+    assert len(errors) == 21 and len(r.content) < 20_000
+    assert [e["field"] for e in errors[:20]] == [f"mu.{i}" for i in range(20)]
+    assert errors[0]["message"].endswith("(accepted: a finite number, 0 < mu <= 1.2)")
+    assert errors[-1] == {"field": "body", "message": "and 480 more errors like these"}
 
 
 def test_the_good_campaign_was_stored_with_its_grid(server):
