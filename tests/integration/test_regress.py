@@ -282,6 +282,22 @@ def test_over_http_a_case_cancelled_on_the_service_stops_the_night(tmp_path: Pat
     assert "ds1-auto were cancelled on the service" in err
 
 
+def test_over_http_a_night_refused_a_case_leaves_nothing_queued_on_the_service(
+    tmp_path: Path,
+) -> None:
+    # The third case (48 runs) is over the service's run limit: the two cases submitted before
+    # it are cancelled there, not left to run for nobody.
+    env = {"FLEETSAFE_DISPATCH": "false", "FLEETSAFE_API_KEYS": "regress-key",
+           "FLEETSAFE_TELEMETRY": "off", "FLEETSAFE_MAX_RUNS": "10"}  # fmt: skip
+    with ServerProcess(tmp_path / "svc", env=env) as server:
+        r = regress(str(SUITE), "--baseline", str(REPO_BASELINE), "--url", server.url,
+                    "--key", "regress-key")  # fmt: skip
+        assert r.returncode == 2, r.stdout + r.stderr
+        assert "refused case motorway-penetration" in r.stderr
+        items = httpx.get(f"{server.url}/campaigns").json()["items"]
+    assert len(items) == 2 and {c["status"] for c in items} == {"cancelled"}, items
+
+
 def test_on_a_dask_cluster_the_suite_gives_the_baseline_exactly(
     made: dict[str, Path], tmp_path: Path, dask_cluster, monkeypatch: pytest.MonkeyPatch
 ) -> None:
