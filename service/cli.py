@@ -63,6 +63,12 @@ def _cmd_threat(args: argparse.Namespace) -> int:
     params = ThreatParams(
         delay_brake_s=args.delay_brake, delay_steer_s=args.delay_steer, cap_mps2=args.cap
     )
+    from service.paths import unwritable_file
+
+    problem = unwritable_file(args.output)
+    if problem:  # before the input is read: a long read must not end in a traceback
+        print(f"fleetsafe threat: error: --output {args.output}: {problem}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     start = time.perf_counter()
     try:
         n = run_threat(args.input, args.output, params=params, default_mu=args.mu)
@@ -79,11 +85,14 @@ def _cmd_threat(args: argparse.Namespace) -> int:
 
 
 def _not_a_folder(command: str, flag: str, path: Path | None) -> bool:
-    """Print an error and say True when ``path`` exists and is not a folder (checked before
-    any work: a run must not end in a traceback after its simulation)."""
-    if path is not None and path.exists() and not path.is_dir():
-        print(f"fleetsafe {command}: error: {flag} {path}: exists and is not a folder",
-              file=sys.stderr)  # fmt: skip
+    """Print an error and say True when ``path`` exists and is not a folder, or cannot be
+    made one (`service.paths.unusable_folder`): checked before any work, since a run must
+    not end in a traceback after its simulation."""
+    from service.paths import unusable_folder
+
+    why = None if path is None else unusable_folder(path)
+    if why:
+        print(f"fleetsafe {command}: error: {flag} {path}: {why}", file=sys.stderr)
         return True
     return False
 

@@ -1548,8 +1548,16 @@ def _cmd_regress(args: argparse.Namespace) -> int:
             cases = [c for c in cases if c.name in set(args.case)]
         if not cases:
             raise RegressError(f"{args.suite}: no case is marked quick = true")
-        if args.report is not None and args.report.exists() and not args.report.is_dir():
-            raise RegressError(f"--report {args.report}: exists and is not a folder")
+        from service.paths import unusable_folder, unwritable_file
+
+        outputs = [("--report", args.report, unusable_folder), ("--history", args.history,
+                   unwritable_file)]  # fmt: skip
+        if args.update_baseline:
+            outputs.append(("--baseline", args.baseline, unwritable_file))
+        for flag, path, check in outputs:
+            why = None if path is None else check(path)
+            if why:  # before the suite runs, not after
+                raise RegressError(f"{flag} {path}: {why}")
         baseline = read_baseline(args.baseline, missing_ok=args.update_baseline)
         if baseline is not None and not args.update_baseline:
             check_baseline_cases(baseline, loaded, cases)

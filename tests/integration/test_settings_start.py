@@ -227,6 +227,12 @@ def test_load_settings_accepts_good_assist_settings(monkeypatch):
     [
         (["campaign", "run", "{spec}", "--dask", "notanaddress"], "not a Dask scheduler address"),
         (["campaign", "run", "{spec}", "--out", "{file}"], "exists and is not a folder"),
+        (["campaign", "run", "{spec}", "--out", "{file}/out"], "cannot be made"),
+        (["threat", "--input", "{spec}", "--output", "{dir}"], "is a folder"),
+        (["regress", "regression/nightly.toml", "--baseline",
+          "regression/baselines/nightly.json", "--quick", "--history", "{dir}"], "is a folder"),
+        (["regress", "regression/nightly.toml", "--baseline", "{dir}", "--quick",
+          "--update-baseline"], "--baseline"),
         (["run", "motorway-hazards", "--duration", "65", "--out", "{file}"], "not a folder"),
         (["paper", "numerical", "--out", "{file}"], "exists and is not a folder"),
         (["campaign", "submit", "{binary}"], "can't decode"),

@@ -190,3 +190,15 @@ def test_large_batches_take_the_compiled_kernel_with_the_same_bits(monkeypatch, 
         assert got.tobytes() == np.asarray(want, dtype=np.float64).tobytes(), name
     lim = 0.6 * 9.8
     np.testing.assert_array_equal(out["brake_insufficient"], expected.odca > lim)
+
+
+def test_an_output_that_cannot_be_a_file_exits_2_before_reading(tmp_path: Path):
+    src = tmp_path / "pairs.csv"
+    random_pairs(50, seed=3).to_csv(src, index=False)
+    (tmp_path / "a_file").write_text("x")
+    for out, words in ((tmp_path, "is a folder"), (tmp_path / "a_file" / "m.csv", "not a folder")):
+        proc = run_cli("--input", str(src), "--output", str(out))
+        assert proc.returncode == 2, proc.stderr
+        assert f"--output {out}: " in proc.stderr and words in proc.stderr, proc.stderr
+        assert "Traceback" not in proc.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "pairs.csv"]
