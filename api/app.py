@@ -367,6 +367,26 @@ def _public(state: State, c: dict[str, Any]) -> CampaignPublic:
     )
 
 
+def _query_range(request: Request, name: str) -> str | None:
+    """The accepted range of the route's integer query parameter ``name`` ("an integer from 1
+    to 500"), from its declared bounds; None for other parameters."""
+    route = request.scope.get("route")
+    dependant = getattr(route, "dependant", None)
+    for param in getattr(dependant, "query_params", []):
+        if param.name != name or param.field_info.annotation is not int:
+            continue
+        lo = hi = None
+        for m in param.field_info.metadata:
+            lo = getattr(m, "ge", lo)
+            hi = getattr(m, "le", hi)
+        if lo is not None and hi is not None:
+            return f"an integer from {lo} to {hi}"
+        if lo is not None:
+            return f"an integer >= {lo}"
+        return "an integer"
+    return None
+
+
 def _campaign_or_404(state: State, campaign_id: str) -> dict[str, Any]:
     c = state.store.get_campaign(campaign_id)
     if c is None:
@@ -702,7 +722,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 errors.append({"field": named["field"] or "body", "message": named["message"]})
             else:
                 field = ".".join(p for p in loc if p not in ("query", "path"))
-                errors.append({"field": field or "body", "message": str(e["msg"])})
+                message = str(e["msg"])
+                accepted = _query_range(request, loc[-1]) if loc[:1] == ["query"] else None
+                if accepted and "accepted" not in message:
+                    message = f"{message} (accepted: {accepted})"
+                errors.append({"field": field or "body", "message": message})
         if len(errors) > MAX_REPORTED_ERRORS:  # a long list of bad values: the first ones
             more = len(errors) - MAX_REPORTED_ERRORS
             errors = errors[:MAX_REPORTED_ERRORS]

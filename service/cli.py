@@ -916,13 +916,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="data folder (default: FLEETSAFE_DATA_DIR, else fleetsafe-data)",
     )
-    crun.add_argument(
+    where = crun.add_mutually_exclusive_group()  # a Dask cluster brings its own workers
+    where.add_argument(
         "--workers",
         type=_int_in("--workers", 1, 256),
         default=None,
         help="local worker processes (default: FLEETSAFE_WORKERS, else one per core)",
     )
-    crun.add_argument(
+    where.add_argument(
         "--dask", default=None, metavar="ADDR", help="Dask scheduler, tcp://HOST:8786"
     )
     crun.add_argument("--out", type=Path, default=None, help="results folder")

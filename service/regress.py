@@ -1466,7 +1466,7 @@ def add_parser(sub: Any) -> None:
         help="judge saved results (a report's results.json) instead of running the suite",
     )
     p.add_argument("--key", default=None, help="API key for --url (or FLEETSAFE_API_KEY)")
-    p.add_argument("--workers", type=int, default=None, help="local worker processes")
+    where.add_argument("--workers", type=int, default=None, help="local worker processes")
     p.add_argument("--data", type=Path, default=None, help="store folder (default: temporary)")
     p.add_argument("--out", type=Path, default=None, help="history: folder of the trend plots")
     p.add_argument(

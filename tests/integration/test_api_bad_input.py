@@ -216,3 +216,15 @@ def test_cancelling_a_finished_campaign_is_a_conflict_that_changes_nothing(tmp_p
         again = httpx.post(f"{s.url}/campaigns/{other}/cancel", headers=JSON)
         assert (first.status_code, again.status_code) == (200, 200)
         assert first.json()["status"] == again.json()["status"] == "cancelled"
+
+
+def test_a_query_parameter_of_the_wrong_type_is_told_its_range(server):
+    for path, accepted in (
+        ("/campaigns?limit=abc", "an integer from 1 to 500"),
+        ("/campaigns?offset=ten", "an integer from 0 to 1000000000"),
+        (f"/campaigns/{server.campaign}/runs?limit=many", "an integer from 1 to 1000"),
+    ):
+        r = httpx.get(server.url + path, headers=JSON)
+        assert r.status_code == 422, r.text
+        (err,) = r.json()["errors"]
+        assert err["message"].endswith(f"(accepted: {accepted})"), err

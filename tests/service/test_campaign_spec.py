@@ -121,3 +121,21 @@ def test_campaign_run_takes_its_run_limit_from_the_settings(tmp_path, monkeypatc
     assert code == cli.EXIT_BAD_INPUT, err
     assert "4 runs" in err and "limit of 3" in err, err
     assert not (tmp_path / "d").exists()  # nothing stored
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["campaign", "run", "c.toml", "--workers", "2", "--dask", "tcp://127.0.0.1:8786"],
+        ["regress", "s.toml", "--workers", "2", "--url", "http://127.0.0.1:8000"],
+        ["regress", "s.toml", "--workers", "2", "--dask", "tcp://127.0.0.1:8786"],
+    ],
+)
+def test_local_workers_and_a_remote_executor_are_refused_together(argv, capsys):
+    # A Dask cluster or a service brings its own workers: --workers would be ignored silently.
+    from service import cli
+
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(argv)
+    assert exit_.value.code == 2
+    assert "not allowed with argument --workers" in capsys.readouterr().err
