@@ -128,9 +128,11 @@ COLUMNS: dict[str, str] = {
     "participants) [m/s^2]",
     "laca_max": "largest chosen |LACA| of any responder of any run [m/s^2]",
     "ttc_p5": "median over runs (mean of the middle two for an even count) of the run's 5th "
-    "percentile of the monitored pairs' time to collision [s], to its 0.05 s bin's lower edge; "
-    "a pair not closing within 10 s counts as 10 s or more, so 10 means 95 % or more of the "
-    "pairs were not closing within 10 s; inf (null in JSON) when no pair was monitored",
+    "percentile of the monitored pairs' time to collision [s], each run's to its 0.05 s bin's "
+    "lower edge; a pair not closing within 10 s counts as 10 s or more, so 10 means 95 % or "
+    "more of the pairs were not closing within 10 s; a run that monitored no pair counts as "
+    "inf, so the median is inf (null in JSON) when most runs (for an even count, either "
+    "middle one) monitored none, as at penetration 0",
     "collision_rate_change": "relative change of collision_rate against the penetration-0 group "
     "of the same scenario, variant and mu: rate / rate0 - 1 [-]; 0 in that group itself; nan "
     "without such a group or when rate0 is 0",
