@@ -361,8 +361,9 @@ class CampaignRunner:
                 self._ended(run, "interrupted", duration_s, abandoned=abandoned)
             elif not self._commit(commit):
                 kept = commit
-        except Exception:  # a bug: never out of the executor's callback unseen
+        except Exception as exc:  # a bug: never out of the executor's callback unseen
             log.exception("run end not recorded", extra=self._ctx(run))
+            self._fail_unrecorded(run, exc)
         finally:
             # Only now, after this callback's last use of the store: a graceful stop waits for
             # it, and the store must not be closed under a query of this thread.
@@ -379,6 +380,19 @@ class CampaignRunner:
                 self._ends += 1
                 self._idle.notify_all()
         self._wake.set()
+
+    def _fail_unrecorded(self, run: dict[str, Any], exc: Exception) -> None:
+        """Fail a run whose end could not be recorded (a bug: a result of another shape, a value
+        the store cannot write), with the reason: left "running" in the store, its campaign
+        would never end and whoever waits for it would wait for ever."""
+        try:
+            self.store.fail_run(
+                run["id"],
+                error=f"its end could not be recorded: {type(exc).__name__}: {exc}",
+                retry=False,
+            )
+        except Exception:
+            log.exception("run left running in the store", extra=self._ctx(run))
 
     def _ended(
         self, run: dict[str, Any], outcome: str, duration_s: float, *, abandoned: bool
@@ -509,8 +523,9 @@ class CampaignRunner:
                 try:
                     if not self._commit(c):
                         return False  # the store still fails: the others wait for the next try
-                except Exception:  # a bug, not the store: retrying would not help
+                except Exception as exc:  # a bug, not the store: retrying would not help
                     log.exception("run end not recorded", extra=self._ctx(c.run))
+                    self._fail_unrecorded(c.run, exc)
                 with self._lock:
                     self._uncommitted.pop(c.run["id"], None)
                     self._inflight.pop(c.run["id"], None)

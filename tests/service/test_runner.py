@@ -325,3 +325,24 @@ def test_wait_sees_a_runs_end_at_once_and_reads_the_store_only_every_poll_betwee
     t_returned, record = returned[0]
     assert record["counts"]["done"] == 4
     assert t_returned - t_end < 0.5, f"wait returned {t_returned - t_end:.2f} s after the end"
+
+
+class _BadResults(FakeExecutor):
+    """Results of another shape (as a worker of another version might send): no summary."""
+
+    def submit(self, spec, campaign="local"):
+        with self.lock:
+            self.calls.append(spec)
+        fut = Future()
+        fut.set_result({"events": []})
+        return fut
+
+
+def test_a_run_whose_end_cannot_be_recorded_fails_with_the_reason_and_the_campaign_ends(
+    tmp_path,
+):
+    # Left "running" in the store, the campaign would never end and wait() never return.
+    store, cid, record = run_with(_BadResults(), tmp_path, max_attempts=3)
+    assert record["counts"]["failed"] == 4 and record["status"] == "failed"
+    failed, _ = store.list_runs(cid, status="failed")
+    assert all("could not be recorded: KeyError" in r["error"] for r in failed), failed
