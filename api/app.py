@@ -67,7 +67,7 @@ EXIT_DATA_DIR = 73
 
 log = logging.getLogger("fleetsafe.api")
 MAX_REPORTED_ERRORS = 20
-"""Validation errors a 422 answer lists one by one; the rest are counted in one more entry."""
+"""Validation errors a 422 answer lists one by one; the rest are counted (``errors_omitted``)."""
 
 Status = Literal["queued", "running", "done", "failed", "cancelled"]
 
@@ -94,6 +94,8 @@ class Problem(BaseModel):
     status: int
     detail: str
     errors: list[ProblemField] | None = None
+    errors_omitted: int | None = None
+    """Errors left out of ``errors`` (it lists the first 20), where there were more."""
 
 
 def problem(
@@ -102,15 +104,19 @@ def problem(
     detail: str,
     *,
     errors: list[dict[str, str]] | None = None,
+    errors_omitted: int = 0,
     headers: dict[str, str] | None = None,
 ) -> JSONResponse:
-    """An RFC 9457 problem response."""
+    """An RFC 9457 problem response (``errors_omitted``: how many more errors than ``errors``
+    lists there were, where there were more)."""
     body: dict[str, Any] = {"type": "about:blank", "title": title, "status": status}
     body["detail"] = detail
     if errors is not None:
         body["errors"] = [
             {"field": e.get("field", ""), "message": e.get("message", "")} for e in errors
         ]
+    if errors_omitted:
+        body["errors_omitted"] = errors_omitted
     return JSONResponse(body, status_code=status, media_type=PROBLEM, headers=headers)
 
 
@@ -713,7 +719,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @app.exception_handler(RequestValidationError)
     async def validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
         errors = []
-        for e in exc.errors():
+        found = exc.errors()
+        omitted = max(0, len(found) - MAX_REPORTED_ERRORS)  # a long list of bad values
+        for e in found[:MAX_REPORTED_ERRORS]:
             loc = [str(p) for p in e["loc"]]
             if e.get("type") == "json_invalid" or loc in (["body"], ["body", "0"]):
                 errors.append({"field": "body", "message": str(e["msg"])})
@@ -727,11 +735,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 if accepted and "accepted" not in message:
                     message = f"{message} (accepted: {accepted})"
                 errors.append({"field": field or "body", "message": message})
-        if len(errors) > MAX_REPORTED_ERRORS:  # a long list of bad values: the first ones
-            more = len(errors) - MAX_REPORTED_ERRORS
-            errors = errors[:MAX_REPORTED_ERRORS]
-            errors.append({"field": "body", "message": f"and {more} more errors like these"})
         detail = "; ".join(f"{e['field']}: {e['message']}" for e in errors)
+        if omitted:  # told as a count: every entry of `errors` names a field
+            detail += f"; and {omitted} more errors"
+            return problem(422, "Invalid request", detail, errors=errors, errors_omitted=omitted)
         return problem(422, "Invalid request", detail, errors=errors)
 
     @app.exception_handler(Exception)

@@ -121,11 +121,6 @@ class RunSpec(BaseModel):
         return "/".join(parts)
 
 
-MAX_GRID_VALUES = 1000
-"""Most values one axis of a campaign's grid may list (penetration rates, mu): a longer list is
-refused before its values are checked one by one (the grid's run limit refuses it anyway)."""
-
-
 class CampaignSpec(BaseModel):
     """What a user asks for; expands to the grid of runs."""
 
@@ -134,12 +129,10 @@ class CampaignSpec(BaseModel):
     name: Annotated[str, Field(min_length=1, max_length=100, pattern=r"^[A-Za-z0-9 _.-]+$")]
     scenario: Annotated[str, Field(min_length=1, max_length=64)]
     penetration_rates: Annotated[
-        list[Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]],
-        Field(min_length=1, max_length=MAX_GRID_VALUES),
+        list[Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]], Field(min_length=1)
     ]
     mu: Annotated[
-        list[Annotated[float, Field(gt=0.0, le=1.2, allow_inf_nan=False)]],
-        Field(min_length=1, max_length=MAX_GRID_VALUES),
+        list[Annotated[float, Field(gt=0.0, le=1.2, allow_inf_nan=False)]], Field(min_length=1)
     ]
     variants: Annotated[list[Variant], Field(min_length=1)]
     seeds: Seeds

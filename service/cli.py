@@ -626,8 +626,11 @@ def _cmd_keys(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _client_call(args: argparse.Namespace, method: str, path: str, **kw: object) -> object:
-    """One HTTP call to a running service; prints problem details and exits 2 on 4xx."""
+def _client_call(
+    args: argparse.Namespace, method: str, path: str, *, allow: tuple[int, ...] = (), **kw: object
+) -> object:
+    """One HTTP call to a running service; prints problem details and exits 2 on 4xx (but for
+    the statuses in ``allow``, returned to the caller)."""
 
     import httpx
 
@@ -639,7 +642,7 @@ def _client_call(args: argparse.Namespace, method: str, path: str, **kw: object)
         r = httpx.request(method, args.url.rstrip("/") + path, headers=headers, timeout=60, **kw)  # type: ignore[arg-type]
     except httpx.HTTPError as exc:
         raise SystemExit(f"fleetsafe campaign: cannot reach {args.url}: {exc}") from None
-    if r.status_code >= 400:
+    if r.status_code >= 400 and r.status_code not in allow:
         try:
             detail = r.json().get("detail", r.text)
         except ValueError:
@@ -678,7 +681,13 @@ def _cmd_campaign_results(args: argparse.Namespace) -> int:
 
 
 def _cmd_campaign_cancel(args: argparse.Namespace) -> int:
-    r = _client_call(args, "POST", f"/campaigns/{args.id}/cancel")
+    r = _client_call(args, "POST", f"/campaigns/{args.id}/cancel", allow=(409,))
+    if r.status_code == 409:  # type: ignore[attr-defined]  # done or failed already
+        status = _client_call(args, "GET", f"/campaigns/{args.id}").json()["status"]  # type: ignore[attr-defined]
+        print(f"fleetsafe campaign cancel: campaign {args.id} is {status}: nothing to cancel",
+              file=sys.stderr)  # fmt: skip
+        print(status)
+        return EXIT_OK
     print(r.json()["status"])  # type: ignore[attr-defined]
     return EXIT_OK
 

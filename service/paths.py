@@ -20,13 +20,18 @@ def _parent_problem(path: Path) -> str | None:
     return None
 
 
-def unwritable_file(path: Path) -> str | None:
-    """Why a file cannot be written at ``path`` (a folder there, a parent that is a file or
-    not writable, a file there that cannot be replaced), or None."""
+def unwritable_file(path: Path, *, append: bool = False) -> str | None:
+    """Why a file cannot be written at ``path``, or None: a folder there, a parent that is a
+    file or cannot be written in. Files are written to a temporary file in their folder and
+    renamed into place, so an existing file needs a writable folder; one appended to
+    (``append``) needs to be writable itself."""
     if path.is_dir():
         return "is a folder; name the output file"
     if path.exists():
-        return None if os.access(path, os.W_OK) else "the file exists and cannot be replaced"
+        if append:
+            return None if os.access(path, os.W_OK) else "the file cannot be appended to"
+        folder = path.parent
+        return None if os.access(folder, os.W_OK | os.X_OK) else f"cannot write in {folder}"
     return _parent_problem(path)
 
 

@@ -524,13 +524,28 @@ def run_remote(
         raise RegressError(f"--url {url}: cannot use the service: {exc}") from None
 
 
-def _cancel_remote(client: Any, campaign_ids: Any) -> None:
-    """Cancel the campaigns a failed night submitted (best effort: the service may be gone)."""
-    for cid in list(campaign_ids):
+def _cancel_remote(client: Any, campaign_ids: Iterable[str], *, within_s: float = 10.0) -> None:
+    """Cancel the campaigns a failed night submitted, within ``within_s`` [s] in all (best
+    effort: a service that does not answer is told about once, not waited for per campaign)."""
+    import httpx
+
+    todo = list(campaign_ids)
+    deadline = time.monotonic() + within_s
+    for i, cid in enumerate(todo):
+        left = deadline - time.monotonic()
         try:
-            client.post(f"/campaigns/{cid}/cancel", timeout=10.0)
-        except Exception:  # the service unreachable: nothing more to do from here
-            print(f"regress: campaign {cid} could not be cancelled on the service", file=sys.stderr)
+            if left <= 0:
+                raise TimeoutError(f"not within {within_s:g} s")
+            r = client.post(
+                f"/campaigns/{cid}/cancel", timeout=httpx.Timeout(left, connect=min(left, 2.0))
+            )
+        except Exception as exc:  # unreachable, or too slow: the rest are not tried either
+            print(f"regress: campaign(s) {', '.join(todo[i:])} not cancelled on the service: "
+                  f"{exc}", file=sys.stderr)  # fmt: skip
+            return
+        if r.status_code >= 400 and r.status_code != 409:  # 409: it had finished anyway
+            print(f"regress: campaign {cid} not cancelled on the service (HTTP "
+                  f"{r.status_code}): {_detail(r)}", file=sys.stderr)  # fmt: skip
 
 
 def _detail(r: Any) -> str:
@@ -1550,12 +1565,15 @@ def _cmd_regress(args: argparse.Namespace) -> int:
             raise RegressError(f"{args.suite}: no case is marked quick = true")
         from service.paths import unusable_folder, unwritable_file
 
-        outputs = [("--report", args.report, unusable_folder), ("--history", args.history,
-                   unwritable_file)]  # fmt: skip
+        outputs: list[tuple[str, Path, str | None]] = []
+        if args.report is not None:
+            outputs.append(("--report", args.report, unusable_folder(args.report)))
         if args.update_baseline:
-            outputs.append(("--baseline", args.baseline, unwritable_file))
-        for flag, path, check in outputs:
-            why = None if path is None else check(path)
+            outputs.append(("--baseline", args.baseline, unwritable_file(args.baseline)))
+        elif args.history is not None and args.results is None:  # a night's record is added
+            why = unwritable_file(args.history, append=True)
+            outputs.append(("--history", args.history, why))
+        for flag, path, why in outputs:
             if why:  # before the suite runs, not after
                 raise RegressError(f"{flag} {path}: {why}")
         baseline = read_baseline(args.baseline, missing_ok=args.update_baseline)

@@ -363,7 +363,8 @@ class CampaignRunner:
                 kept = commit
         except Exception as exc:  # a bug: never out of the executor's callback unseen
             log.exception("run end not recorded", extra=self._ctx(run))
-            self._fail_unrecorded(run, exc)
+            if not abandoned:  # an abandoned run is back in the queue: it runs again
+                self._fail_unrecorded(run, exc)
         finally:
             # Only now, after this callback's last use of the store: a graceful stop waits for
             # it, and the store must not be closed under a query of this thread.
@@ -384,8 +385,12 @@ class CampaignRunner:
     def _fail_unrecorded(self, run: dict[str, Any], exc: Exception) -> None:
         """Fail a run whose end could not be recorded (a bug: a result of another shape, a value
         the store cannot write), with the reason: left "running" in the store, its campaign
-        would never end and whoever waits for it would wait for ever."""
+        would never end and whoever waits for it would wait for ever. Only the attempt that
+        ended, while the store still has it running (not a retry launched meanwhile)."""
         try:
+            now = self.store.get_run(run["id"])
+            if now is None or now["status"] != "running" or now["attempts"] != run["attempts"]:
+                return
             self.store.fail_run(
                 run["id"],
                 error=f"its end could not be recorded: {type(exc).__name__}: {exc}",
@@ -525,7 +530,8 @@ class CampaignRunner:
                         return False  # the store still fails: the others wait for the next try
                 except Exception as exc:  # a bug, not the store: retrying would not help
                     log.exception("run end not recorded", extra=self._ctx(c.run))
-                    self._fail_unrecorded(c.run, exc)
+                    if not c.abandoned:
+                        self._fail_unrecorded(c.run, exc)
                 with self._lock:
                     self._uncommitted.pop(c.run["id"], None)
                     self._inflight.pop(c.run["id"], None)

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 import sqlite3
+import subprocess
+import sys
 
 import httpx
 import pytest
@@ -61,8 +63,6 @@ CASES = [
     ("repeated penetration", "POST", "/campaigns", body(penetration_rates=[0.5, 0.5]), 422,
      "penetration_rates"),
     ("mu 0", "POST", "/campaigns", body(mu=[0.0]), 422, "mu"),
-    ("over 1000 rates", "POST", "/campaigns",
-     body(penetration_rates=[i / 2000 for i in range(1001)]), 422, "penetration_rates"),
     ("mu 3", "POST", "/campaigns", body(mu=[3.0]), 422, "mu"),
     ("mu as a string", "POST", "/campaigns", body(mu=["0.8"]), 422, "mu"),
     ("mu missing", "POST", "/campaigns", without("mu"), 422, "mu"),
@@ -180,10 +180,10 @@ def test_a_long_list_of_bad_values_gets_its_first_errors_and_a_count(server):
     r = httpx.post(f"{server.url}/campaigns", content=body(mu=[2.0] * 500), headers=JSON)
     assert r.status_code == 422, r.text[:500]
     errors = r.json()["errors"]
-    assert len(errors) == 21 and len(r.content) < 20_000
-    assert [e["field"] for e in errors[:20]] == [f"mu.{i}" for i in range(20)]
+    assert len(errors) == 20 and len(r.content) < 20_000
+    assert [e["field"] for e in errors] == [f"mu.{i}" for i in range(20)]
     assert errors[0]["message"].endswith("(accepted: a finite number, 0 < mu <= 1.2)")
-    assert errors[-1] == {"field": "body", "message": "and 480 more errors like these"}
+    assert r.json()["errors_omitted"] == 480 and r.json()["detail"].endswith("and 480 more errors")
 
 
 def test_the_good_campaign_was_stored_with_its_grid(server):
@@ -212,6 +212,13 @@ def test_cancelling_a_finished_campaign_is_a_conflict_that_changes_nothing(tmp_p
         assert r.headers["content-type"].startswith("application/problem+json")
         assert "is done" in r.json()["detail"] and r.json()["detail"].startswith("campaign_id")
         assert snapshot(s) == before
+        # The command says so and exits 0: a script's cleanup that cancels is no failure.
+        cmd = subprocess.run(
+            [sys.executable, "-m", "service.cli", "campaign", "cancel", done, "--url", s.url,
+             "--key", KEY], capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert cmd.returncode == 0 and cmd.stdout.strip() == "done", cmd.stderr
+        assert "nothing to cancel" in cmd.stderr
         first = httpx.post(f"{s.url}/campaigns/{other}/cancel", headers=JSON)
         again = httpx.post(f"{s.url}/campaigns/{other}/cancel", headers=JSON)
         assert (first.status_code, again.status_code) == (200, 200)

@@ -346,3 +346,20 @@ def test_a_run_whose_end_cannot_be_recorded_fails_with_the_reason_and_the_campai
     assert record["counts"]["failed"] == 4 and record["status"] == "failed"
     failed, _ = store.list_runs(cid, status="failed")
     assert all("could not be recorded: KeyError" in r["error"] for r in failed), failed
+
+
+def test_an_abandoned_runs_unrecordable_end_leaves_it_queued_to_run_again(tmp_path):
+    # A graceful stop put the run back in the queue; its late result of another shape must
+    # not fail it for good (nor one the dispatcher relaunched meanwhile).
+    ex = FakeExecutor(hold=True)
+    store = Store(tmp_path)
+    runner = CampaignRunner(store=store, executor=ex, poll_s=0.01)
+    cid = submit_campaign(store, parse_campaign(SPEC))
+    runner.start()
+    wait_until(lambda: len(ex.pending) >= 2, "two runs started")
+    requeued = runner.stop(grace_s=0.1)
+    assert len(requeued) == 2
+    for fut in ex.pending:
+        fut.set_result({"events": []})  # no summary: its end cannot be recorded
+    runs, _ = store.list_runs(cid)
+    assert [r["status"] for r in runs] == ["queued"] * 4, runs

@@ -202,3 +202,18 @@ def test_an_output_that_cannot_be_a_file_exits_2_before_reading(tmp_path: Path):
         assert f"--output {out}: " in proc.stderr and words in proc.stderr, proc.stderr
         assert "Traceback" not in proc.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "pairs.csv"]
+
+
+def test_a_file_there_is_replaced_where_its_folder_is_writable(tmp_path: Path):
+    # The output is written beside it and renamed into place: a read-only file is no obstacle.
+    import os
+
+    from service.paths import unwritable_file
+
+    old = tmp_path / "m.csv"
+    old.write_text("old")
+    os.chmod(old, 0o444)
+    assert unwritable_file(old) is None
+    assert unwritable_file(tmp_path / "new" / "deeper" / "m.csv") is None  # folders made
+    assert unwritable_file(Path("m.csv")) is None  # a name in the working folder
+    assert "is a folder" in (unwritable_file(tmp_path) or "")
