@@ -222,3 +222,45 @@ def test_zenoh_put_refuses_a_burst_size_outside_its_range() -> None:
         cwd=ROOT, capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert proc.returncode == 2 and "--sizes: each burst size must be in [1, 1000]" in proc.stderr
+
+
+def _results(ratio: float, met: bool, cpu: str = "AMD EPYC") -> dict:
+    run = {"penetration": 1.0, "telemetry": "default", "hazard_model": True, "median": 2.0 * ratio,
+           "ratio": ratio}  # fmt: skip
+    return {
+        "schema": "fleetsafe.bench/1",
+        "machine": {"cpu_model": cpu, "cores": 2},
+        "figures": {"plain_sumo_s": {"median": 2.0}, "fleetsafe_runs": [run]},
+        "targets": [
+            {"name": "ratio_p1_default", "value": ratio, "target": 2.0, "higher_is_better": False,
+             "met": met}
+        ],
+    }  # fmt: skip
+
+
+def test_compare_gives_each_figures_ratio_change_and_the_targets(tmp_path: Path) -> None:
+    from bench.compare import compare
+
+    cmp = compare(_results(2.5, False), _results(2.0, True))
+    (run,) = [f for f in cmp["figures"] if f["figure"] == "fleetsafe p=1, telemetry default"]
+    assert (run["before_ratio"], run["after_ratio"]) == (2.5, 2.0)
+    assert math.isclose(run["ratio_change"], -0.2)
+    (t,) = cmp["targets"]
+    assert (t["before_met"], t["after_met"], t["want"]) == (False, True, 2.0)
+    # The command: the committed results against themselves change nothing; a file that is
+    # not a benchmark's results exits 2 naming it.
+    committed = ROOT / "bench" / "results.json"
+    proc = subprocess.run(
+        [sys.executable, "-m", "bench.compare", str(committed), str(committed), "--json"],
+        cwd=ROOT, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    changes = [f["ratio_change"] for f in json.loads(proc.stdout)["figures"]]
+    assert changes and all(c in (None, 0.0) for c in changes)
+    bad = tmp_path / "other.json"
+    bad.write_text('{"schema": "something else"}')
+    proc = subprocess.run(
+        [sys.executable, "-m", "bench.compare", str(committed), str(bad)],
+        cwd=ROOT, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert proc.returncode == 2 and f"{bad}: not a benchmark results file" in proc.stderr
