@@ -554,6 +554,25 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cannot_listen(host: str, port: int) -> str | None:
+    """Why the server could not listen on (host, port): a name that does not resolve, an
+    address of no interface of this machine, a port in use; None if a socket binds there."""
+    import socket
+
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except socket.gaierror as exc:
+        return f"not a host name or address this machine can resolve ({exc.strerror})"
+    family, kind, proto, _, addr = infos[0]
+    with socket.socket(family, kind, proto) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the server binds
+        try:
+            s.bind(addr)
+        except OSError as exc:
+            return f"cannot listen there: {exc.strerror}"
+    return None
+
+
 def _cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
@@ -564,6 +583,11 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         settings = load_settings(data_dir=args.data, workers=args.workers, dask_address=args.dask)
     except SettingsError as exc:
         print(f"fleetsafe serve: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    why = _cannot_listen(args.host, args.port)
+    if why:  # before the workers and the store start
+        print(f"fleetsafe serve: error: --host {args.host} --port {args.port}: {why}",
+              file=sys.stderr)  # fmt: skip
         return EXIT_BAD_INPUT
     try:
         app = create_app(settings)

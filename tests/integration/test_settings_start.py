@@ -85,6 +85,29 @@ def test_serve_with_a_malformed_dask_address_stops_with_exit_2(tmp_path, address
     assert "tcp://HOST:PORT" in line and "PORT from 1 to 65535" in line
 
 
+def test_serve_where_it_cannot_listen_stops_with_exit_2_before_starting(tmp_path):
+    # An unknown host name, an address of no interface here, a port another server holds:
+    # one line naming --host/--port, before the workers and the store start.
+    import socket
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        taken = busy.getsockname()[1]
+        for host, port, words in (
+            ("no-such-host.invalid", free_port(), "this machine can resolve"),
+            ("192.0.2.1", free_port(), "cannot listen there"),  # TEST-NET-1: no interface
+            ("127.0.0.1", taken, "cannot listen there"),
+        ):
+            args = ["serve", "--host", host, "--port", str(port), "--data", str(tmp_path / "d")]
+            rc, err, took = _start(args, _env())
+            line = _one_line(err)
+            assert rc == 2 and took < 15, err
+            assert line.startswith(f"fleetsafe serve: error: --host {host} --port {port}: ")
+            assert words in line, line
+    assert not (tmp_path / "d").exists()
+
+
 def test_serve_with_an_activation_factor_out_of_range_stops_with_exit_2(tmp_path):
     rc, err, took = _serve(tmp_path, FLEETSAFE_ASSIST_ACTIVATION_FACTOR="5")
     line = _one_line(err)
