@@ -732,14 +732,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 field = ".".join(p for p in loc if p not in ("query", "path"))
                 message = str(e["msg"])
                 accepted = _query_range(request, loc[-1]) if loc[:1] == ["query"] else None
-                if accepted and "accepted" not in message:
+                if accepted:
                     message = f"{message} (accepted: {accepted})"
                 errors.append({"field": field or "body", "message": message})
         detail = "; ".join(f"{e['field']}: {e['message']}" for e in errors)
         if omitted:  # told as a count: every entry of `errors` names a field
             detail += f"; and {omitted} more errors"
-            return problem(422, "Invalid request", detail, errors=errors, errors_omitted=omitted)
-        return problem(422, "Invalid request", detail, errors=errors)
+        return problem(422, "Invalid request", detail, errors=errors, errors_omitted=omitted)
 
     @app.exception_handler(Exception)
     async def internal_error(request: Request, exc: Exception) -> JSONResponse:

@@ -461,59 +461,12 @@ def run_remote(
         with httpx.Client(base_url=base, headers=headers, timeout=30.0) as client:
             health = client.get("/health")
             health.raise_for_status()
-            ids: dict[str, str] = {}
+            ids: dict[str, str] = {}  # case -> campaign id, filled as they are submitted
             try:
-                for c in cases:
-                    r = client.post("/campaigns", json=loaded.specs[c.name])
-                    if r.status_code != 202:
-                        raise RegressError(
-                            f"--url {url}: the service refused case {c.name} "
-                            f"(HTTP {r.status_code}): {_detail(r)}"
-                        )
-                    ids[c.name] = r.json()["id"]
-                t0 = time.monotonic()
-                while True:
-                    recs = {}
-                    for name, cid in ids.items():
-                        r = client.get(f"/campaigns/{cid}")
-                        r.raise_for_status()
-                        recs[name] = r.json()
-                    prog = [rec["progress"] for rec in recs.values()]
-                    total = sum(p["total"] for p in prog)
-                    finished = sum(p["done"] + p["failed"] for p in prog)
-                    if progress:
-                        progress(finished, total)
-                    if finished == total:
-                        break
-                    cancelled = sorted(n for n, rec in recs.items() if rec["status"] == "cancelled")
-                    if cancelled:  # its runs will never all finish: a night cut short is no result
-                        raise RegressError(
-                            f"--url {url}: case(s) {', '.join(cancelled)} were cancelled on the "
-                            f"service (campaign {', '.join(ids[n] for n in cancelled)}); run again"
-                        )
-                    if time.monotonic() - t0 > timeout_s:
-                        raise RegressError(
-                            f"--url {url}: the suite did not finish in {timeout_s:g} s"
-                        )
-                    time.sleep(poll_s)
-                results = []
-                for c in cases:
-                    cid = ids[c.name]
-                    r = client.get(f"/campaigns/{cid}/results", params={"format": "json"})
-                    r.raise_for_status()
-                    rows = _strict_rows(r.json()["rows"])
-                    failed: list[str] = []
-                    if recs[c.name]["progress"]["failed"]:
-                        runs = client.get(
-                            f"/campaigns/{cid}/runs", params={"status": "failed", "limit": 1000}
-                        )
-                        if runs.status_code == 200:
-                            body = runs.json()
-                            items = body.get("items", body) if isinstance(body, dict) else body
-                            failed = [f"{x.get('key')}: {x.get('error')}" for x in items]
-                        if not failed:
-                            failed = [f"{recs[c.name]['progress']['failed']} run(s) failed"]
-                    results.append(CaseResult(c.name, loaded.specs[c.name], rows, failed))
+                results = _remote_night(
+                    client, loaded, cases, ids, url=url, progress=progress, poll_s=poll_s,
+                    timeout_s=timeout_s,
+                )  # fmt: skip
             except BaseException:
                 # A night that ends without its results (a case refused, cancelled, timed out,
                 # the service unreachable, Ctrl-C) leaves nothing of its own running there.
@@ -522,6 +475,69 @@ def run_remote(
             return results, health.json()
     except httpx.HTTPError as exc:
         raise RegressError(f"--url {url}: cannot use the service: {exc}") from None
+
+
+def _remote_night(
+    client: Any,
+    loaded: LoadedSuite,
+    cases: list[Case],
+    ids: dict[str, str],
+    *,
+    url: str,
+    progress: ProgressFn | None,
+    poll_s: float,
+    timeout_s: float,
+) -> list[CaseResult]:
+    """`run_remote`'s night on the service: submit the cases (``ids`` gets each campaign's id
+    as it is accepted, for the caller's clean-up), poll them to their end, fetch the results."""
+    for c in cases:
+        r = client.post("/campaigns", json=loaded.specs[c.name])
+        if r.status_code != 202:
+            raise RegressError(
+                f"--url {url}: the service refused case {c.name} "
+                f"(HTTP {r.status_code}): {_detail(r)}"
+            )
+        ids[c.name] = r.json()["id"]
+    t0 = time.monotonic()
+    while True:
+        recs = {}
+        for name, cid in ids.items():
+            r = client.get(f"/campaigns/{cid}")
+            r.raise_for_status()
+            recs[name] = r.json()
+        prog = [rec["progress"] for rec in recs.values()]
+        total = sum(p["total"] for p in prog)
+        finished = sum(p["done"] + p["failed"] for p in prog)
+        if progress:
+            progress(finished, total)
+        if finished == total:
+            break
+        cancelled = sorted(n for n, rec in recs.items() if rec["status"] == "cancelled")
+        if cancelled:  # its runs will never all finish: a night cut short is no result
+            raise RegressError(
+                f"--url {url}: case(s) {', '.join(cancelled)} were cancelled on the "
+                f"service (campaign {', '.join(ids[n] for n in cancelled)}); run again"
+            )
+        if time.monotonic() - t0 > timeout_s:
+            raise RegressError(f"--url {url}: the suite did not finish in {timeout_s:g} s")
+        time.sleep(poll_s)
+    results = []
+    for c in cases:
+        cid = ids[c.name]
+        r = client.get(f"/campaigns/{cid}/results", params={"format": "json"})
+        r.raise_for_status()
+        rows = _strict_rows(r.json()["rows"])
+        failed: list[str] = []
+        if recs[c.name]["progress"]["failed"]:
+            runs = client.get(f"/campaigns/{cid}/runs", params={"status": "failed", "limit": 1000})
+            if runs.status_code == 200:
+                body = runs.json()
+                items = body.get("items", body) if isinstance(body, dict) else body
+                failed = [f"{x.get('key')}: {x.get('error')}" for x in items]
+            if not failed:
+                failed = [f"{recs[c.name]['progress']['failed']} run(s) failed"]
+        results.append(CaseResult(c.name, loaded.specs[c.name], rows, failed))
+    return results
 
 
 def _cancel_remote(client: Any, campaign_ids: Iterable[str], *, within_s: float = 10.0) -> None:
