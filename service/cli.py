@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import json
 import os
@@ -1060,5 +1061,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     return code
 
 
+def entry() -> int:
+    """The `fleetsafe` console script (and ``python -m service.cli``): `main`, then every
+    object still alive is frozen out of the garbage collector's reach (`gc.freeze`), so the
+    interpreter's exit does not walk them. After `campaign run` or `regress` (the statistics'
+    statsmodels, scipy and pandas loaded) the exit took ~0.4 s of CPU, ~0.05 s frozen; the
+    atexit handlers and the flushing of open files run as before."""
+    code = main()
+    gc.freeze()
+    return code
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(entry())

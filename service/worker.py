@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import ctypes
 import fnmatch
+import gc
 import hashlib
 import json
 import os
@@ -228,4 +229,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    code = main()
+    # Frozen out of the garbage collector's reach, the objects still alive are not walked at
+    # the exit (~0.3 s of CPU after a warm-up, while the campaign's own end runs, ~0.05 s).
+    gc.freeze()
+    raise SystemExit(code)
