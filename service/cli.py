@@ -463,6 +463,9 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
         max_attempts = settings.max_attempts
         data: Path = args.data or settings.data_dir
         workers: int = args.workers or settings.workers
+        # --dask, else FLEETSAFE_DASK_ADDRESS unless --workers asks for the local pool.
+        dask: str | None = args.dask or (None if args.workers else settings.dask_address)
+        dask_from = "--dask" if args.dask else "FLEETSAFE_DASK_ADDRESS"
         if args.dask:
             check_dask_address(args.dask)
         if _not_a_folder("campaign run", "--out", args.out):
@@ -478,15 +481,15 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
     from service.telemetry import Hub, NullHub, endpoint_owner
 
     try:
-        executor = DaskExecutor(args.dask) if args.dask else LocalExecutor(workers)
+        executor = DaskExecutor(dask) if dask else LocalExecutor(workers)
     except Exception as exc:  # an address of the right form where no scheduler answers
         store.close()
-        print(f"fleetsafe campaign run: error: --dask {args.dask}: cannot reach the Dask "
+        print(f"fleetsafe campaign run: error: {dask_from} {dask}: cannot reach the Dask "
               f"scheduler: {exc}", file=sys.stderr)  # fmt: skip
         return EXIT_BAD_INPUT
     hub: Hub | NullHub | None = None
     runner: CampaignRunner | None = None
-    preload = EndPreload(None if args.dask else workers)
+    preload = EndPreload(None if dask else workers)
     try:  # whatever fails from here on, the prestarted run processes end with the executor
         executor.prestart(len(expand(spec)))  # warm while the campaign is set up
         hub = owner = endpoint_owner()  # the Zenoh endpoint; workers publish through it
@@ -958,7 +961,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="local worker processes (default: FLEETSAFE_WORKERS, else one per core)",
     )
     where.add_argument(
-        "--dask", default=None, metavar="ADDR", help="Dask scheduler, tcp://HOST:8786"
+        "--dask",
+        default=None,
+        metavar="ADDR",
+        help="Dask scheduler, tcp://HOST:8786 (default: FLEETSAFE_DASK_ADDRESS where it is set "
+        "and --workers is not given; else the local pool)",
     )
     crun.add_argument("--out", type=Path, default=None, help="results folder")
     crun.add_argument("--json", action="store_true", help="print the results JSON")

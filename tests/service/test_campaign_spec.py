@@ -139,3 +139,46 @@ def test_local_workers_and_a_remote_executor_are_refused_together(argv, capsys):
         cli.main(argv)
     assert exit_.value.code == 2
     assert "not allowed with argument --workers" in capsys.readouterr().err
+
+
+class _Chosen(RuntimeError):
+    """What a stand-in executor raises once the command has picked it."""
+
+
+@pytest.mark.parametrize(
+    ("extra", "chosen"),
+    [
+        ([], ("dask", "tcp://127.0.0.1:1")),  # FLEETSAFE_DASK_ADDRESS, as the service reads it
+        (["--workers", "1"], ("local", 1)),  # asking for local workers keeps the local pool
+        (["--dask", "tcp://127.0.0.1:2"], ("dask", "tcp://127.0.0.1:2")),  # the option wins
+    ],
+)
+def test_campaign_run_takes_the_dask_address_from_the_settings_unless_told(
+    extra, chosen, tmp_path, monkeypatch, capsys
+):
+    from service import campaign, cli
+
+    picked: list[tuple[str, object]] = []
+
+    def dask(address: str) -> None:
+        picked.append(("dask", address))
+        raise _Chosen("no scheduler here")
+
+    def local(workers: int) -> None:
+        picked.append(("local", workers))
+        raise _Chosen("no pool here")
+
+    monkeypatch.setattr(campaign, "DaskExecutor", dask)
+    monkeypatch.setattr(campaign, "LocalExecutor", local)
+    monkeypatch.setenv("FLEETSAFE_DASK_ADDRESS", "tcp://127.0.0.1:1")
+    spec = tmp_path / "c.toml"
+    spec.write_text(
+        'name = "c"\nscenario = "motorway-hazards"\npenetration_rates = [0.0]\nmu = [0.8]\n'
+        'variants = ["off"]\nseeds = 1\nduration_s = 65.0\n'
+    )
+    rc = cli.main(["campaign", "run", str(spec), "--data", str(tmp_path / "data"), *extra])
+    assert rc == 2
+    assert picked == [chosen]
+    if chosen[0] == "dask":
+        where = "--dask" if extra else "FLEETSAFE_DASK_ADDRESS"
+        assert f"{where} {chosen[1]}: cannot reach the Dask scheduler" in capsys.readouterr().err
