@@ -84,6 +84,9 @@ def run_bench(quick: bool, repeat: int, only: list[str] | None = None) -> dict[s
         fig.update(measure_sumo(ref, tmp, repeat))
         base = fig["plain_sumo_s"]["median"]
         fig["ssm_sumo_s"]["ratio"] = _ratio(fig["ssm_sumo_s"]["median"], base)
+        if "plain_sumo_run_allocator_s" in fig:
+            pre = fig["plain_sumo_run_allocator_s"]
+            pre["ratio"] = _ratio(pre["median"], base)
         if "client" in sections:
             from bench.client_floor import measure_client_floor
 
@@ -194,6 +197,14 @@ def print_table(results: dict[str, Any]) -> None:
     t.add_row("plain sumo", f"{base:.2f}", "1.00", "the floor (timed with the SSM device)")
     s = fig["ssm_sumo_s"]
     t.add_row("sumo + SSM device (TTC DRAC PET)", f"{s['median']:.2f}", f"{s['ratio']:.2f}", "")
+    pre = fig.get("plain_sumo_run_allocator_s")
+    if pre:
+        t.add_row(
+            "plain sumo under the run processes' allocator", f"{pre['median']:.2f}",
+            f"{pre['ratio']:.2f}",
+            f"{results['machine'].get('run_allocator')}: as fleetsafe's runs and the libsumo "
+            "clients below; the ratios stay against plain sumo as shipped",
+        )  # fmt: skip
     if "plain_sumo_paired_s" in fig:
         f = fig["plain_sumo_paired_s"]
         t.add_row(

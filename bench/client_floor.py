@@ -30,7 +30,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from bench.common import ROOT, figure, paired_ratios
+from bench.common import ROOT, figure, paired_ratios, run_process_env
 from bench.reference import MU, SEED, Reference, plain_sumo_timer, reference, sumo_timeout_s
 
 MODES = ("step", "read")
@@ -73,8 +73,9 @@ def _client_process(mode: str, ref: Reference, routes: Path) -> dict[str, float]
     if ref.quick:
         cmd.append("--quick")
     proc = subprocess.run(
-        cmd, capture_output=True, text=True, cwd=ROOT, timeout=sumo_timeout_s(ref), check=False
-    )
+        cmd, capture_output=True, text=True, cwd=ROOT, timeout=sumo_timeout_s(ref), check=False,
+        env=run_process_env(),  # as fleetsafe's runs: the allocator of its run processes
+    )  # fmt: skip
     if proc.returncode != 0:
         raise RuntimeError(f"the {mode} client failed: {(proc.stderr or proc.stdout)[-2000:]}")
     out: dict[str, float] = json.loads(proc.stdout.strip().splitlines()[-1])

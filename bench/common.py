@@ -17,7 +17,7 @@ from service.versions import dist_version
 ROOT = Path(__file__).resolve().parents[1]
 __all__ = [
     "ROOT", "figure", "free_port", "load_average", "machine", "median", "paired_ratios",
-    "timed_run",
+    "run_process_env", "timed_run",
 ]  # fmt: skip
 
 
@@ -35,6 +35,15 @@ def paired_ratios(samples: Sequence[float], floors: Sequence[float]) -> dict[str
     quotient (``ratio_samples``)."""
     pairs = [w / f for w, f in zip(samples, floors, strict=True)]
     return {"ratio": median(pairs), "ratio_samples": [round(x, 3) for x in pairs]}
+
+
+def run_process_env() -> dict[str, str]:
+    """This process's environment with the memory allocator fleetsafe's run processes start
+    with (`service.allocator`: mimalloc where installed, unless FLEETSAFE_ALLOCATOR says
+    otherwise), for the benchmark's own run and client processes."""
+    from service.allocator import preloaded
+
+    return preloaded(dict(os.environ))
 
 
 def timed_run(cmd: list[str], *, env: dict[str, str] | None = None, timeout_s: float) -> float:
@@ -72,6 +81,7 @@ def machine() -> dict[str, Any]:
         "polars": dist_version("polars"),
         "sumo": dist_version("eclipse-sumo"),
         "eclipse_zenoh": dist_version("eclipse-zenoh"),
+        "run_allocator": _run_allocator(),
         "platform": platform.platform(),
     }
 
@@ -81,3 +91,10 @@ def load_average() -> list[float]:
         return [round(x, 2) for x in os.getloadavg()]
     except OSError:
         return []
+
+
+def _run_allocator() -> str:
+    """The allocator of the run processes (and of the benchmark's runs and clients)."""
+    from service.allocator import library
+
+    return "mimalloc" if library() else "system"

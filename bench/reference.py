@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from bench.common import figure, timed_run
+from bench.common import figure, run_process_env, timed_run
 from service.scenario import Scenario, load_scenario, with_overrides, write_route_file
 from service.sumo_adapter import sumo_binary
 
@@ -95,17 +96,28 @@ def measure_sumo(ref: Reference, tmp: Path, repeat: int) -> dict[str, dict[str, 
     routes = write_route_file(ref.scenario, tmp / "routes.rou.xml", mu=MU)
     timeout = sumo_timeout_s(ref)
     plain_once = plain_sumo_timer(ref, tmp)
+    # Plain sumo again under the allocator of fleetsafe's run processes (mimalloc where it is
+    # installed): the floor as shipped stays the ratios' base; this one says what of a run's
+    # ratio the allocator accounts for.
+    env = run_process_env()
+    preload = env.get("LD_PRELOAD") != os.environ.get("LD_PRELOAD")
     plain: list[float] = []
     ssm: list[float] = []
+    plain_preloaded: list[float] = []
     for _ in range(repeat):
         plain.append(plain_once())
         ssm.append(
             timed_run(sumo_command(ref, routes, ssm_file=tmp / "ssm.xml"), timeout_s=timeout)
         )
-    return {
+        if preload:
+            plain_preloaded.append(timed_run(sumo_command(ref, routes), env=env, timeout_s=timeout))
+    out = {
         "plain_sumo_s": figure(plain, command=" ".join(sumo_command(ref, routes)[1:])),
         "ssm_sumo_s": figure(ssm, measures="TTC DRAC PET", probability=1.0),
     }
+    if preload:
+        out["plain_sumo_run_allocator_s"] = figure(plain_preloaded, ld_preload=env["LD_PRELOAD"])
+    return out
 
 
 if __name__ == "__main__":  # python -m bench.reference: the two SUMO figures alone

@@ -16,7 +16,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from bench.common import ROOT, figure, free_port
+from bench.common import ROOT, figure, free_port, run_process_env
 
 PENETRATIONS = (0.0, 0.1, 0.5, 1.0)
 TELEMETRY = ("off", "default", "everything")
@@ -78,6 +78,7 @@ def measure_runs(
     child = subprocess.Popen(
         [sys.executable, "-m", "bench.runs"],
         cwd=ROOT,
+        env=run_process_env(),  # the allocator of fleetsafe's run processes
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         text=True,

@@ -76,12 +76,19 @@ def runs_per_process(environ: dict[str, str] | None = None) -> int:
 
 
 def child_environment() -> dict[str, str]:
-    """The environment a child runs with: this process's, with the project importable and a
-    fixed string-hash seed (a run's results do not depend on it: a safeguard)."""
+    """The environment a child runs with: this process's, with the project importable, a
+    fixed string-hash seed (a run's results do not depend on it: a safeguard) and the memory
+    allocator of ``FLEETSAFE_ALLOCATOR`` preloaded (`service.allocator`; RunFailed naming
+    the variable for a bad value)."""
+    from service.allocator import AllocatorError, preloaded
+
     env = dict(os.environ)
     env["PYTHONPATH"] = ROOT + os.pathsep + env.get("PYTHONPATH", "")
     env["PYTHONHASHSEED"] = "0"
-    return env
+    try:
+        return preloaded(env)
+    except AllocatorError as exc:
+        raise RunFailed(str(exc)) from None
 
 
 def settings_of(env: dict[str, str]) -> dict[str, str]:

@@ -165,11 +165,16 @@ def load_settings(**overrides: Any) -> Settings:
         problems += error_lines(exc, Settings, "FLEETSAFE_")
     # Read where runs run (here, or on Dask workers), by each run's process: checked at start
     # too, so that a bad value stops the start instead of failing every run.
+    from service.allocator import AllocatorError, library
     from service.run_process import RunFailed, runs_per_process
 
     try:
         runs_per_process()
     except RunFailed as exc:
+        problems.append(str(exc))
+    try:
+        library()  # FLEETSAFE_ALLOCATOR
+    except AllocatorError as exc:
         problems.append(str(exc))
     from service.telemetry import TelemetrySettings  # FLEETSAFE_TELEMETRY, _ZENOH_*, ...
 

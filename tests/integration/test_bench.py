@@ -33,6 +33,11 @@ def test_quick_bench_writes_every_figure_with_ratios_to_plain_sumo(tmp_path: Pat
     base = fig["plain_sumo_s"]["median"]
     assert base > 0 and len(fig["plain_sumo_s"]["samples"]) == 1
     assert math.isclose(fig["ssm_sumo_s"]["ratio"], fig["ssm_sumo_s"]["median"] / base)
+    # Plain sumo under the run processes' allocator too (mimalloc, a dependency on Linux).
+    assert r["machine"]["run_allocator"] == "mimalloc"
+    pre = fig["plain_sumo_run_allocator_s"]
+    assert "libmimalloc" in pre["ld_preload"] and len(pre["samples"]) == 1
+    assert math.isclose(pre["ratio"], pre["median"] / base)
     # The bare libsumo clients, each against the plain sumo timed before it; the reading one
     # reads every vehicle every step: as many vehicle-steps as a run of the same demand (the
     # run's hazards, in the last 10 s, change its traffic a little).

@@ -317,3 +317,32 @@ def test_a_set_up_that_fails_after_the_prestart_ends_the_children(monkeypatch, t
             run_local(loaded, list(loaded.suite.cases[:1]), workers=2, data_dir=tmp_path / "d")
     time.sleep(0.5)
     assert workers_alive() == [] and warm_processes() == []
+
+
+def _maps_mimalloc(pid: int) -> bool:
+    return any("libmimalloc" in m.path for m in psutil.Process(pid).memory_maps())
+
+
+def test_the_run_processes_allocator_changes_no_result(monkeypatch):
+    # mimalloc (the default where installed, a dependency on Linux) against the C library's
+    # malloc: the same run gives the same values, every one of them.
+    target = spec()
+    monkeypatch.setenv("FLEETSAFE_ALLOCATOR", "mimalloc")
+    pid = run_pid(target)
+    assert _maps_mimalloc(pid)  # the warm child, still alive, has it mapped
+    under_mimalloc = run_in_child(target)
+    monkeypatch.setenv("FLEETSAFE_ALLOCATOR", "system")  # a changed setting: a fresh child
+    pid = run_pid(target)
+    assert not _maps_mimalloc(pid)
+    under_system = run_in_child(target)
+    assert under_mimalloc["summary"]["hazards"] >= 3
+    assert without_wall_time(under_mimalloc) == without_wall_time(under_system)
+
+
+def test_a_bad_allocator_is_refused_with_the_choices(monkeypatch):
+    monkeypatch.setenv("FLEETSAFE_ALLOCATOR", "jemalloc")
+    with pytest.raises(RunFailed, match=r"FLEETSAFE_ALLOCATOR='jemalloc'.*auto, mimalloc, system"):
+        run_in_child(spec())
+    assert warm_processes() == []
+    with pytest.raises(SettingsError, match=r"FLEETSAFE_ALLOCATOR='jemalloc'"):
+        load_settings()  # the service and the CLI stop at their start

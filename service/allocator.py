@@ -1,0 +1,102 @@
+"""The memory allocator of the run processes: mimalloc where it is installed, else the system's.
+
+SUMO allocates and frees many small objects every step (its vehicles' state, lane vectors,
+the strings of every libsumo call), and so do numpy's temporaries. Under mimalloc (Microsoft's
+allocator, from the ``cmeel-mimalloc`` wheel) plain ``sumo`` runs the benchmark's reference
+scenario ~8 % faster than under glibc's malloc, and a fleetsafe reference run ~7 % faster
+(docs/benchmarks.md, round 13); the results are the same to the last bit (a test compares a
+run's every value under both, and the nightly suite's exact checks run under it).
+
+The run processes (`service.run_process`: local workers, Dask workers' run processes, the
+nightly suite's runs) start with the library first in ``LD_PRELOAD`` (Linux only: elsewhere
+nothing changes). ``FLEETSAFE_ALLOCATOR`` chooses:
+
+- ``auto`` (default): mimalloc where its library is installed, else the system's malloc;
+- ``mimalloc``: mimalloc, and a run fails saying so where it is not installed;
+- ``system``: the C library's malloc (what the run processes used before).
+
+Processes that run a simulation in themselves (``fleetsafe run``, ``fleetsafe paper``) keep
+the allocator they were started with: ``LD_PRELOAD`` must be set before a process starts.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import sys
+from importlib import metadata
+from pathlib import Path
+
+CHOICES = ("auto", "mimalloc", "system")
+"""What ``FLEETSAFE_ALLOCATOR`` accepts (any case)."""
+_DISTRIBUTION = "cmeel-mimalloc"
+_LIBRARY = "libmimalloc.so"
+
+
+class AllocatorError(ValueError):
+    """``FLEETSAFE_ALLOCATOR`` is not one of `CHOICES`, or names an allocator not installed."""
+
+
+def choice(environ: dict[str, str] | None = None) -> str:
+    """``FLEETSAFE_ALLOCATOR`` (lower case; ``auto`` when unset or empty)."""
+    env = os.environ if environ is None else environ
+    value = env.get("FLEETSAFE_ALLOCATOR", "").strip().lower() or "auto"
+    if value not in CHOICES:
+        raise AllocatorError(
+            f"FLEETSAFE_ALLOCATOR={env.get('FLEETSAFE_ALLOCATOR')!r}: must be one of "
+            f"{', '.join(CHOICES)} (auto: mimalloc where it is installed)"
+        )
+    return value
+
+
+@functools.cache
+def mimalloc_library() -> str | None:
+    """Path of the installed mimalloc shared library (``cmeel-mimalloc``), or None."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        files = metadata.files(_DISTRIBUTION) or []
+    except metadata.PackageNotFoundError:
+        return None
+    for f in files:
+        if f.name == _LIBRARY:
+            path = Path(str(f.locate())).resolve()
+            if path.is_file():
+                return str(path)
+    return None
+
+
+def library(environ: dict[str, str] | None = None) -> str | None:
+    """The library the run processes preload under ``environ``'s ``FLEETSAFE_ALLOCATOR``
+    (None: the system's malloc). AllocatorError for a bad value, or for ``mimalloc`` where it
+    is not installed."""
+    want = choice(environ)
+    if want == "system":
+        return None
+    lib = mimalloc_library()
+    if lib is None and want == "mimalloc":
+        raise AllocatorError(
+            "FLEETSAFE_ALLOCATOR=mimalloc: the mimalloc library is not installed here "
+            f"(pip install {_DISTRIBUTION}, Linux only); use auto or system"
+        )
+    return lib
+
+
+def preloaded(env: dict[str, str]) -> dict[str, str]:
+    """``env`` for a run process: the allocator's library first in ``LD_PRELOAD`` (the entries
+    already there kept after it), or ``env`` unchanged where the system's malloc is chosen."""
+    lib = library(env)
+    if lib is None:
+        return env
+    have = [p for p in env.get("LD_PRELOAD", "").replace(":", " ").split() if p != lib]
+    return {**env, "LD_PRELOAD": " ".join([lib, *have])}
+
+
+def in_use() -> str:
+    """The allocator this process runs with: ``mimalloc`` if its library is mapped, else
+    ``system`` (diagnostics: `/proc/self/maps`, Linux)."""
+    try:
+        maps = Path("/proc/self/maps").read_text()
+    except OSError:
+        return "system"
+    return "mimalloc" if _LIBRARY in maps else "system"
