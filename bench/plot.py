@@ -47,6 +47,12 @@ def plot_results(results: dict[str, Any], path: Path) -> Path:
         values.append(float(ssm["median"]))
         ratios.append(float(ssm["median"]) / first)
         colours.append("#8c8c8c")
+    pre = fig_data.get("plain_sumo_run_allocator_s")
+    if pre:  # plain sumo under the run processes' allocator (mimalloc)
+        labels.append("plain sumo under the runs' allocator")
+        values.append(float(pre["median"]))
+        ratios.append(float(pre["median"]) / first)
+        colours.append("#555555")
     client = fig_data.get("libsumo_client") or {}
     for mode, text in (("step", "libsumo client: step only"),
                        ("read", "libsumo client: step + read every vehicle")):  # fmt: skip
