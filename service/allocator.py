@@ -12,8 +12,13 @@ nightly suite's runs) start with the library first in ``LD_PRELOAD`` (Linux only
 nothing changes). ``FLEETSAFE_ALLOCATOR`` chooses:
 
 - ``auto`` (default): mimalloc where its library is installed, else the system's malloc;
-- ``mimalloc``: mimalloc, and a run fails saying so where it is not installed;
-- ``system``: the C library's malloc (what the run processes used before).
+- ``mimalloc``: mimalloc, and a run fails saying so where it is not installed (or cannot be
+  preloaded: a path with a space or a colon, which ``LD_PRELOAD`` cannot hold);
+- ``system``: the C library's malloc (what the run processes used before): no mimalloc in
+  the run processes' ``LD_PRELOAD``, one preloaded from outside taken out.
+
+An allocator already preloaded from outside is kept and nothing is added (two mallocs in one
+process crash it): another copy of mimalloc, jemalloc, tcmalloc, or a sanitizer's runtime.
 
 Processes that run a simulation in themselves (``fleetsafe run``, ``fleetsafe paper``) keep
 the allocator they were started with: ``LD_PRELOAD`` must be set before a process starts.
@@ -31,6 +36,10 @@ CHOICES = ("auto", "mimalloc", "system")
 """What ``FLEETSAFE_ALLOCATOR`` accepts (any case)."""
 _DISTRIBUTION = "cmeel-mimalloc"
 _LIBRARY = "libmimalloc.so"
+_OWN = ("libmimalloc",)
+"""File names of preloaded libraries that are mimalloc (``.so``, ``.so.3``, a system copy)."""
+_OTHER_MALLOCS = ("libjemalloc", "libtcmalloc", "libasan", "libtsan", "libhwasan", "libmsan")
+"""Preloaded libraries that bring a malloc of their own: nothing is added beside them."""
 
 
 class AllocatorError(ValueError):
@@ -50,8 +59,7 @@ def choice(environ: dict[str, str] | None = None) -> str:
 
 
 @functools.cache
-def mimalloc_library() -> str | None:
-    """Path of the installed mimalloc shared library (``cmeel-mimalloc``), or None."""
+def _located() -> str | None:
     if not sys.platform.startswith("linux"):
         return None
     try:
@@ -60,20 +68,41 @@ def mimalloc_library() -> str | None:
         return None
     for f in files:
         if f.name == _LIBRARY:
-            path = Path(str(f.locate())).resolve()
-            if path.is_file():
-                return str(path)
+            return str(Path(str(f.locate())).resolve())
     return None
+
+
+def mimalloc_library() -> str | None:
+    """Path of the installed mimalloc shared library (``cmeel-mimalloc``), or None (checked
+    to be a file at every call: a wheel removed or upgraded under a running service)."""
+    path = _located()
+    if path is not None and not os.path.isfile(path):
+        _located.cache_clear()
+        path = _located()
+    return path if path is not None and os.path.isfile(path) else None
+
+
+def _unloadable(path: str) -> bool:
+    """``LD_PRELOAD`` separates entries by spaces and colons and cannot escape them."""
+    return any(c in path for c in " :\t\n")
 
 
 def library(environ: dict[str, str] | None = None) -> str | None:
     """The library the run processes preload under ``environ``'s ``FLEETSAFE_ALLOCATOR``
     (None: the system's malloc). AllocatorError for a bad value, or for ``mimalloc`` where it
-    is not installed."""
+    is not installed or cannot be preloaded."""
     want = choice(environ)
     if want == "system":
         return None
     lib = mimalloc_library()
+    if lib is not None and _unloadable(lib):
+        if want == "mimalloc":
+            raise AllocatorError(
+                f"FLEETSAFE_ALLOCATOR=mimalloc: the mimalloc library's path {lib!r} holds a "
+                "space or a colon, which LD_PRELOAD cannot hold; install the environment "
+                "under another path, or use auto or system"
+            )
+        return None
     if lib is None and want == "mimalloc":
         raise AllocatorError(
             "FLEETSAFE_ALLOCATOR=mimalloc: the mimalloc library is not installed here "
@@ -82,13 +111,28 @@ def library(environ: dict[str, str] | None = None) -> str | None:
     return lib
 
 
+def _entries(env: dict[str, str]) -> list[str]:
+    return env.get("LD_PRELOAD", "").replace(":", " ").split()
+
+
+def _is(entry: str, names: tuple[str, ...]) -> bool:
+    return os.path.basename(entry).startswith(names)
+
+
 def preloaded(env: dict[str, str]) -> dict[str, str]:
     """``env`` for a run process: the allocator's library first in ``LD_PRELOAD`` (the entries
-    already there kept after it), or ``env`` unchanged where the system's malloc is chosen."""
+    already there kept after it); nothing added where an allocator is preloaded already (see
+    the module's docstring); under ``system`` any mimalloc entry taken out."""
     lib = library(env)
+    have = _entries(env)
     if lib is None:
+        if choice(env) != "system" or not any(_is(p, _OWN) for p in have):
+            return env
+        kept = [p for p in have if not _is(p, _OWN)]
+        out = {k: v for k, v in env.items() if k != "LD_PRELOAD"}
+        return {**out, "LD_PRELOAD": " ".join(kept)} if kept else out
+    if any(_is(p, _OWN + _OTHER_MALLOCS) for p in have):
         return env
-    have = [p for p in env.get("LD_PRELOAD", "").replace(":", " ").split() if p != lib]
     return {**env, "LD_PRELOAD": " ".join([lib, *have])}
 
 

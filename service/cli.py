@@ -463,11 +463,16 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
         max_attempts = settings.max_attempts
         data: Path = args.data or settings.data_dir
         workers: int = args.workers or settings.workers
-        # --dask, else FLEETSAFE_DASK_ADDRESS unless --workers asks for the local pool.
-        dask: str | None = args.dask or (None if args.workers else settings.dask_address)
-        dask_from = "--dask" if args.dask else "FLEETSAFE_DASK_ADDRESS"
-        if args.dask:
-            check_dask_address(args.dask)
+        # --dask (an empty one: the local pool), else FLEETSAFE_DASK_ADDRESS unless --workers
+        # asks for the local pool (as `serve` takes them).
+        given = args.dask is not None
+        dask: str | None = args.dask if given else None if args.workers else settings.dask_address
+        dask_from = "--dask" if given else "FLEETSAFE_DASK_ADDRESS"
+        if given and args.dask.strip():
+            try:
+                dask = check_dask_address(args.dask.strip())
+            except ValueError as exc:
+                raise ValueError(f"--dask: {exc}") from None
         if _not_a_folder("campaign run", "--out", args.out):
             return EXIT_BAD_INPUT
     except (CampaignError, SettingsError, ValueError) as exc:
@@ -480,13 +485,16 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
         return EXIT_DATA_DIR
     from service.telemetry import Hub, NullHub, endpoint_owner
 
-    try:
-        executor = DaskExecutor(dask) if dask else LocalExecutor(workers)
-    except Exception as exc:  # an address of the right form where no scheduler answers
-        store.close()
-        print(f"fleetsafe campaign run: error: {dask_from} {dask}: cannot reach the Dask "
-              f"scheduler: {exc}", file=sys.stderr)  # fmt: skip
-        return EXIT_BAD_INPUT
+    if dask:
+        try:
+            executor: DaskExecutor | LocalExecutor = DaskExecutor(dask)
+        except Exception as exc:  # an address of the right form where no scheduler answers
+            store.close()
+            print(f"fleetsafe campaign run: error: {dask_from} {dask}: cannot reach the Dask "
+                  f"scheduler: {exc}", file=sys.stderr)  # fmt: skip
+            return EXIT_BAD_INPUT
+    else:
+        executor = LocalExecutor(workers)
     hub: Hub | NullHub | None = None
     runner: CampaignRunner | None = None
     preload = EndPreload(None if dask else workers)
@@ -528,7 +536,10 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
     preload.join()
     from service.stats import campaign_statistics, results_json
 
-    table = campaign_statistics(store.campaign_run_table(cid), store.campaign_event_table(cid))
+    try:
+        table = campaign_statistics(store.campaign_run_table(cid), store.campaign_event_table(cid))
+    finally:
+        store.close()  # its WAL checkpointed now, not left to the exit
     out: Path = args.out or Path("out") / "campaigns" / cid
     out.mkdir(parents=True, exist_ok=True)
     payload = results_json(record, table)
@@ -584,7 +595,9 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     from service.settings import SettingsError, load_settings
 
     try:
-        settings = load_settings(data_dir=args.data, workers=args.workers, dask_address=args.dask)
+        # --workers without --dask: the local pool, whatever FLEETSAFE_DASK_ADDRESS says.
+        dask = args.dask if args.dask is not None else "" if args.workers else None
+        settings = load_settings(data_dir=args.data, workers=args.workers, dask_address=dask)
     except SettingsError as exc:
         print(f"fleetsafe serve: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -965,7 +978,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="ADDR",
         help="Dask scheduler, tcp://HOST:8786 (default: FLEETSAFE_DASK_ADDRESS where it is set "
-        "and --workers is not given; else the local pool)",
+        "and --workers is not given; else, or with an empty ADDR, the local pool)",
     )
     crun.add_argument("--out", type=Path, default=None, help="results folder")
     crun.add_argument("--json", action="store_true", help="print the results JSON")
@@ -1007,7 +1020,12 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument(
         "--workers", type=_int_in("--workers", 1, 256), default=None, help="local worker processes"
     )
-    serve.add_argument("--dask", default=None, metavar="ADDR", help="Dask scheduler address")
+    serve.add_argument(
+        "--dask",
+        default=None,
+        metavar="ADDR",
+        help="Dask scheduler address (default: FLEETSAFE_DASK_ADDRESS unless --workers is given)",
+    )
     serve.set_defaults(func=_cmd_serve)
 
     keys = sub.add_parser(
@@ -1072,8 +1090,10 @@ def entry() -> int:
     """The `fleetsafe` console script (and ``python -m service.cli``): `main`, then every
     object still alive is frozen out of the garbage collector's reach (`gc.freeze`), so the
     interpreter's exit does not walk them. After `campaign run` or `regress` (the statistics'
-    statsmodels, scipy and pandas loaded) the exit took ~0.4 s of CPU, ~0.05 s frozen; the
-    atexit handlers and the flushing of open files run as before."""
+    statsmodels, scipy and pandas loaded) the exit took ~0.4 s of CPU, ~0.05 s frozen. The
+    atexit handlers (the logging's flush, the telemetry's close) run as before; what is left
+    unfinalized is an object in a reference cycle still alive at the exit (the commands
+    close their files and the store themselves)."""
     code = main()
     gc.freeze()
     return code

@@ -145,6 +145,32 @@ class Settings(BaseSettings):
         return [o.strip() for o in self.cors_origins.split(",") if o.strip()]
 
 
+_ENVIRONMENT_ONLY = ("runs_per_process", "allocator")
+"""Settings the run processes read from their environment (here, or on a Dask worker)."""
+
+
+def _file_keys(data: dict[str, Any]) -> list[str]:
+    """What is wrong with the keys of a settings file: one line per key it does not take."""
+    from service.telemetry import TelemetrySettings
+
+    takes = set(Settings.model_fields)
+    out = []
+    for key in data:
+        if key in takes:
+            continue
+        if (
+            key in _ENVIRONMENT_ONLY
+            or key in TelemetrySettings.model_fields
+            or (key.startswith("assist_"))
+        ):
+            out.append(
+                f"{key!r} is read from the environment only: set FLEETSAFE_{key.upper()} there"
+            )
+        else:
+            out.append(f"{key!r} is not a setting (the file takes: {', '.join(sorted(takes))})")
+    return out
+
+
 def load_settings(**overrides: Any) -> Settings:
     """Settings from the environment (and FLEETSAFE_CONFIG_FILE), then explicit overrides."""
     data: dict[str, Any] = {}
@@ -156,8 +182,8 @@ def load_settings(**overrides: Any) -> Settings:
             data = tomllib.loads(Path(path).read_text())
         except (OSError, tomllib.TOMLDecodeError) as exc:
             raise SettingsError(f"FLEETSAFE_CONFIG_FILE={path}: cannot read it: {exc}") from None
+    problems: list[str] = [f"FLEETSAFE_CONFIG_FILE={path}: {why}" for why in _file_keys(data)]
     data.update({k: v for k, v in overrides.items() if v is not None})
-    problems: list[str] = []
     settings: Settings | None = None
     try:
         settings = Settings(**data)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import statistics
 import subprocess
 import sys
@@ -20,9 +21,12 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def test_quick_bench_writes_every_figure_with_ratios_to_plain_sumo(tmp_path: Path) -> None:
     out = tmp_path / "results.json"
+    # The run processes' allocator as a fresh machine has it (auto: mimalloc, installed with
+    # fleetsafe on Linux), whatever the calling shell preloads or asks for.
+    env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "FLEETSAFE_ALLOCATOR")}
     proc = subprocess.run(
         [sys.executable, "-m", "bench", "--quick", "--repeat", "1", "--out", str(out)],
-        cwd=ROOT, capture_output=True, text=True, timeout=150,
+        cwd=ROOT, capture_output=True, text=True, timeout=150, env=env,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
     r = json.loads(out.read_text())

@@ -346,3 +346,19 @@ def test_a_bad_allocator_is_refused_with_the_choices(monkeypatch):
     assert warm_processes() == []
     with pytest.raises(SettingsError, match=r"FLEETSAFE_ALLOCATOR='jemalloc'"):
         load_settings()  # the service and the CLI stop at their start
+
+
+def test_a_mimalloc_the_loader_could_not_load_fails_the_run_only_when_it_was_required(
+    monkeypatch,
+):
+    # An allocator preloaded from outside is kept (nothing added beside it); where the loader
+    # ignores it (a file gone), FLEETSAFE_ALLOCATOR=mimalloc fails the run saying so, and
+    # auto runs it under the system's malloc.
+    monkeypatch.setenv("LD_PRELOAD", "/nonexistent/libmimalloc.so")
+    monkeypatch.setenv("FLEETSAFE_ALLOCATOR", "mimalloc")
+    with pytest.raises(RunFailed, match="the loader did not load it"):
+        run_in_child(spec(duration_s=65.0))
+    assert warm_processes() == []
+    monkeypatch.setenv("FLEETSAFE_ALLOCATOR", "auto")
+    pid = run_pid(spec(duration_s=65.0))
+    assert not _maps_mimalloc(pid)

@@ -150,6 +150,7 @@ class _Chosen(RuntimeError):
     [
         ([], ("dask", "tcp://127.0.0.1:1")),  # FLEETSAFE_DASK_ADDRESS, as the service reads it
         (["--workers", "1"], ("local", 1)),  # asking for local workers keeps the local pool
+        (["--dask", ""], ("local", None)),  # an empty address: the local pool, as before
         (["--dask", "tcp://127.0.0.1:2"], ("dask", "tcp://127.0.0.1:2")),  # the option wins
     ],
 )
@@ -176,9 +177,50 @@ def test_campaign_run_takes_the_dask_address_from_the_settings_unless_told(
         'name = "c"\nscenario = "motorway-hazards"\npenetration_rates = [0.0]\nmu = [0.8]\n'
         'variants = ["off"]\nseeds = 1\nduration_s = 65.0\n'
     )
-    rc = cli.main(["campaign", "run", str(spec), "--data", str(tmp_path / "data"), *extra])
-    assert rc == 2
-    assert picked == [chosen]
+    monkeypatch.setenv("FLEETSAFE_WORKERS", "3")
+    argv = ["campaign", "run", str(spec), "--data", str(tmp_path / "data"), *extra]
     if chosen[0] == "dask":
+        assert cli.main(argv) == 2
         where = "--dask" if extra else "FLEETSAFE_DASK_ADDRESS"
         assert f"{where} {chosen[1]}: cannot reach the Dask scheduler" in capsys.readouterr().err
+    else:  # a failure of the local pool is its own, not a scheduler's
+        with pytest.raises(_Chosen, match="no pool here"):
+            cli.main(argv)
+    workers = chosen[1] if chosen[1] is not None else 3  # else FLEETSAFE_WORKERS
+    assert picked == [chosen if chosen[0] == "dask" else ("local", workers)]
+
+
+def test_a_malformed_dask_address_is_refused_naming_the_option(tmp_path, capsys):
+    from service import cli
+
+    spec = tmp_path / "c.toml"
+    spec.write_text(
+        'name = "c"\nscenario = "motorway-hazards"\npenetration_rates = [0.0]\nmu = [0.8]\n'
+        'variants = ["off"]\nseeds = 1\nduration_s = 65.0\n'
+    )
+    rc = cli.main(["campaign", "run", str(spec), "--data", str(tmp_path / "d"), "--dask", "foo"])
+    assert rc == 2
+    assert "error: --dask: 'foo' is not a Dask scheduler address" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()  # refused before the store was opened
+
+
+@pytest.mark.parametrize(
+    ("extra", "address"),
+    [([], "tcp://127.0.0.1:1"), (["--workers", "2"], ""), (["--dask", "tcp://h:2"], "tcp://h:2")],
+)
+def test_serve_takes_workers_and_the_dask_address_as_campaign_run_does(
+    extra, address, monkeypatch, capsys
+):
+    from service import cli, settings
+
+    seen: dict[str, object] = {}
+
+    def load(**overrides: object) -> None:
+        seen.update(overrides)
+        raise settings.SettingsError("stop here")
+
+    monkeypatch.setattr(settings, "load_settings", load)
+    monkeypatch.setenv("FLEETSAFE_DASK_ADDRESS", "tcp://127.0.0.1:1")
+    assert cli.main(["serve", *extra]) == 2
+    # None: FLEETSAFE_DASK_ADDRESS from the environment; "": the local pool.
+    assert seen["dask_address"] == (None if not extra else address)
