@@ -50,6 +50,9 @@ def _rows(results: dict[str, Any]) -> dict[str, tuple[float | None, float | None
         out["plain sumo"] = (fig["plain_sumo_s"]["median"], 1.0)
     if "ssm_sumo_s" in fig:
         out["sumo + SSM device"] = (fig["ssm_sumo_s"]["median"], fig["ssm_sumo_s"].get("ratio"))
+    pre = fig.get("plain_sumo_run_allocator_s")
+    if pre:
+        out["plain sumo under the runs' allocator"] = (pre["median"], pre.get("ratio"))
     for mode, what in (("step", "simulationStep only"), ("read", "step + read every vehicle")):
         c = (fig.get("libsumo_client") or {}).get(mode)
         if c:
@@ -104,9 +107,16 @@ def compare(before: dict[str, Any], after: dict[str, Any]) -> dict[str, Any]:
     return {
         "before": {k: before.get(k) for k in ("started_unix_s", "machine")},
         "after": {k: after.get(k) for k in ("started_unix_s", "machine")},
+        "run_allocators": [run_allocator(before), run_allocator(after)],
         "figures": figures,
         "targets": targets,
     }
+
+
+def run_allocator(results: dict[str, Any]) -> str:
+    """The allocator an invocation's runs and libsumo clients ran under (files from before it
+    was recorded: the system's malloc)."""
+    return str((results.get("machine") or {}).get("run_allocator") or "system")
 
 
 def _num(x: float | None, fmt: str) -> str:
@@ -137,6 +147,13 @@ def print_comparison(cmp: dict[str, Any], before: Path, after: Path) -> None:
             for v, met in ((t["before"], t["before_met"]), (t["after"], t["after_met"]))
         ]
         console.print(f"target {t['target']} ({want}): {ends[0] or '-'} -> {ends[1] or '-'}")
+    a0, a1 = cmp["run_allocators"]
+    if a0 != a1:
+        console.print(
+            f"[yellow]the runs ran under different allocators ({a0} before, {a1} after): the "
+            "changes of their ratios include the allocator's effect on SUMO itself (see "
+            '"plain sumo under the runs\' allocator")[/yellow]'
+        )
     m0, m1 = cmp["before"]["machine"] or {}, cmp["after"]["machine"] or {}
     if (m0.get("cpu_model"), m0.get("cores")) != (m1.get("cpu_model"), m1.get("cores")):
         console.print(

@@ -256,6 +256,14 @@ def test_compare_gives_each_figures_ratio_change_and_the_targets(tmp_path: Path)
     assert math.isclose(run["ratio_change"], -0.2)
     (t,) = cmp["targets"]
     assert (t["before_met"], t["after_met"], t["want"]) == (False, True, 2.0)
+    # Runs under different allocators are told apart (a file without the field: the system's).
+    under = _results(2.0, True)
+    under["machine"]["run_allocator"] = "mimalloc"
+    under["figures"]["plain_sumo_run_allocator_s"] = {"median": 1.84, "ratio": 0.92}
+    cmp = compare(_results(2.5, False), under)
+    assert cmp["run_allocators"] == ["system", "mimalloc"]
+    (pre,) = [f for f in cmp["figures"] if f["figure"] == "plain sumo under the runs' allocator"]
+    assert (pre["before_ratio"], pre["after_ratio"]) == (None, 0.92)
     # The command: the committed results against themselves change nothing; a file that is
     # not a benchmark's results exits 2 naming it.
     committed = ROOT / "bench" / "results.json"
