@@ -136,6 +136,18 @@ def preloaded(env: dict[str, str]) -> dict[str, str]:
     return {**env, "LD_PRELOAD": " ".join([lib, *have])}
 
 
+def not_loaded(environ: dict[str, str] | None = None) -> str | None:
+    """Why this process does not run under the mimalloc its ``LD_PRELOAD`` names (the loader
+    ignored an entry it could not load), or None (a run process checks it at its start)."""
+    env = os.environ if environ is None else environ
+    if not any(_is(p, _OWN) for p in _entries(env)) or in_use() == "mimalloc":
+        return None
+    return (
+        "the run process was started with mimalloc in LD_PRELOAD but the loader did not load "
+        f"it (LD_PRELOAD={env['LD_PRELOAD']!r})"
+    )
+
+
 def in_use() -> str:
     """The allocator this process runs with: ``mimalloc`` if its library is mapped, else
     ``system`` (diagnostics: `/proc/self/maps`, Linux)."""

@@ -443,6 +443,15 @@ class EndPreload:
             self._thread.join()
 
 
+def _dask_asked(args: argparse.Namespace) -> str | None:
+    """The Dask scheduler the options of `campaign run` and `serve` ask for: ``--dask`` (empty:
+    the local pool), else "" (the local pool) where ``--workers`` is given, else None
+    (FLEETSAFE_DASK_ADDRESS decides)."""
+    if args.dask is not None:
+        return str(args.dask)
+    return "" if args.workers else None
+
+
 def _cmd_campaign_run(args: argparse.Namespace) -> int:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
@@ -463,14 +472,12 @@ def _cmd_campaign_run(args: argparse.Namespace) -> int:
         max_attempts = settings.max_attempts
         data: Path = args.data or settings.data_dir
         workers: int = args.workers or settings.workers
-        # --dask (an empty one: the local pool), else FLEETSAFE_DASK_ADDRESS unless --workers
-        # asks for the local pool (as `serve` takes them).
-        given = args.dask is not None
-        dask: str | None = args.dask if given else None if args.workers else settings.dask_address
-        dask_from = "--dask" if given else "FLEETSAFE_DASK_ADDRESS"
-        if given and args.dask.strip():
+        asked = _dask_asked(args)
+        dask: str | None = settings.dask_address if asked is None else asked.strip()
+        dask_from = "FLEETSAFE_DASK_ADDRESS" if asked is None else "--dask"
+        if args.dask and dask:
             try:
-                dask = check_dask_address(args.dask.strip())
+                dask = check_dask_address(dask)
             except ValueError as exc:
                 raise ValueError(f"--dask: {exc}") from None
         if _not_a_folder("campaign run", "--out", args.out):
@@ -595,9 +602,9 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     from service.settings import SettingsError, load_settings
 
     try:
-        # --workers without --dask: the local pool, whatever FLEETSAFE_DASK_ADDRESS says.
-        dask = args.dask if args.dask is not None else "" if args.workers else None
-        settings = load_settings(data_dir=args.data, workers=args.workers, dask_address=dask)
+        settings = load_settings(
+            data_dir=args.data, workers=args.workers, dask_address=_dask_asked(args)
+        )
     except SettingsError as exc:
         print(f"fleetsafe serve: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -161,7 +161,7 @@ def _file_keys(data: dict[str, Any]) -> list[str]:
         if (
             key in _ENVIRONMENT_ONLY
             or key in TelemetrySettings.model_fields
-            or (key.startswith("assist_"))
+            or key.startswith("assist_")
         ):
             out.append(
                 f"{key!r} is read from the environment only: set FLEETSAFE_{key.upper()} there"

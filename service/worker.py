@@ -219,37 +219,19 @@ def serve(*, warm: bool = False) -> int:
     return 0
 
 
-def _allocator_problem() -> str | None:
-    """Why this process does not run under the allocator its parent preloaded (the loader
-    ignored an entry of ``LD_PRELOAD`` it could not load), or None."""
-    from service import allocator
-
-    wanted = any("libmimalloc" in p for p in os.environ.get("LD_PRELOAD", "").split())
-    if not wanted or allocator.in_use() == "mimalloc":
-        return None
-    return (
-        "the run process was started with mimalloc in LD_PRELOAD but the loader did not load "
-        f"it (LD_PRELOAD={os.environ['LD_PRELOAD']!r})"
-    )
-
-
 def main(argv: list[str] | None = None) -> int:
     die_with_parent()
     args = sys.argv[1:] if argv is None else argv
     if args not in (["--serve"], ["--serve", "--warm"]):
         print("usage: python -m service.worker --serve [--warm]", file=sys.stderr)
         return 2
-    problem = _allocator_problem()
-    if problem is not None:
-        from service.allocator import AllocatorError, choice
+    from service.allocator import not_loaded
 
-        try:
-            strict = choice() == "mimalloc"
-        except AllocatorError:
-            strict = False
-        if strict:  # FLEETSAFE_ALLOCATOR=mimalloc: no run without it
+    problem = not_loaded()
+    if problem is not None:
+        if os.environ.get("FLEETSAFE_ALLOCATOR", "").strip().lower() == "mimalloc":
             print(f"run failed: FLEETSAFE_ALLOCATOR=mimalloc: {problem}", file=sys.stderr)
-            return 1
+            return 1  # no run without the allocator asked for
         print(f"warning: {problem}; running under the system's malloc", file=sys.stderr)
     return serve(warm=args[1:] == ["--warm"])
 
