@@ -862,6 +862,46 @@ def compute_threat(
     )
 
 
+_ZEROS = np.zeros(0)
+"""Zeros for `lane_pair_threat`'s lateral inputs (grown as needed; never written)."""
+
+
+def lane_pair_threat(
+    gap_m: FloatArray,
+    vf_mps: FloatArray,
+    vp_mps: FloatArray,
+    af_mps2: FloatArray,
+    ap_mps2: FloatArray,
+    wf_m: FloatArray,
+    wp_m: FloatArray,
+    params: ThreatParams = _DEFAULT_THREAT,
+) -> FloatArray:
+    """`compute_threat` of same-lane pairs (``xr_m = -gap_m``, no lateral offset, speed or
+    acceleration) given as float64 vectors of one length, as a (6, n) array: DCA (= ODCA),
+    PDCA, LACA right and left, TTC and THW, rows in that order. The same kernel on the same
+    values as `compute_threat`, without its broadcasting of scalar inputs (~50 us of a
+    published step's ~2 monitored rows)."""
+    global _ZEROS
+    n = gap_m.size
+    if _ZEROS.size < n:
+        _ZEROS = np.zeros(max(n, 2 * _ZEROS.size, 64))
+    zero = _ZEROS[:n]
+    vectors = [
+        a if a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable
+        else np.ascontiguousarray(a, dtype=np.float64).copy()
+        for a in (vf_mps, vp_mps, af_mps2, ap_mps2, wf_m, wp_m)
+    ]  # fmt: skip
+    vf, vp, af, ap, wf, wp = vectors
+    out = np.empty((6, n), dtype=np.float64)
+    p = params
+    _kernels()["threat"](
+        np.negative(gap_m, dtype=np.float64), zero, vf, vp, af, ap, zero, zero, zero, wf, wp,
+        float(p.delay_brake_s), float(p.delay_steer_s), float(p.cap_mps2),
+        float(p.potential_decel_mps2), float(p.lateral_margin_m), out,
+    )  # fmt: skip
+    return out
+
+
 def _threat_kernel(
     xr: Any,
     yr: Any,

@@ -18,6 +18,7 @@ are ``null``, -0.0 is ``-0.0``. Tests compare both paths on random rows.
 from __future__ import annotations
 
 import functools
+import itertools
 from typing import Any
 
 import numpy as np
@@ -43,12 +44,14 @@ def _encode_rows_py(  # pragma: no cover - runs compiled
     slow: Any,
 ) -> int:
     """Write every row into ``out``; ``row_end[i]`` is where row i ends; ``slow[i]`` is set
-    (and the row's bytes are not to be used) where a float is outside the exact range."""
+    (and the row's bytes are not to be used) where a float is outside the exact range.
+    Returns the number of rows set slow."""
     m = row_end.size
     n_fields = kind.size
     digits = np.empty(24, dtype=np.uint8)
     fd = np.empty(4, dtype=np.uint8)
     pos = 0
+    n_slow = 0
     for i in range(m):
         slow[i] = False
         for f in range(n_fields):
@@ -122,7 +125,9 @@ def _encode_rows_py(  # pragma: no cover - runs compiled
         out[pos] = 125  # }
         pos += 1
         row_end[i] = pos
-    return pos
+        if slow[i]:
+            n_slow += 1
+    return n_slow
 
 
 @functools.cache
@@ -157,47 +162,49 @@ class RowEncoder:
 
     def encode(
         self,
-        str_tokens: list[list[str]],
+        str_tokens: list[str],
         floats: np.ndarray,
         bools: np.ndarray,
         coop: np.ndarray,
-    ) -> tuple[list[str], np.ndarray]:
-        """Row texts and the rows flagged slow (their texts are empty: write them in Python).
+    ) -> tuple[list[str], list[int]]:
+        """Row texts and the rows flagged slow, in order (their texts are empty: write them in
+        Python).
 
-        ``str_tokens``: per string field (in `by_kind` order) the m JSON tokens (ASCII, as
-        ``json`` writes them); ``floats``
-        (n_float, m) float64; ``bools`` (n_bool, m); ``coop`` (m,) float64."""
+        ``str_tokens``: the string fields' JSON tokens (ASCII, as ``json`` writes them), field
+        after field (in `by_kind` order), m each; ``floats`` (n_float, m) float64; ``bools``
+        (n_bool, m); ``coop`` (m,) float64."""
         m = floats.shape[1]
         if m == 0:
-            return [], np.zeros(0, dtype=np.bool_)
-        flat = [t for col in str_tokens for t in col]
-        blob_s = "".join(flat)
-        sblob = np.frombuffer(blob_s.encode("ascii"), dtype=np.uint8)
-        soff = np.zeros(len(flat) + 1, dtype=np.int64)  # token s is blob[soff[s]:soff[s + 1]]
-        np.cumsum(np.fromiter(map(len, flat), np.int64, len(flat)), out=soff[1:])
+            return [], []
+        flat = str_tokens
+        sblob = np.frombuffer("".join(flat).encode("ascii"), dtype=np.uint8)
+        # token s is blob[soff[s]:soff[s + 1]]
+        soff = np.array(list(itertools.accumulate(map(len, flat), initial=0)), dtype=np.int64)
         n_float = floats.shape[0]
         out = np.empty(m * (self._fixed + 26 * n_float + 8) + sblob.size, dtype=np.uint8)
         row_end = np.empty(m, dtype=np.int64)
         slow = np.empty(m, dtype=np.bool_)
-        _kernel()(
+        n_slow = _kernel()(
             self._keys, self._key_off, self._kind, self._col,
             np.ascontiguousarray(floats, dtype=np.float64),
             np.ascontiguousarray(bools, dtype=np.bool_),
             np.ascontiguousarray(coop, dtype=np.float64),
             sblob, soff, out, row_end, slow,
         )  # fmt: skip
-        text = out[: int(row_end[-1])].tobytes().decode("ascii")
         ends = row_end.tolist()
+        text = out[: ends[-1]].tobytes().decode("ascii")
         rows = [text[a:b] for a, b in zip([0, *ends[:-1]], ends, strict=True)]
-        if slow.any():
-            for i in np.flatnonzero(slow).tolist():
-                rows[i] = ""
-        return rows, slow
+        if not n_slow:
+            return rows, []
+        at = np.flatnonzero(slow).tolist()
+        for i in at:
+            rows[i] = ""
+        return rows, at
 
 
 def warm() -> None:
     """Compile the kernel now (or load it from numba's cache)."""
     kinds = {"s": KIND_STR, "x": KIND_FLOAT, "b": KIND_BOOL, "c": KIND_COOP}
     RowEncoder(("s", "x", "b", "c"), kinds).encode(
-        [['"a"']], np.ones((1, 1)), np.ones((1, 1), dtype=np.bool_), np.ones(1)
+        ['"a"'], np.ones((1, 1)), np.ones((1, 1), dtype=np.bool_), np.ones(1)
     )

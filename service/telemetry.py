@@ -78,6 +78,7 @@ from __future__ import annotations
 
 import atexit
 import functools
+import itertools
 import json
 import logging
 import math
@@ -179,6 +180,10 @@ _HOLD_PUTS = 64
 """... and how many puts are held at most (a precaution: a burst stays within Zenoh's queue
 for the data's priority, two 64 KB batches or ~200 samples, past which a put waits for room
 before it drops; steps that publish many vehicles, everything every step ~215, are not held)."""
+_HEARD_FOR_S = 0.02
+"""How long [s] `RunTelemetry.step` takes Zenoh's answer on whether anyone listens as still
+true (asking costs ~15 us of a published step inside a run; a subscriber's declaration takes
+milliseconds to reach the run anyway)."""
 _MAX_VEHICLE_PUBLISHERS = 4096
 """Declared per-vehicle publishers kept before those of absent vehicles are undeclared."""
 _MAX_TOKEN_CACHE = 200_000
@@ -522,8 +527,10 @@ def _matching(pub: Any, *, unknown: bool) -> bool:
 
 
 def _when(t_s: float, step_index: int) -> str:
-    """A sample's ``"time_s":...,"step_index":...,`` text."""
-    t_tok = _ENC(round(float(t_s), 6)) if math.isfinite(t_s) else "null"
+    """A sample's ``"time_s":...,"step_index":...,`` text (a finite float's JSON text is its
+    ``repr``, as `json` writes it)."""
+    t = round(float(t_s), 6)
+    t_tok = repr(t) if math.isfinite(t) else "null"
     return f'"time_s":{t_tok},"step_index":{int(step_index)},'
 
 
@@ -578,6 +585,8 @@ class RunTelemetry:
         """Counters of what step() handed to Zenoh (held steps count once they are sent: see
         `flush`)."""
         self.unheard_steps = 0
+        self._heard = False
+        self._heard_until = 0.0  # [s, time.monotonic]: `_heard_now` asks again from then on
         """Steps with something to publish that no subscriber would have received (nothing
         encoded or put: see `step`)."""
         self._serve_thread: threading.Thread | None = None
@@ -743,10 +752,14 @@ class RunTelemetry:
         enc = _row_encoder()
         whole = idx.size == len(v["vehicle"])  # idx is sorted and unique: every row, in order
         ii = idx.tolist()
-        strs = [
-            self._str_tokens(v[name] if whole and isinstance(v[name], list) else _take(v[name], ii))
-            for name in enc.by_kind[KIND_STR]
-        ]
+        names = enc.by_kind[KIND_STR]
+        cols = (
+            [v._others[name] for name in names]  # the run's lists, one entry a row
+            if whole and isinstance(v, StepColumns)
+            else [v[name] if whole and isinstance(v[name], list) else _take(v[name], ii)
+                  for name in names]
+        )  # fmt: skip
+        strs = self._str_tokens(list(itertools.chain.from_iterable(cols)))  # field after field
         if isinstance(v, StepColumns):  # the run's blocks, in the writer's order already
             floats, bools = v.floats, v.bools
         else:  # every field of a kind in one call (a field at a time costs ~1 us a field)
@@ -756,9 +769,8 @@ class RunTelemetry:
         if not whole:
             floats, bools, coop = floats[:, idx], bools[:, idx], coop[idx]
         rows, slow = enc.encode(strs, floats, bools, coop)
-        if slow.any():
-            at = np.flatnonzero(slow)
-            for i, row in zip(at.tolist(), self._rows_py(v, idx[at]), strict=True):
+        if slow:
+            for i, row in zip(slow, self._rows_py(v, idx[slow]), strict=True):
                 rows[i] = row
         return rows
 
@@ -823,8 +835,17 @@ class RunTelemetry:
 
     def heard(self) -> bool:
         """Whether a subscriber somewhere matches one of this run's keys (Zenoh's matching
-        status of a publisher on the run's prefix; True where it cannot be told)."""
-        return _matching(self._probe, unknown=True)
+        status of a publisher on the run's prefix; True where it cannot be told). `step`
+        asks again once the answer is `_HEARD_FOR_S` old."""
+        self._heard = heard = _matching(self._probe, unknown=True)
+        self._heard_until = time.monotonic() + _HEARD_FOR_S
+        return heard
+
+    def _heard_now(self) -> bool:
+        """`heard`, asked again only once its last answer is `_HEARD_FOR_S` old."""
+        if time.monotonic() < self._heard_until:
+            return self._heard
+        return self.heard()
 
     # ------------------------------------------------------------ API
     def wants_step(self, step_index: int, any_intervening: bool = False) -> bool:
@@ -880,8 +901,9 @@ class RunTelemetry:
             return
         self._last_t_s = float(t_s)
         n = len(v["vehicle"])
-        intervening = v.get("intervening")
-        if intervening is None:
+        columns = isinstance(v, StepColumns)  # its intervening row is there
+        intervening = None if columns and selected else v.get("intervening")
+        if intervening is None and not columns:
             intervening = np.zeros(n, dtype=np.bool_)
         if selected:
             idx = np.arange(n)
@@ -892,11 +914,11 @@ class RunTelemetry:
             idx = np.flatnonzero(sel)
         if idx.size == 0 and not self.policy.periodic(step_index):
             return
-        if not isinstance(v, StepColumns):
+        if not columns:
             v = dict(v, intervening=intervening)
         ii = idx.tolist()
         vids = list(v["vehicle"]) if selected else _take(v["vehicle"], ii)
-        if self._session is None or self._step_pub is None or not self.heard():
+        if self._session is None or self._step_pub is None or not self._heard_now():
             # Nobody would receive it: nothing is written or put. The latest samples keep the
             # step's columns, written if ``latest/**`` is asked for them.
             if self._held:

@@ -83,6 +83,7 @@ from service.compiled import (  # assist's functions, compiled: the same values 
     dca,
     footprints_overlap,
     hazard_paths,
+    lane_pair_threat,
     monitor_indices,
     path_and_sides,
     world_placement,
@@ -104,6 +105,19 @@ ROLE_HAZARD = 0
 ROLE_RESPONDER = 1
 _SIDE_NONE = int(Side.NONE)
 _CONFLICT = int(CooperationState.CONFLICT)
+_SUMO_ROWS = np.array([FLOAT_ROW[f] for f in ("x_m", "y_m", "speed_mps", "accel_mps2")])
+"""Rows of `StepColumns.floats` a published vehicle's SUMO state fills (`_publish`)."""
+_THREAT_ROWS = np.array(
+    [FLOAT_ROW[f] for f in ("dca", "odca", "pdca", "laca_right", "laca_left", "ttc_s", "gap_m")]
+)
+"""... the rows a monitored vehicle's threat indices and gap fill ..."""
+CONTROL_FIELDS = (
+    "dca", "odca", "pdca", "laca_right", "laca_left", "ttc_s", "gap_m", "utilisation",
+    "guidance_torque_nm",
+)  # fmt: skip
+"""The float fields an event vehicle's control step gives its telemetry (`_control_report`'s
+``floats``, rows in this order)."""
+_CONTROL_ROWS = np.array([FLOAT_ROW[f] for f in CONTROL_FIELDS])
 """Plain ints of the enums compared with arrays every control step (numpy compares an enum
 member through a slow path)."""
 STOPPED_MPS = 0.1
@@ -541,38 +555,49 @@ class TrafficRun:
         of them computed here, for the selected rows only), event control."""
         n = arr.n
         tel = self.tel
-        equipped = self._equipped_rows(arr)
-        odca = np.full(n, np.nan)
-        ttc_all = np.full(n, np.nan)
         mon = self._mon
-        if mon is not None and mon.odca is not None and mon.ttc is not None:
-            odca[mon.sel] = mon.odca
-            ttc_all[mon.sel] = mon.ttc
         c = self._last_ctl
-        ctl_rows: list[int] = []
-        intervening = np.zeros(n, np.bool_)
+        ctl_k: list[int] = []  # entries of `_last_ctl` whose vehicle is a row of this step
+        ctl_i: list[int] = []  # ... and those rows
         if c is not None and index is not None:
-            ctl_rows = [index.get(vid, -1) for vid in c["vid"]]
-            intervening[[i for i in ctl_rows if i >= 0]] = True
-        rows = tel.select(self.step_count, equipped, odca, ttc_all, intervening)
+            get = index.get
+            for k, vid in enumerate(c["vid"]):
+                i = get(vid, -1)
+                if i >= 0:
+                    ctl_k.append(k)
+                    ctl_i.append(i)
+        if not tel.needs_threat(self.step_count):
+            # Not a k-th step: the policy publishes the vehicles in an intervention only
+            # (`PublishPolicy.select`), every value of theirs from the control step but
+            # SUMO's state.
+            rows = np.array(sorted(set(ctl_i)), dtype=np.int64)
+            monitored = False
+        else:
+            equipped = self._equipped_rows(arr)
+            odca = np.full(n, np.nan)
+            ttc_all = np.full(n, np.nan)
+            monitored = mon is not None and mon.odca is not None and mon.ttc is not None
+            if monitored:
+                odca[mon.sel] = mon.odca
+                ttc_all[mon.sel] = mon.ttc
+            intervening = np.zeros(n, np.bool_)
+            intervening[ctl_i] = True
+            rows = tel.select(self.step_count, equipped, odca, ttc_all, intervening)
         m = rows.size
         x, y = arr.xy_at(rows)
         accel = arr.accel_at(rows)
         ids = arr.ids
         fl = np.full((len(FLOAT_FIELDS), m), np.nan)  # FLOAT_FIELDS' order (see StepColumns)
-        fl[FLOAT_ROW["x_m"]] = x
-        fl[FLOAT_ROW["y_m"]] = y
-        fl[FLOAT_ROW["speed_mps"]] = arr.speed_mps[rows]
-        fl[FLOAT_ROW["accel_mps2"]] = accel
+        fl[_SUMO_ROWS] = (x, y, arr.speed_mps[rows], accel)
         fl[FLOAT_ROW["utilisation"]] = np.abs(accel) / (self.cfg.mu * G_MPS2)
         fl[FLOAT_ROW["guidance_torque_nm"]] = 0.0
         flags = np.empty((len(BOOL_FIELDS), m), dtype=np.bool_)
-        flags[BOOL_ROW["equipped"]] = equipped[rows]
-        flags[BOOL_ROW["intervening"]] = intervening[rows]
+        flags[BOOL_ROW["equipped"]] = self._eq_slot[arr.slot[rows]]
         leader: list[str | None] = [None] * m
         coop = np.zeros(m, np.int8)
         mode = ["manual"] * m
-        if mon is not None and m and mon.odca is not None and mon.ttc is not None:
+        flags[BOOL_ROW["intervening"]] = False  # and True for the control's rows, below
+        if monitored and m:
             at = np.full(n, -1, dtype=np.int64)
             at[mon.sel] = np.arange(mon.sel.size)
             pos = at[rows]
@@ -582,28 +607,26 @@ class TrafficRun:
                 gap, vf, vp, af, ap = (a[j] for a in mon.inputs)
                 # Every index of the published pairs (compiled: ODCA and TTC are the
                 # monitoring's values, the rest computed for these rows only).
-                idx = compute_threat(
-                    -gap, 0.0, vf, vp, af, ap, 0.0, 0.0, 0.0, arr.width_m[mon.sel[j]],
-                    arr.width_m[mon.ld[j]], self.cfg.threat,
+                # Rows DCA (= ODCA), PDCA, LACA right, LACA left, TTC, THW.
+                tv = lane_pair_threat(
+                    gap, vf, vp, af, ap, arr.width_m[mon.sel[j]], arr.width_m[mon.ld[j]],
+                    self.cfg.threat,
                 )  # fmt: skip
-                for name in ("dca", "odca", "pdca", "laca_right", "laca_left", "ttc"):
-                    fl[FLOAT_ROW["ttc_s" if name == "ttc" else name], out] = getattr(idx, name)
-                fl[FLOAT_ROW["gap_m"], out] = gap
+                fl[_THREAT_ROWS[:, None], out] = (tv[0], tv[0], tv[1], tv[2], tv[3], tv[4], gap)
                 for r, i in zip(out.tolist(), mon.ld[j].tolist(), strict=True):
                     leader[r] = ids[i]
-        if c is not None and ctl_rows:
-            where = np.full(n, -1, dtype=np.int64)
-            where[rows] = np.arange(m)
-            for k, i in enumerate(ctl_rows):
-                if i < 0 or where[i] < 0:
-                    continue
-                r = int(where[i])
-                for name in ("dca", "odca", "pdca", "laca_right", "laca_left", "ttc_s",
-                             "gap_m", "utilisation", "guidance_torque_nm"):  # fmt: skip
-                    fl[FLOAT_ROW[name], r] = c[name][k]
-                coop[r] = c["cooperation_state"][k]
-                mode[r] = c["mode"][k]
-                leader[r] = c["leader"][k]
+        if ctl_i:
+            assert c is not None
+            # Row of each present control entry among the published rows (every vehicle in
+            # an intervention is published).
+            r_of = np.searchsorted(rows, np.array(ctl_i, dtype=np.int64))
+            fl[_CONTROL_ROWS[:, None], r_of] = c["floats"][:, ctl_k]
+            flags[BOOL_ROW["intervening"], r_of] = True
+            coop[r_of] = c["cooperation_state"][ctl_k]
+            c_mode, c_leader = c["mode"], c["leader"]
+            for k, r in zip(ctl_k, r_of.tolist(), strict=True):
+                mode[r] = c_mode[k]
+                leader[r] = c_leader[k]
         v = StepColumns(
             fl,
             flags,
@@ -1127,11 +1150,12 @@ class TrafficRun:
         mode = np.where(auto, "automatic", np.where(g_on, "guidance", "manual"))
         self._last_ctl = {
             "vid": list(c.vid),
-            "dca": dca_v, "odca": odca, "pdca": pdca,
-            "laca_right": right, "laca_left": left,
-            "ttc_s": np.where(has_leader, ttc_s, np.nan),
-            "gap_m": np.where(has_leader, gap, np.nan),
-            "utilisation": u, "guidance_torque_nm": tau,
+            # `CONTROL_FIELDS`' order
+            "floats": np.array((
+                dca_v, odca, pdca, right, left,
+                np.where(has_leader, ttc_s, np.nan), np.where(has_leader, gap, np.nan),
+                u, tau,
+            )),
             "cooperation_state": np.where(g_on, coop, 0),
             "mode": mode.tolist(),
             "leader": [lead_ids[i] if has_leader[i] else None for i in range(k)],

@@ -486,6 +486,32 @@ def test_a_subscriber_that_comes_mid_run_gets_the_next_steps(
         tel.close()
 
 
+def test_steps_notice_a_subscriber_within_the_heard_interval_on_their_own(
+    hub: tm.Hub, client: zenoh.Session, port: int
+) -> None:
+    """`step` takes Zenoh's answer on whether anyone listens for `_HEARD_FOR_S`, then asks
+    again: a subscriber that comes while nobody calls `heard` gets the steps from then on."""
+    tel = tm.RunTelemetry(campaign=None, run="quietly", settings=settings(port, everything=True))
+    try:
+        assert tel.wait_connected(10.0)
+        tel.step(0.0, 0, special_fleet(0))
+        assert tel.unheard_steps == 1
+        sub = client.declare_subscriber(
+            "fleetsafe/local/quietly/step", zenoh.handlers.RingChannel(64)
+        )
+        # Zenoh knows of the subscriber (asked without `heard`, which would refresh `step`'s).
+        wait_for(lambda: tm._matching(tel._probe, unknown=False), 10.0, "the subscriber")
+        time.sleep(tm._HEARD_FOR_S + 0.01)
+        tel.step(0.1, 1, special_fleet(1))
+        assert tel.unheard_steps == 1 and tel.published_steps == 1
+        got: list[tuple[str, str]] = []
+        wait_for(lambda: drain(sub, got) >= 0 and len(got) == 1, 10.0, "the step")
+        assert json.loads(got[0][1])["step_index"] == 1
+        sub.undeclare()
+    finally:
+        tel.close()
+
+
 def test_held_steps_go_out_together_in_order_before_an_event(
     hub: tm.Hub, client: zenoh.Session, port: int
 ) -> None:

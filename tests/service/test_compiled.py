@@ -145,6 +145,37 @@ def test_compiled_threat_indices_equal_assists_bit_for_bit():
     assert seen_steer > 1000 and seen_in_delay > 100
 
 
+def test_lane_pair_threat_is_compute_threat_of_same_lane_pairs_bit_for_bit():
+    """The telemetry's same-lane indices (`lane_pair_threat`: no lateral inputs, gaps for
+    ``xr``) are `compute_threat`'s, from inputs of any length, views and ints included."""
+    from assist import threat
+    from service import compiled
+
+    rng = np.random.default_rng(12)
+    for trial in range(80):
+        n = int(rng.integers(1, 300)) if trial else 1
+        xr, _, vf, vp, af, ap, _, _, _, wf, wp = _pairs(rng, n)
+        params = threat.ThreatParams(
+            delay_brake_s=float(rng.choice([0.0, 0.2, 0.5])),
+            delay_steer_s=float(rng.choice([0.0, 0.2, 0.5])),
+            lateral_margin_m=float(rng.choice([0.0, 0.3])),
+        )
+        gap = -xr
+        ref = compiled.compute_threat(xr, 0.0, vf, vp, af, ap, 0.0, 0.0, 0.0, wf, wp, params)
+        # A strided view and int widths: converted, not misread.
+        wide = np.repeat(wf, 2)[::2]
+        got = compiled.lane_pair_threat(gap, vf, vp, af, ap, wide, np.rint(wp).astype(int), params)
+        ref_w = compiled.compute_threat(
+            xr, 0.0, vf, vp, af, ap, 0.0, 0.0, 0.0, wf, np.rint(wp), params
+        )
+        assert got.shape == (6, n)
+        for row, name in enumerate(("dca", "pdca", "laca_right", "laca_left", "ttc", "thw")):
+            assert _same_bits(got[row], getattr(ref_w, name)), (trial, name)
+        assert _same_bits(got[0], ref.odca)  # DCA does not depend on the widths
+    # Its zeros stay zeros (the kernel never writes its inputs).
+    assert not compiled._ZEROS.any()
+
+
 def test_warm_fills_the_cache_a_container_starts_with(tmp_path):
     # The Docker build runs warm() with NUMBA_CACHE_DIR set; a later process loads from there.
     import os
