@@ -99,18 +99,24 @@ from service.scenario import (
     write_route_file,
 )
 from service.sumo_adapter import LeaderPairs, SumoSim, VehicleArrays
-from service.telemetry import BOOL_FIELDS, BOOL_ROW, FLOAT_FIELDS, FLOAT_ROW, StepColumns
+from service.telemetry import (
+    BOOL_FIELDS,
+    BOOL_ROW,
+    FLOAT_FIELDS,
+    FLOAT_ROW,
+    PublishPolicy,
+    StepColumns,
+)
 
 ROLE_HAZARD = 0
 ROLE_RESPONDER = 1
 _SIDE_NONE = int(Side.NONE)
 _CONFLICT = int(CooperationState.CONFLICT)
-_SUMO_ROWS = np.array([FLOAT_ROW[f] for f in ("x_m", "y_m", "speed_mps", "accel_mps2")])
-"""Rows of `StepColumns.floats` a published vehicle's SUMO state fills (`_publish`)."""
 _THREAT_ROWS = np.array(
     [FLOAT_ROW[f] for f in ("dca", "odca", "pdca", "laca_right", "laca_left", "ttc_s", "gap_m")]
 )
-"""... the rows a monitored vehicle's threat indices and gap fill ..."""
+"""Rows of `StepColumns.floats` a monitored vehicle's threat indices and gap fill
+(`_publish`)."""
 CONTROL_FIELDS = (
     "dca", "odca", "pdca", "laca_right", "laca_left", "ttc_s", "gap_m", "utilisation",
     "guidance_torque_nm",
@@ -573,22 +579,44 @@ class TrafficRun:
             rows = np.array(sorted(set(ctl_i)), dtype=np.int64)
             monitored = False
         else:
-            equipped = self._equipped_rows(arr)
-            odca = np.full(n, np.nan)
-            ttc_all = np.full(n, np.nan)
             monitored = mon is not None and mon.odca is not None and mon.ttc is not None
-            if monitored:
-                odca[mon.sel] = mon.odca
-                ttc_all[mon.sel] = mon.ttc
-            intervening = np.zeros(n, np.bool_)
-            intervening[ctl_i] = True
-            rows = tel.select(self.step_count, equipped, odca, ttc_all, intervening)
+            pol = getattr(tel, "policy", None)
+            if (
+                isinstance(pol, PublishPolicy)
+                and pol.only_equipped
+                and pol.threat_filter
+                and not pol.everything
+            ):
+                # `PublishPolicy.select` on the monitored rows alone: every equipped vehicle
+                # with a threat index is one of them (the others' are NaN, no threat).
+                if monitored:
+                    assert mon is not None and mon.odca is not None and mon.ttc is not None
+                    rows = mon.sel[(mon.odca > pol.odca_min_mps2) | (mon.ttc < pol.ttc_max_s)]
+                else:
+                    rows = np.zeros(0, dtype=np.int64)
+                if ctl_i:  # sorted, each row once (np.union1d, without its ~30 us)
+                    rows = np.array(sorted(set(rows.tolist()).union(ctl_i)), dtype=np.int64)
+            else:
+                odca = np.full(n, np.nan)
+                ttc_all = np.full(n, np.nan)
+                if monitored:
+                    assert mon is not None
+                    odca[mon.sel] = mon.odca
+                    ttc_all[mon.sel] = mon.ttc
+                intervening = np.zeros(n, np.bool_)
+                intervening[ctl_i] = True
+                rows = tel.select(
+                    self.step_count, self._equipped_rows(arr), odca, ttc_all, intervening
+                )
         m = rows.size
         x, y = arr.xy_at(rows)
         accel = arr.accel_at(rows)
         ids = arr.ids
         fl = np.full((len(FLOAT_FIELDS), m), np.nan)  # FLOAT_FIELDS' order (see StepColumns)
-        fl[_SUMO_ROWS] = (x, y, arr.speed_mps[rows], accel)
+        fl[FLOAT_ROW["x_m"]] = x
+        fl[FLOAT_ROW["y_m"]] = y
+        fl[FLOAT_ROW["speed_mps"]] = arr.speed_mps[rows]
+        fl[FLOAT_ROW["accel_mps2"]] = accel
         fl[FLOAT_ROW["utilisation"]] = np.abs(accel) / (self.cfg.mu * G_MPS2)
         fl[FLOAT_ROW["guidance_torque_nm"]] = 0.0
         flags = np.empty((len(BOOL_FIELDS), m), dtype=np.bool_)
@@ -601,7 +629,7 @@ class TrafficRun:
             at = np.full(n, -1, dtype=np.int64)
             at[mon.sel] = np.arange(mon.sel.size)
             pos = at[rows]
-            out = np.flatnonzero(pos >= 0)  # published rows that are monitored
+            out = (pos >= 0).nonzero()[0]  # published rows that are monitored
             if out.size:
                 j = pos[out]
                 gap, vf, vp, af, ap = (a[j] for a in mon.inputs)

@@ -1071,3 +1071,80 @@ def test_one_columns_object_kept_from_two_steps_answers_each_its_own(
         "car 1/a": (0, 0.0),
         "~tilde": (0, 0.0),
     }
+
+
+def _published_batches(port: int, run: str, p: float, **policy: Any) -> dict[int, list[dict]]:
+    """The batches (``step`` key) of a short dense-hazard motorway run, by step index."""
+    from service.scenario import load_scenario, with_overrides
+    from service.traffic import RunConfig, TrafficRun
+
+    s = with_overrides(
+        load_scenario("motorway-hazards"), duration_s=80.0, hazard_rate_per_veh_h=60.0
+    )
+    st = settings(port, **policy)
+    client = client_session(port)
+    try:
+        sub = client.declare_subscriber(
+            f"fleetsafe/local/{run}/step", zenoh.handlers.RingChannel(1 << 14)
+        )
+        tel = tm.RunTelemetry(campaign=None, run=run, settings=st)
+        assert tel.wait_connected(10.0)
+        wait_for(tel.heard, 10.0, "the subscriber")
+        cfg = RunConfig(scenario=s, penetration_rate=p, mu=0.8, variant="guided", seed=3)
+        TrafficRun(cfg, tel).run()
+        tel.close()
+        got: list[tuple[str, str]] = []
+        wait_for(
+            lambda: drain(sub, got) >= 0 and len(got) >= tel.published_steps, 20.0, "the steps"
+        )
+        sub.undeclare()
+    finally:
+        client.close()
+    assert len(got) == tel.published_steps
+    return {(d := json.loads(body))["step_index"]: d["vehicles"] for _, body in got}
+
+
+def test_a_runs_default_policy_publishes_what_the_policy_picks_from_every_vehicle(
+    hub: tm.Hub, port: int
+) -> None:
+    """The same run published twice: every vehicle every step, and with the default policy.
+    Each step of the second publishes exactly the vehicles the policy's rule picks from the
+    first's rows (an intervention every step; on every k-th step also each equipped vehicle
+    with ODCA above or TTC below its bound), and every k-th step is published."""
+    everything = _published_batches(port, "every", 0.5, everything=True)
+    default = _published_batches(port, "policy", 0.5)
+    pol = tm.PublishPolicy.from_settings(tm.TelemetrySettings())
+    n_steps = max(everything) + 1
+    assert sorted(everything) == list(range(n_steps))
+    picked_threat = picked_intervening = 0
+    for k in range(n_steps):
+        rows = everything[k]
+        sure: set[str] = set()
+        unsure: set[str] = set()  # a value within the 4 decimals' rounding of a bound
+        for r in rows:
+            if r["intervening"]:
+                sure.add(r["vehicle"])
+                continue
+            if not (pol.periodic(k) and r["equipped"]):
+                continue
+            odca, ttc = r["odca"], r["ttc_s"]
+            near = (odca is not None and abs(odca - pol.odca_min_mps2) <= 1e-4) or (
+                ttc is not None and abs(ttc - pol.ttc_max_s) <= 1e-4
+            )
+            hit = (odca is not None and odca > pol.odca_min_mps2) or (
+                ttc is not None and ttc < pol.ttc_max_s
+            )
+            (unsure if near else sure if hit else set()).add(r["vehicle"])
+        if k not in default:
+            assert not sure and not pol.periodic(k), k
+            continue
+        got = {r["vehicle"] for r in default[k]}
+        assert sure <= got <= sure | unsure, k
+        # The published rows are the same values as every vehicle's of the step.
+        by_id = {r["vehicle"]: r for r in rows}
+        assert all(by_id[r["vehicle"]] == r for r in default[k]), k
+        picked_intervening += sum(r["intervening"] for r in default[k])
+        picked_threat += sum(not r["intervening"] for r in default[k])
+    # Both parts of the rule were exercised: interventions between the k-th steps too.
+    assert picked_threat > 20 and picked_intervening > 20
+    assert any(r["intervening"] for k, v in default.items() if not pol.periodic(k) for r in v)
