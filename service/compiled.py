@@ -883,14 +883,17 @@ def lane_pair_threat(
     published step's ~2 monitored rows)."""
     global _ZEROS
     n = gap_m.size
-    if _ZEROS.size < n:
-        _ZEROS = np.zeros(max(n, 2 * _ZEROS.size, 64))
-    zero = _ZEROS[:n]
+    zeros = _ZEROS  # this call's: another thread may grow the shared one meanwhile
+    if zeros.size < n:
+        zeros = _ZEROS = np.zeros(max(n, 2 * zeros.size, 64))
+    zero = zeros[:n]
     vectors = [
         a if a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable
         else np.ascontiguousarray(a, dtype=np.float64).copy()
         for a in (vf_mps, vp_mps, af_mps2, ap_mps2, wf_m, wp_m)
     ]  # fmt: skip
+    if any(a.shape != (n,) for a in vectors) or gap_m.shape != (n,):
+        raise ValueError("lane_pair_threat takes vectors of one length")
     vf, vp, af, ap, wf, wp = vectors
     out = np.empty((6, n), dtype=np.float64)
     p = params

@@ -585,10 +585,10 @@ class RunTelemetry:
         """Counters of what step() handed to Zenoh (held steps count once they are sent: see
         `flush`)."""
         self.unheard_steps = 0
-        self._heard = False
-        self._heard_until = 0.0  # [s, time.monotonic]: `_heard_now` asks again from then on
         """Steps with something to publish that no subscriber would have received (nothing
         encoded or put: see `step`)."""
+        self._heard = False
+        self._heard_until = 0.0  # [s, time.monotonic]: `_heard_now` asks again from then on
         self._serve_thread: threading.Thread | None = None
         self._thread = threading.Thread(
             target=self._connect_loop, name=f"fleetsafe-telemetry-{self.run}", daemon=True

@@ -305,7 +305,9 @@ def _ramp(q: np.ndarray, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.
 class TrafficRun:
     """One run; call `run()` once. ``telemetry`` (service.telemetry.RunTelemetry or
     NullTelemetry, or None) receives per-step vehicle samples and run events; the run calls its
-    ``wants_step`` once per step, ``needs_threat`` and ``select`` on the steps it publishes."""
+    ``wants_step`` once per step and ``needs_threat`` on the steps it publishes, and picks the
+    rows by its ``policy`` (a `PublishPolicy`: the default one's rule on the monitored rows,
+    any other through ``select``)."""
 
     def __init__(self, cfg: RunConfig, telemetry: Any = None) -> None:
         self.cfg = cfg
@@ -643,11 +645,16 @@ class TrafficRun:
                 fl[_THREAT_ROWS[:, None], out] = (tv[0], tv[0], tv[1], tv[2], tv[3], tv[4], gap)
                 for r, i in zip(out.tolist(), mon.ld[j].tolist(), strict=True):
                     leader[r] = ids[i]
-        if ctl_i:
+        if ctl_i and m:
             assert c is not None
-            # Row of each present control entry among the published rows (every vehicle in
-            # an intervention is published).
-            r_of = np.searchsorted(rows, np.array(ctl_i, dtype=np.int64))
+            # Row of each present control entry among the published rows (the policies
+            # publish every vehicle in an intervention; one left out gets no values).
+            at_i = np.array(ctl_i, dtype=np.int64)
+            r_of = np.minimum(np.searchsorted(rows, at_i), m - 1)
+            if not np.array_equal(rows[r_of], at_i):
+                kept = rows[r_of] == at_i
+                r_of = r_of[kept]
+                ctl_k = [k for k, ok in zip(ctl_k, kept.tolist(), strict=True) if ok]
             fl[_CONTROL_ROWS[:, None], r_of] = c["floats"][:, ctl_k]
             flags[BOOL_ROW["intervening"], r_of] = True
             coop[r_of] = c["cooperation_state"][ctl_k]

@@ -10,6 +10,7 @@ tests are this file run as a script (``python test_telemetry.py publish|subscrib
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -1107,18 +1108,21 @@ def _published_batches(port: int, run: str, p: float, **policy: Any) -> dict[int
 def test_a_runs_default_policy_publishes_what_the_policy_picks_from_every_vehicle(
     hub: tm.Hub, port: int
 ) -> None:
-    """The same run published twice: every vehicle every step, and with the default policy.
-    Each step of the second publishes exactly the vehicles the policy's rule picks from the
-    first's rows (an intervention every step; on every k-th step also each equipped vehicle
-    with ODCA above or TTC below its bound), and every k-th step is published."""
-    everything = _published_batches(port, "every", 0.5, everything=True)
+    """The same run published twice: every vehicle on every k-th step (no threat filter, not
+    only the equipped; the interventions between), and with the default policy. Each step of
+    the second publishes exactly the vehicles the policy's rule picks from the first's rows
+    (an intervention every step; on every k-th step also each equipped vehicle with ODCA
+    above or TTC below its bound), and every k-th step is published."""
+    every = _published_batches(
+        port, "every", 0.5, only_equipped=False, threat_odca_min_mps2=-math.inf
+    )
     default = _published_batches(port, "policy", 0.5)
     pol = tm.PublishPolicy.from_settings(tm.TelemetrySettings())
-    n_steps = max(everything) + 1
-    assert sorted(everything) == list(range(n_steps))
+    n_steps = max(every) + 1
+    assert {k for k in range(n_steps) if pol.periodic(k)} <= set(every)
     picked_threat = picked_intervening = 0
     for k in range(n_steps):
-        rows = everything[k]
+        rows = every.get(k, [])  # no batch: no intervention (and not a k-th step)
         sure: set[str] = set()
         unsure: set[str] = set()  # a value within the 4 decimals' rounding of a bound
         for r in rows:

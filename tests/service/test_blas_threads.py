@@ -41,10 +41,20 @@ def test_a_fleetsafe_process_and_its_run_processes_get_one_blas_thread() -> None
     assert got == {"threads": 1, "own": "1", "child": "1"}
 
 
+def test_an_empty_value_counts_as_unset() -> None:
+    # OpenBLAS takes an empty value as none, and then starts a thread per core.
+    got = _probe(OPENBLAS_NUM_THREADS=" ")
+    assert got == {"threads": 1, "own": "1", "child": "1"}
+
+
 def test_a_thread_count_the_environment_sets_is_kept() -> None:
+    import numpy as np
+
     got = _probe(OPENBLAS_NUM_THREADS="2")
     assert got["own"] == "2"
     assert got["child"] == "2"
     assert isinstance(got["threads"], int)
-    if len(os.sched_getaffinity(0)) >= 2:  # OpenBLAS starts at most one thread per core
+    blas = str(np.__config__.CONFIG["Build Dependencies"]["blas"]["name"])
+    # OpenBLAS starts at most one thread per core (another BLAS reads other variables).
+    if "openblas" in blas.lower() and len(os.sched_getaffinity(0)) >= 2:
         assert got["threads"] > 1  # the pools it asked for

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from assist import vehicle as numpy_form
 from assist.vehicle import BicycleState, VehicleParams, bicycle_from_front
@@ -174,6 +175,9 @@ def test_lane_pair_threat_is_compute_threat_of_same_lane_pairs_bit_for_bit():
         assert _same_bits(got[0], ref.odca)  # DCA does not depend on the widths
     # Its zeros stay zeros (the kernel never writes its inputs).
     assert not compiled._ZEROS.any()
+    # Vectors of different lengths are refused (the kernel would read past the shorter).
+    with pytest.raises(ValueError, match="one length"):
+        compiled.lane_pair_threat(gap, vf, vp, af, ap[:-1] if n > 1 else ap[:0], wf, wp)
 
 
 def test_warm_fills_the_cache_a_container_starts_with(tmp_path):
