@@ -1489,7 +1489,13 @@ def add_parser(sub: Any) -> None:
     )
     where = p.add_mutually_exclusive_group()
     where.add_argument("--url", default=None, help="run on a running service (http://HOST:PORT)")
-    where.add_argument("--dask", default=None, metavar="ADDR", help="run on a Dask scheduler")
+    where.add_argument(
+        "--dask",
+        default=None,
+        metavar="ADDR",
+        help="run on a Dask scheduler (FLEETSAFE_DASK_ADDRESS is not read: a suite runs where "
+        "its command line says)",
+    )
     where.add_argument(
         "--results",
         type=Path,
@@ -1497,7 +1503,13 @@ def add_parser(sub: Any) -> None:
         help="judge saved results (a report's results.json) instead of running the suite",
     )
     p.add_argument("--key", default=None, help="API key for --url (or FLEETSAFE_API_KEY)")
-    where.add_argument("--workers", type=int, default=None, help="local worker processes")
+    where.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="local worker processes, in [1, 256] (default: the usable cores; FLEETSAFE_WORKERS "
+        "is not read)",
+    )
     p.add_argument("--data", type=Path, default=None, help="store folder (default: temporary)")
     p.add_argument("--out", type=Path, default=None, help="history: folder of the trend plots")
     p.add_argument(
