@@ -176,10 +176,9 @@ class RowEncoder:
         m = floats.shape[1]
         if m == 0:
             return [], []
-        flat = str_tokens
-        sblob = np.frombuffer("".join(flat).encode("ascii"), dtype=np.uint8)
+        sblob = np.frombuffer("".join(str_tokens).encode("ascii"), dtype=np.uint8)
         # token s is blob[soff[s]:soff[s + 1]]
-        soff = np.array(list(itertools.accumulate(map(len, flat), initial=0)), dtype=np.int64)
+        soff = np.array(list(itertools.accumulate(map(len, str_tokens), initial=0)), dtype=np.int64)
         n_float = floats.shape[0]
         out = np.empty(m * (self._fixed + 26 * n_float + 8) + sblob.size, dtype=np.uint8)
         row_end = np.empty(m, dtype=np.int64)

@@ -78,7 +78,6 @@ from __future__ import annotations
 
 import atexit
 import functools
-import itertools
 import json
 import logging
 import math
@@ -424,6 +423,28 @@ class PublishPolicy:
             sel |= pick
         return sel
 
+    def select_rows(
+        self,
+        step_index: int,
+        candidates: np.ndarray,
+        odca: np.ndarray,
+        ttc: np.ndarray,
+        intervening: Sequence[int],
+    ) -> np.ndarray | None:
+        """`select` as sorted row indices, from the rows the threat filter can pick alone:
+        ``candidates`` (sorted, each once) every equipped row whose ODCA / TTC are known
+        (``odca``, ``ttc``: theirs; any other row's count as NaN, no threat), ``intervening``
+        the rows in an intervention. None where the policy picks from every vehicle
+        (``everything``, not only the equipped, no threat filter): ask `select`."""
+        if not self.periodic(step_index):
+            return np.array(sorted(set(intervening)), dtype=np.int64)
+        if self.everything or not self.only_equipped or not self.threat_filter:
+            return None
+        rows = candidates[(odca > self.odca_min_mps2) | (ttc < self.ttc_max_s)]
+        if len(intervening):  # sorted, each row once (np.union1d costs ~30 us)
+            rows = np.array(sorted(set(rows.tolist()).union(intervening)), dtype=np.int64)
+        return rows
+
 
 # --------------------------------------------------------------------------- encoding
 def _json_value(value: Any) -> Any:
@@ -752,14 +773,11 @@ class RunTelemetry:
         enc = _row_encoder()
         whole = idx.size == len(v["vehicle"])  # idx is sorted and unique: every row, in order
         ii = idx.tolist()
-        names = enc.by_kind[KIND_STR]
-        cols = (
-            [v._others[name] for name in names]  # the run's lists, one entry a row
-            if whole and isinstance(v, StepColumns)
-            else [v[name] if whole and isinstance(v[name], list) else _take(v[name], ii)
-                  for name in names]
-        )  # fmt: skip
-        strs = self._str_tokens(list(itertools.chain.from_iterable(cols)))  # field after field
+        strs: list[Any] = []  # every string field's values, field after field
+        for name in enc.by_kind[KIND_STR]:
+            col = v[name]
+            strs.extend(col if whole and isinstance(col, list) else _take(col, ii))
+        strs = self._str_tokens(strs)
         if isinstance(v, StepColumns):  # the run's blocks, in the writer's order already
             floats, bools = v.floats, v.bools
         else:  # every field of a kind in one call (a field at a time costs ~1 us a field)
@@ -901,9 +919,9 @@ class RunTelemetry:
             return
         self._last_t_s = float(t_s)
         n = len(v["vehicle"])
-        columns = isinstance(v, StepColumns)  # its intervening row is there
-        intervening = None if columns and selected else v.get("intervening")
-        if intervening is None and not columns:
+        columns = isinstance(v, StepColumns)
+        intervening = v.get("intervening")
+        if intervening is None:
             intervening = np.zeros(n, dtype=np.bool_)
         if selected:
             idx = np.arange(n)

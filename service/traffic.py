@@ -124,6 +124,8 @@ CONTROL_FIELDS = (
 """The float fields an event vehicle's control step gives its telemetry (`_control_report`'s
 ``floats``, rows in this order)."""
 _CONTROL_ROWS = np.array([FLOAT_ROW[f] for f in CONTROL_FIELDS])
+_NO_ROWS = np.zeros(0, dtype=np.int64)
+_NO_VALUES = np.zeros(0)
 """Plain ints of the enums compared with arrays every control step (numpy compares an enum
 member through a slow path)."""
 STOPPED_MPS = 0.1
@@ -306,8 +308,8 @@ class TrafficRun:
     """One run; call `run()` once. ``telemetry`` (service.telemetry.RunTelemetry or
     NullTelemetry, or None) receives per-step vehicle samples and run events; the run calls its
     ``wants_step`` once per step and ``needs_threat`` on the steps it publishes, and picks the
-    rows by its ``policy`` (a `PublishPolicy`: the default one's rule on the monitored rows,
-    any other through ``select``)."""
+    rows through its ``policy``'s `PublishPolicy.select_rows` where that can, else its
+    ``select``)."""
 
     def __init__(self, cfg: RunConfig, telemetry: Any = None) -> None:
         self.cfg = cfg
@@ -574,42 +576,25 @@ class TrafficRun:
                 if i >= 0:
                     ctl_k.append(k)
                     ctl_i.append(i)
-        if not tel.needs_threat(self.step_count):
-            # Not a k-th step: the policy publishes the vehicles in an intervention only
-            # (`PublishPolicy.select`), every value of theirs from the control step but
-            # SUMO's state.
-            rows = np.array(sorted(set(ctl_i)), dtype=np.int64)
-            monitored = False
-        else:
-            monitored = mon is not None and mon.odca is not None and mon.ttc is not None
-            pol = getattr(tel, "policy", None)
-            if (
-                isinstance(pol, PublishPolicy)
-                and pol.only_equipped
-                and pol.threat_filter
-                and not pol.everything
-            ):
-                # `PublishPolicy.select` on the monitored rows alone: every equipped vehicle
-                # with a threat index is one of them (the others' are NaN, no threat).
-                if monitored:
-                    assert mon is not None and mon.odca is not None and mon.ttc is not None
-                    rows = mon.sel[(mon.odca > pol.odca_min_mps2) | (mon.ttc < pol.ttc_max_s)]
-                else:
-                    rows = np.zeros(0, dtype=np.int64)
-                if ctl_i:  # sorted, each row once (np.union1d, without its ~30 us)
-                    rows = np.array(sorted(set(rows.tolist()).union(ctl_i)), dtype=np.int64)
-            else:
-                odca = np.full(n, np.nan)
-                ttc_all = np.full(n, np.nan)
-                if monitored:
-                    assert mon is not None
-                    odca[mon.sel] = mon.odca
-                    ttc_all[mon.sel] = mon.ttc
-                intervening = np.zeros(n, np.bool_)
-                intervening[ctl_i] = True
-                rows = tel.select(
-                    self.step_count, self._equipped_rows(arr), odca, ttc_all, intervening
-                )
+        monitored = mon is not None and mon.odca is not None and mon.ttc is not None
+        pol = getattr(tel, "policy", None)
+        rows: np.ndarray | None = None
+        if isinstance(pol, PublishPolicy):  # from the monitored rows alone, where it can
+            picks = (_NO_ROWS, _NO_VALUES, _NO_VALUES)
+            if monitored:
+                assert mon is not None and mon.odca is not None and mon.ttc is not None
+                picks = (mon.sel, mon.odca, mon.ttc)
+            rows = pol.select_rows(self.step_count, *picks, ctl_i)
+        if rows is None:
+            odca = np.full(n, np.nan)
+            ttc_all = np.full(n, np.nan)
+            if monitored:
+                assert mon is not None
+                odca[mon.sel] = mon.odca
+                ttc_all[mon.sel] = mon.ttc
+            intervening = np.zeros(n, np.bool_)
+            intervening[ctl_i] = True
+            rows = tel.select(self.step_count, self._equipped_rows(arr), odca, ttc_all, intervening)
         m = rows.size
         x, y = arr.xy_at(rows)
         accel = arr.accel_at(rows)

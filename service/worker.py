@@ -225,11 +225,11 @@ def main(argv: list[str] | None = None) -> int:
     if args not in (["--serve"], ["--serve", "--warm"]):
         print("usage: python -m service.worker --serve [--warm]", file=sys.stderr)
         return 2
-    from service.allocator import not_loaded
+    from service.allocator import choice, not_loaded
 
     problem = not_loaded()
     if problem is not None:
-        if os.environ.get("FLEETSAFE_ALLOCATOR", "").strip().lower() == "mimalloc":
+        if choice() == "mimalloc":  # checked by the parent (`child_environment`)
             print(f"run failed: FLEETSAFE_ALLOCATOR=mimalloc: {problem}", file=sys.stderr)
             return 1  # no run without the allocator asked for
         print(f"warning: {problem}; running under the system's malloc", file=sys.stderr)

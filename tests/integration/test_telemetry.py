@@ -650,6 +650,43 @@ def test_policy_select_is_vectorised_and_follows_the_rules(monkeypatch: pytest.M
         tm.TelemetrySettings()
 
 
+def test_policy_select_rows_is_select_from_the_rows_that_can_pass() -> None:
+    """`PublishPolicy.select_rows` (the runs' sparse form: the monitored rows and the
+    interventions only) gives `select`'s rows wherever it answers, and answers for every
+    step of a policy that picks from the equipped with a threat filter."""
+    rng = np.random.default_rng(5)
+    policies = [
+        tm.PublishPolicy(),
+        tm.PublishPolicy(every_k_steps=3, odca_min_mps2=0.5, ttc_max_s=4.0),
+        tm.PublishPolicy(only_equipped=False),
+        tm.PublishPolicy(ttc_max_s=np.inf),
+        tm.PublishPolicy(everything=True),
+    ]
+    answered = 0
+    for trial in range(400):
+        n = int(rng.integers(0, 60))
+        eq = rng.random(n) < 0.4
+        known = np.flatnonzero(eq & (rng.random(n) < 0.8))  # equipped with a leader
+        odca_k = np.where(rng.random(known.size) < 0.1, np.nan, rng.normal(0.5, 1.5, known.size))
+        ttc_k = np.where(rng.random(known.size) < 0.5, np.inf, rng.uniform(0, 30, known.size))
+        odca, ttc = np.full(n, np.nan), np.full(n, np.nan)
+        odca[known], ttc[known] = odca_k, ttc_k
+        iv_rows = rng.choice(n, int(rng.integers(0, min(n, 4) + 1)), replace=False).tolist()
+        iv = np.zeros(n, np.bool_)
+        iv[iv_rows] = True
+        pol = policies[trial % len(policies)]
+        k = int(rng.integers(0, 12))
+        got = pol.select_rows(k, known, odca_k, ttc_k, iv_rows)
+        if got is None:
+            assert pol.periodic(k)
+            assert pol.everything or not pol.only_equipped or not pol.threat_filter
+            continue
+        answered += 1
+        assert got.dtype == np.int64
+        assert got.tolist() == np.flatnonzero(pol.select(k, eq, odca, ttc, iv)).tolist()
+    assert answered > 200
+
+
 def test_escaping_is_deterministic_reversible_and_makes_valid_keys() -> None:
     ids = [*SPECIAL_IDS, "", "a/b/c", "**", "$*", "@admin", "x?y=1#z", "a b", ".", "..", "%2F"]
     chunks = [tm.escape_chunk(i) for i in ids]
