@@ -33,12 +33,16 @@ every_k_steps == 0``) the vehicles that are equipped (unless ``only_equipped`` i
 under threat (``odca > threat_odca_min_mps2`` or ``ttc_s < threat_ttc_max_s``; an infinite
 ``threat_ttc_max_s`` or ``-inf`` ``threat_odca_min_mps2`` turns the threat filter off); at every
 step the vehicles in an intervention (``intervening``); ``everything`` publishes every vehicle at
-every step. The default, equipped vehicles with ODCA > 1 m/s^2 or TTC < 10 s every 5th step plus
-every step for vehicles in an intervention, selects 13.5 % of the vehicles at a k-th step on
-motorway-hazards at 100 % penetration (ODCA > 0 would select 53 %: ODCA's median there is
-0.06 m/s^2); on its 600 s reference run (`make bench`, docs/benchmarks.md) `RunTelemetry.step`
-takes ~0.5 s and building the rows ~0.26 s of a ~5.2 s run (CPU time), every vehicle every
-step ~6 s (tests/integration/test_telemetry.py measures the cost per 1000 vehicles). A step's
+every step. The default, equipped vehicles with ODCA > 3 m/s^2 (the deceleration above which
+SUMO's SSM device logs a conflict by DRAC) or TTC < 10 s every 5th step plus every step for
+vehicles in an intervention, selects 0.9 % of the vehicles at a k-th step on motorway-hazards at
+100 % penetration (ODCA > 1 m/s^2 would select 10.4 %, ODCA > 0 50 %: ODCA's median there is
+~0.06 m/s^2, and ODCA > 1 m/s^2 is everyday car following). The budget that sets it: telemetry
+is to cost at most ~10 % of a run at 100 % penetration. On the 600 s reference run (`make bench`,
+docs/benchmarks.md) building and publishing its ~7,400 samples take ~0.49 s of the main thread's
+CPU against ~5.1 s for the rest of the run (9.6 %; with ODCA > 1 m/s^2, ~31,000 samples,
+0.88 s, 16.9 %), every vehicle every step ~6 s (tests/integration/test_telemetry.py measures
+the cost per 1000 vehicles). A step's
 batch is published when it has a vehicle to publish, and at every k-th step even when empty (a
 heartbeat). A run's steps are published with ``step(..., hold=True)``: their puts wait for
 those of up to 8 published steps, 64 puts at most (the first waits no longer than the next
@@ -279,9 +283,10 @@ class TelemetrySettings(BaseSettings):
     """Publish the threat-selected vehicles at every k-th step."""
     only_equipped: bool = True
     """Select equipped vehicles only (vehicles in an intervention are published regardless)."""
-    threat_odca_min_mps2: float = 1.0
-    """Under threat: ODCA above this [m/s^2] (ODCA > 0 holds for half the vehicles of dense
-    motorway traffic: no filter) ..."""
+    threat_odca_min_mps2: float = 3.0
+    """Under threat: ODCA above this [m/s^2] (the deceleration above which SUMO's SSM device
+    logs a conflict by DRAC, 3 m/s^2; ODCA > 0 holds for half the vehicles of dense motorway
+    traffic: no filter) ..."""
     threat_ttc_max_s: float = 10.0
     """... or TTC below this [s]; ``inf`` (or ODCA minimum ``-inf``) turns the filter off."""
     everything: bool = False
@@ -373,7 +378,7 @@ class PublishPolicy:
 
     every_k_steps: int = 5
     only_equipped: bool = True
-    odca_min_mps2: float = 1.0
+    odca_min_mps2: float = 3.0
     ttc_max_s: float = 10.0
     everything: bool = False
 
@@ -758,6 +763,10 @@ class RunTelemetry:
         if len(cache) > _MAX_TOKEN_CACHE:
             cache.clear()
             cache[None] = "null"
+        try:  # every value seen before (most steps): one C loop
+            return list(map(cache.__getitem__, values))
+        except KeyError:
+            pass
         get = cache.get
         out = []
         for s in values:

@@ -598,10 +598,10 @@ def test_past_the_publisher_cap_only_the_vehicles_gone_are_undeclared(
 
 def test_policy_select_is_vectorised_and_follows_the_rules(monkeypatch: pytest.MonkeyPatch) -> None:
     eq = np.array([True, True, True, False, True, True, False])
-    odca = np.array([1.5, 0.5, np.nan, 9.0, -2.0, 1.0, 0.0])
+    odca = np.array([3.5, 2.5, np.nan, 9.0, -2.0, 3.0, 0.0])
     ttc = np.array([np.inf, 12.0, 4.0, 1.0, 9.99, np.nan, 30.0])
     iv = np.array([False, False, False, False, False, False, True])
-    p = tm.PublishPolicy()  # the default: odca > 1 or ttc < 10, equipped, every 5th step
+    p = tm.PublishPolicy()  # the default: odca > 3 or ttc < 10, equipped, every 5th step
     assert p == tm.PublishPolicy.from_settings(tm.TelemetrySettings())
     assert p.select(0, eq, odca, ttc, iv).tolist() == [1, 0, 1, 0, 1, 0, 1]
     assert p.select(10, eq, odca, ttc, iv).dtype == np.bool_
@@ -620,13 +620,13 @@ def test_policy_select_is_vectorised_and_follows_the_rules(monkeypatch: pytest.M
     n = 100_000
     rng = np.random.default_rng(4)
     eq_n, iv_n = rng.random(n) < 0.5, rng.random(n) < 0.01
-    odca_n = np.where(rng.random(n) < 0.05, np.nan, rng.normal(0.0, 1.5, n))
+    odca_n = np.where(rng.random(n) < 0.05, np.nan, rng.normal(0.0, 3.0, n))
     ttc_n = np.where(rng.random(n) < 0.7, np.inf, rng.uniform(0.0, 40.0, n))
     t0 = time.perf_counter()
     got = p.select(0, eq_n, odca_n, ttc_n, iv_n)
     assert time.perf_counter() - t0 < 0.05  # ~1 ms: no Python loop over vehicles
     with np.errstate(invalid="ignore"):
-        want = iv_n | (eq_n & ((odca_n > 1.0) | (ttc_n < 10.0)))
+        want = iv_n | (eq_n & ((odca_n > 3.0) | (ttc_n < 10.0)))
     assert np.array_equal(got, want)
     # Settings from the environment.
     monkeypatch.setenv("FLEETSAFE_EVERY_K_STEPS", "3")
@@ -636,7 +636,7 @@ def test_policy_select_is_vectorised_and_follows_the_rules(monkeypatch: pytest.M
     monkeypatch.setenv("FLEETSAFE_ZENOH_CONNECT", "tcp/10.0.0.1:7447, tcp/10.0.0.2:7447")
     s = tm.TelemetrySettings()
     assert (s.every_k_steps, s.only_equipped, s.zenoh_mode) == (3, False, "peer")
-    assert tm.PublishPolicy.from_settings(s) == tm.PublishPolicy(3, False, 1.0, np.inf, False)
+    assert tm.PublishPolicy.from_settings(s) == tm.PublishPolicy(3, False, 3.0, np.inf, False)
     cfg = tm.zenoh_config(s, role="run")
     assert json.loads(cfg.get_json("mode")) == "peer"
     two = ["tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"]
