@@ -72,7 +72,8 @@ def test_quick_bench_writes_every_figure_with_ratios_to_plain_sumo(tmp_path: Pat
             assert x["received_samples"] >= 0.5 * x["published_samples"], (p, t)
             assert x["received_samples"] <= x["published_samples"], (p, t)
     # Without the hazard model: no event, so no collision, and the default telemetry has no
-    # intervening vehicle to publish every step (fewer samples than with the hazards).
+    # intervening vehicle to publish every step (fewer samples than with the hazards; in the
+    # tiny scenario's calm traffic often none: no equipped vehicle under threat).
     calm = {(x["penetration"], x["telemetry"]): x for x in fig["fleetsafe_runs_no_hazards"]}
     assert set(calm) == {(0.0, "off"), (0.1, "default")}
     for (p, t), x in calm.items():
@@ -82,7 +83,7 @@ def test_quick_bench_writes_every_figure_with_ratios_to_plain_sumo(tmp_path: Pat
     assert calm[(0.0, "off")]["published_samples"] == 0
     assert (
         0
-        < calm[(0.1, "default")]["published_samples"]
+        <= calm[(0.1, "default")]["published_samples"]
         < runs[(0.1, "default")]["published_samples"]
     )
     assert all(x["hazard_model"] is True for x in fig["fleetsafe_runs"])
