@@ -438,6 +438,7 @@ class SumoSim:
         (`native_read.PAIRS_ACCEL`, with ``pair_flags``; the rest on first use). The same
         values either way."""
         self._lane_counts: dict[str, int] = {}
+        self._lane_facts: dict[str, tuple[str, int, int]] = {}
         self._sumo_pairs: set[tuple[str, str]] = set()
         self.departed: list[str] = []
         """Vehicles that entered the network in the last step."""
@@ -672,6 +673,19 @@ class SumoSim:
             n = int(self._ls.edge.getLaneNumber(edge_id)) if not edge_id.startswith(":") else 1
             self._lane_counts[edge_id] = n
         return n
+
+    def lane_facts(self, vid: str, lane_id: str) -> tuple[str, int, int]:
+        """(edge id, lane index, the edge's lane count) of a vehicle, as `edge_and_lane` and
+        `lane_count` give them; kept by lane id where the id names them (static: the network's
+        lanes do not change during a simulation)."""
+        facts = self._lane_facts.get(lane_id)
+        if facts is None:
+            edge, lane = self.edge_and_lane(vid, lane_id)
+            facts = (edge, lane, self.lane_count(edge))
+            head, _, index = lane_id.rpartition("_")
+            if head and index.isdigit():  # from the id alone, not asked from SUMO
+                self._lane_facts[lane_id] = facts
+        return facts
 
     def edge_and_lane(self, vid: str, lane_id: str) -> tuple[str, int]:
         """(edge id, lane index) of a vehicle, from its lane id `<edge>_<index>` when it has

@@ -355,11 +355,9 @@ class TrafficRun:
         self._av_lead: dict[str, str | None] = {}
         """Controlled vehicle -> the obstacle its automatic intervention is against (latched
         at the intervention's start; see `_latched_obstacles`)."""
-        self._ctl_lanes: (
-            tuple[VehicleArrays, np.ndarray, list[tuple[str, int]], list[int]] | None
-        ) = None
-        """The controlled vehicles' (edge, lane index) and lane counts, as `_free_sides`
-        found them for these arrays and rows (`_place` of the same step takes them)."""
+        self._ctl_lanes: tuple[VehicleArrays, np.ndarray, list[tuple[str, int, int]]] | None = None
+        """The controlled vehicles' (edge, lane index, lane count), as `_free_sides` found them
+        for these arrays and rows (`_place` of the same step takes them)."""
         # The step of each scheduled hazard: the first whose time (k dt, SUMO's clock after
         # step k) is at or past it; a time of 0 is the first step's.
         self._scheduled: collections.Counter[int] = collections.Counter(
@@ -1164,10 +1162,9 @@ class TrafficRun:
         if self.tel is None:
             return
         c = self.ctl
-        k = len(c)
         dca_v, odca, pdca, right, left, ttc_s = indices
-        lead_ids = [arr.ids[j] for j in li]
-        mode = np.where(auto, "automatic", np.where(g_on, "guidance", "manual"))
+        ids = arr.ids
+        lead_ids = [ids[j] for j in li.tolist()]
         self._last_ctl = {
             "vid": list(c.vid),
             # `CONTROL_FIELDS`' order
@@ -1177,16 +1174,21 @@ class TrafficRun:
                 u, tau,
             )),
             "cooperation_state": np.where(g_on, coop, 0),
-            "mode": mode.tolist(),
-            "leader": [lead_ids[i] if has_leader[i] else None for i in range(k)],
+            "mode": ["automatic" if a else "guidance" if g else "manual"
+                     for a, g in zip(auto.tolist(), g_on.tolist(), strict=True)],
+            "leader": [v if h else None
+                       for v, h in zip(lead_ids, has_leader.tolist(), strict=True)],
         }  # fmt: skip
-        for i in np.flatnonzero(started):
-            name = Side(int(side[i])).name.lower()
-            self._event(
-                "intervention_start", {"vehicle": c.vid[i], "leader": lead_ids[i], "side": name}
-            )
-        for i in np.flatnonzero(ended):
-            self._event("intervention_end", {"vehicle": c.vid[i]})
+        if started.any():
+            for i in np.flatnonzero(started).tolist():
+                name = Side(int(side[i])).name.lower()
+                self._event(
+                    "intervention_start",
+                    {"vehicle": c.vid[i], "leader": lead_ids[i], "side": name},
+                )
+        if ended.any():
+            for i in np.flatnonzero(ended).tolist():
+                self._event("intervention_end", {"vehicle": c.vid[i]})
 
     def _control_py(self, arr: VehicleArrays, index: dict[str, int], t: float) -> None:
         """One control step of the event vehicles in numpy: the definition of `_control`."""
@@ -1467,14 +1469,18 @@ class TrafficRun:
         each started in (``lane_lo`` / ``lane_hi``, the driver's and the lane-holding brake's
         bounds) are also set for the edge it is on now: past an on-ramp's end its right bound
         is the lane that goes on, not the one that ended."""
-        where = [self.sim.edge_and_lane(arr.ids[j], arr.lane_of(j)) for j in me.tolist()]
-        counts = [self.sim.lane_count(edge) for edge, _ in where]
-        self._ctl_lanes = (arr, me, where, counts)  # for `_place`, later in the step
-        lane_idx = np.array([lane for _, lane in where], dtype=np.int64)
-        n_lanes = np.array(counts, dtype=np.int64)
+        facts_of, ids = self.sim.lane_facts, arr.ids
+        rows = me.tolist()
+        facts = [facts_of(ids[j], lane) for j, lane in zip(rows, arr.lane_ids_at(me), strict=True)]
+        self._ctl_lanes = (arr, me, facts)  # for `_place`, later in the step
+        # Per row: the lane index, the edge's lane count, and whether the edge is the road's
+        # (not a junction's).
+        nums = np.array(
+            [(lane, n, bool(e) and not e.startswith(":")) for e, lane, n in facts], dtype=np.int64
+        ).reshape(-1, 3)
+        lane_idx, n_lanes, on_edge = nums[:, 0], nums[:, 1], nums[:, 2] != 0
         rank = n_lanes - 1 - lane_idx  # lanes left of the current one
         c = self.ctl
-        on_edge = np.array([bool(e) and not e.startswith(":") for e, _ in where], np.bool_)
         known = on_edge & (c["rank0"] >= 0)
         if known.any():
             lo = -(n_lanes - 1 - c["rank0"]) * c["lane_w"]
@@ -1506,16 +1512,15 @@ class TrafficRun:
         x_l, y_l, angle_l, v_l = x.tolist(), y.tolist(), angle.tolist(), st.vx_mps.tolist()
         known = self._ctl_lanes
         if known is not None and known[0] is arr and known[1] is me:  # `_free_sides`'
-            where, counts = known[2], known[3]
+            facts = known[2]
         else:
-            where = [self.sim.edge_and_lane(vid, arr.lane_of(j))
-                     for vid, j in zip(c.vid, me.tolist(), strict=True)]  # fmt: skip
-            counts = [self.sim.lane_count(edge) for edge, _ in where]
+            facts = [self.sim.lane_facts(vid, lane)
+                     for vid, lane in zip(c.vid, arr.lane_ids_at(me), strict=True)]  # fmt: skip
         self._ctl_lanes = None
         failed: list[int] = []
         for i, vid in enumerate(c.vid):
-            edge, lane_now = where[i]
-            lane = min(max(lane_now + shift[i], 0), counts[i] - 1)
+            edge, lane_now, count = facts[i]
+            lane = min(max(lane_now + shift[i], 0), count - 1)
             ok = self.sim.place(
                 vid,
                 edge_id=edge,

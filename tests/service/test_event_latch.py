@@ -86,9 +86,16 @@ def sides_on(start_lane: str, now_lane: str, *, active: bool) -> tuple[bool, boo
     is on ``now_lane`` now, nothing beside it, on the on-ramp network's lane counts (mw_in 2,
     accel 3: the ramp's lane added on the right, mw_out 2)."""
     counts = {"mw_in": 2, "accel": 3, "mw_out": 2}
+
+    def edge_and_lane(vid: str, lane: str) -> tuple[str, int]:
+        return lane.rpartition("_")[0], int(lane.rpartition("_")[2])
+
+    def lane_facts(vid: str, lane: str) -> tuple[str, int, int]:
+        edge, index = edge_and_lane(vid, lane)
+        return edge, index, counts[edge]
+
     sim = SimpleNamespace(
-        edge_and_lane=lambda vid, lane: (lane.rpartition("_")[0], int(lane.rpartition("_")[2])),
-        lane_count=counts.__getitem__,
+        edge_and_lane=edge_and_lane, lane_count=counts.__getitem__, lane_facts=lane_facts
     )
     edge, lane = sim.edge_and_lane("e", start_lane)
     rank0 = counts[edge] - 1 - lane
@@ -100,7 +107,9 @@ def sides_on(start_lane: str, now_lane: str, *, active: bool) -> tuple[bool, boo
         "rank0": np.array([rank0]), "lane_w": np.array([3.5]),
         "lane_lo": np.array([-lane * 3.5]), "lane_hi": np.array([rank0 * 3.5]),
     })  # fmt: skip
-    arr = SimpleNamespace(ids=["e"], lane_of=lambda i: now_lane)
+    arr = SimpleNamespace(
+        ids=["e"], lane_of=lambda i: now_lane, lane_ids_at=lambda rows: [now_lane for _ in rows]
+    )
     geo = SimpleNamespace(left_blocked=np.array([False]), right_blocked=np.array([False]))
     left, right = run._free_sides(arr, np.array([0]), geo)
     return bool(left[0]), bool(right[0]), run
