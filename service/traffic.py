@@ -352,6 +352,8 @@ class TrafficRun:
         self._removed_now: set[str] = set()
         """Vehicles taken off the road this step (collided): still rows of its arrays, never
         a hazard vehicle or a responder."""
+        self._no_rows: StepColumns | None = None
+        """The columns of a published step without a vehicle (shared: nothing changes them)."""
         self._av_lead: dict[str, str | None] = {}
         """Controlled vehicle -> the obstacle its automatic intervention is against (latched
         at the intervention's start; see `_latched_obstacles`)."""
@@ -594,6 +596,17 @@ class TrafficRun:
             intervening[ctl_i] = True
             rows = tel.select(self.step_count, self._equipped_rows(arr), odca, ttc_all, intervening)
         m = rows.size
+        if m == 0:  # no vehicle to publish: the k-th step's empty batch (a heartbeat), if one
+            if self._no_rows is None:
+                self._no_rows = StepColumns(
+                    np.empty((len(FLOAT_FIELDS), 0)),
+                    np.empty((len(BOOL_FIELDS), 0), dtype=np.bool_),
+                    {"vehicle": [], "lane": [], "leader": [], "cooperation_state":
+                     np.zeros(0, np.int8), "mode": []},
+                )  # fmt: skip
+            tel.step(t, self.step_count, self._no_rows, n_vehicles=n, selected=True, hold=True,
+                     present=arr.ids)  # fmt: skip
+            return
         x, y = arr.xy_at(rows)
         accel = arr.accel_at(rows)
         ids = arr.ids

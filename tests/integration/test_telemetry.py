@@ -1189,3 +1189,5 @@ def test_a_runs_default_policy_publishes_what_the_policy_picks_from_every_vehicl
     # Both parts of the rule were exercised: interventions between the k-th steps too.
     assert picked_threat > 20 and picked_intervening > 20
     assert any(r["intervening"] for k, v in default.items() if not pol.periodic(k) for r in v)
+    # ... and k-th steps with no vehicle to publish still published their (empty) batch.
+    assert any(pol.periodic(k) and not v for k, v in default.items())
