@@ -33,16 +33,17 @@ every_k_steps == 0``) the vehicles that are equipped (unless ``only_equipped`` i
 under threat (``odca > threat_odca_min_mps2`` or ``ttc_s < threat_ttc_max_s``; an infinite
 ``threat_ttc_max_s`` or ``-inf`` ``threat_odca_min_mps2`` turns the threat filter off); at every
 step the vehicles in an intervention (``intervening``); ``everything`` publishes every vehicle at
-every step. The default, equipped vehicles with ODCA > 3 m/s^2 (the deceleration above which
-SUMO's SSM device logs a conflict by DRAC) or TTC < 10 s every 5th step plus every step for
-vehicles in an intervention, selects 0.9 % of the vehicles at a k-th step on motorway-hazards at
+every step. The default, equipped vehicles with ODCA > 3 m/s^2 (SUMO's SSM device logs a
+conflict where DRAC exceeds 3 m/s^2 by default; ODCA adds the braking delay and the leader's
+deceleration) or TTC < 10 s every 5th step plus every step for the vehicles of a hazard event
+(they are ``intervening``), selects 0.9 % of the vehicles at a k-th step on motorway-hazards at
 100 % penetration (ODCA > 1 m/s^2 would select 10.4 %, ODCA > 0 50 %: ODCA's median there is
 ~0.06 m/s^2, and ODCA > 1 m/s^2 is everyday car following). The budget that sets it: telemetry
 is to cost at most ~10 % of a run at 100 % penetration. On the 600 s reference run (`make bench`,
 docs/benchmarks.md) building and publishing its ~7,400 samples take ~0.49 s of the main thread's
-CPU against ~5.1 s for the rest of the run (9.6 %; with ODCA > 1 m/s^2, ~31,000 samples,
-0.88 s, 16.9 %), every vehicle every step ~6 s (tests/integration/test_telemetry.py measures
-the cost per 1000 vehicles). A step's
+CPU against 5.11 s for the rest of the run (9.6 %; with ODCA > 1 m/s^2, ~31,000 samples, 0.88 s
+against 5.19 s, 16.9 %), every vehicle every step ~6 s (tests/integration/test_telemetry.py
+measures the cost per 1000 vehicles). A step's
 batch is published when it has a vehicle to publish, and at every k-th step even when empty (a
 heartbeat). A run's steps are published with ``step(..., hold=True)``: their puts wait for
 those of up to 8 published steps, 64 puts at most (the first waits no longer than the next

@@ -132,7 +132,8 @@ def special_fleet(k: int = 0) -> dict[str, Any]:
 
 def fleet(n: int, seed: int = 0) -> dict[str, Any]:
     """A synthetic all-equipped fleet of ``n`` vehicles: ODCA ~ N(-0.2, 1) m/s^2 (2 % unknown),
-    TTC finite for 10 % (0.5-30 s): the default policy selects ~15 % at a k-th step."""
+    TTC finite for 10 % (0.5-30 s): the default policy selects ~4 % at a k-th step (~15 % with
+    an ODCA bound of 1 m/s^2, the default before)."""
     rng = np.random.default_rng(seed)
     ids = [f"flow.{i}" for i in range(n)]
     odca = rng.normal(-0.2, 1.0, n)

@@ -140,3 +140,32 @@ def test_an_acceleration_lane_that_ends_moves_the_right_bound_left_of_the_start_
     left, right, run = sides_on("accel_0", "accel_0", active=False)
     assert (left, right) == (True, False)
     assert run.ctl["lane_lo"][0] == 0.0 and run.ctl["lane_hi"][0] == 7.0
+
+
+def test_lane_facts_are_kept_only_for_lane_ids_that_name_edge_and_index() -> None:
+    """`SumoSim.lane_facts` keeps (edge, index, lane count) by lane id where the id names
+    them (`<edge>_<index>`, junction lanes too); a vehicle on no lane (id "") or an id that
+    does not parse is asked from SUMO every time (its answer depends on the vehicle)."""
+    from service.sumo_adapter import SumoSim
+
+    asked: list[str] = []
+    counts = {"mw_in": 2, ":J": 1, "ramp": 1}
+    road = {"a": ("mw_in", 0), "b": ("ramp", 0)}
+
+    def edge_and_lane(vid: str, lane: str) -> tuple[str, int]:
+        head, _, index = lane.rpartition("_")
+        if head and index.isdigit():
+            return head, int(index)
+        asked.append(vid)
+        return road[vid]
+
+    sim = SimpleNamespace(
+        _lane_facts={}, edge_and_lane=edge_and_lane, lane_count=counts.__getitem__
+    )
+    facts = SumoSim.lane_facts
+    assert facts(sim, "a", "mw_in_1") == ("mw_in", 1, 2)
+    assert facts(sim, "b", "mw_in_1") == ("mw_in", 1, 2) and "mw_in_1" in sim._lane_facts
+    assert facts(sim, "a", ":J_0") == (":J", 0, 1) and ":J_0" in sim._lane_facts
+    assert facts(sim, "a", "") == ("mw_in", 0, 2)
+    assert facts(sim, "b", "") == ("ramp", 0, 1)  # not the first vehicle's answer
+    assert asked == ["a", "b"] and "" not in sim._lane_facts
