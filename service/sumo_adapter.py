@@ -277,6 +277,13 @@ class VehicleArrays:
         return self._heading
 
 
+def lane_id_parts(lane_id: str) -> tuple[str, int] | None:
+    """(edge id, lane index) a SUMO lane id `<edge>_<index>` names (junction lanes too), None
+    where it names none (a vehicle off its lanes reports ``""``)."""
+    edge, _, index = lane_id.rpartition("_")
+    return (edge, int(index)) if edge and index.isdigit() else None
+
+
 def sumo_accel(raw: np.ndarray) -> np.ndarray:
     """Accelerations [m/s^2] as SUMO reports them, 0 where it has none (it reports -2^30 for
     values it does not have, e.g. a vehicle's first step)."""
@@ -682,17 +689,16 @@ class SumoSim:
         if facts is None:
             edge, lane = self.edge_and_lane(vid, lane_id)
             facts = (edge, lane, self.lane_count(edge))
-            head, _, index = lane_id.rpartition("_")
-            if head and index.isdigit():  # from the id alone, not asked from SUMO
+            if lane_id_parts(lane_id) is not None:  # from the id alone, not asked from SUMO
                 self._lane_facts[lane_id] = facts
         return facts
 
     def edge_and_lane(self, vid: str, lane_id: str) -> tuple[str, int]:
         """(edge id, lane index) of a vehicle, from its lane id `<edge>_<index>` when it has
         one, else asked from SUMO (a vehicle placed off its lanes reports an empty lane id)."""
-        edge, _, index = lane_id.rpartition("_")
-        if edge and index.isdigit():
-            return edge, int(index)
+        parts = lane_id_parts(lane_id)
+        if parts is not None:
+            return parts
         return str(self._ls.vehicle.getRoadID(vid)), int(self._ls.vehicle.getLaneIndex(vid))
 
     def lateral_offset(self, vid: str) -> float:

@@ -112,6 +112,8 @@ ROLE_HAZARD = 0
 ROLE_RESPONDER = 1
 _SIDE_NONE = int(Side.NONE)
 _CONFLICT = int(CooperationState.CONFLICT)
+"""Plain ints of the enums compared with arrays every control step (numpy compares an enum
+member through a slow path)."""
 _THREAT_ROWS = np.array(
     [FLOAT_ROW[f] for f in ("dca", "odca", "pdca", "laca_right", "laca_left", "ttc_s", "gap_m")]
 )
@@ -126,8 +128,7 @@ CONTROL_FIELDS = (
 _CONTROL_ROWS = np.array([FLOAT_ROW[f] for f in CONTROL_FIELDS])
 _NO_ROWS = np.zeros(0, dtype=np.int64)
 _NO_VALUES = np.zeros(0)
-"""Plain ints of the enums compared with arrays every control step (numpy compares an enum
-member through a slow path)."""
+"""No monitored row, and their (no) ODCA / TTC values, for `PublishPolicy.select_rows`."""
 STOPPED_MPS = 0.1
 """Speed below which a vehicle counts as stopped [m/s]."""
 READ_ALL_ACCEL_FROM = 0.5
@@ -623,7 +624,7 @@ class TrafficRun:
         coop = np.zeros(m, np.int8)
         mode = ["manual"] * m
         flags[BOOL_ROW["intervening"]] = False  # and True for the control's rows, below
-        if monitored and m:
+        if monitored:
             at = np.full(n, -1, dtype=np.int64)
             at[mon.sel] = np.arange(mon.sel.size)
             pos = at[rows]
@@ -641,7 +642,7 @@ class TrafficRun:
                 fl[_THREAT_ROWS[:, None], out] = (tv[0], tv[0], tv[1], tv[2], tv[3], tv[4], gap)
                 for r, i in zip(out.tolist(), mon.ld[j].tolist(), strict=True):
                     leader[r] = ids[i]
-        if ctl_i and m:
+        if ctl_i:
             assert c is not None
             # Row of each present control entry among the published rows (the policies
             # publish every vehicle in an intervention; one left out gets no values).
@@ -797,9 +798,9 @@ class TrafficRun:
         # lane on the next edge, where the SUMO lane index does not (`_free_sides`).
         rank0 = np.full(k, -1, np.int64)
         for j, i in enumerate(members):
-            edge, lane = self.sim.edge_and_lane(arr.ids[i], arr.lane_of(i))
+            edge, lane, count = self.sim.lane_facts(arr.ids[i], arr.lane_of(i))
             if edge and not edge.startswith(":"):
-                rank0[j] = self.sim.lane_count(edge) - 1 - lane
+                rank0[j] = count - 1 - lane
                 lane_lo[j] = -lane * lane_w[j]
                 lane_hi[j] = rank0[j] * lane_w[j]
         ev = _Event(
